@@ -1,0 +1,51 @@
+"""uam: learning and evaluating speed-advisory controllers at an urban-air-mobility merging point.
+
+After ``import uam``, ``gymnasium.make("uam/Merge-v0")`` builds the paper's
+centralized environment (:class:`uam.CentralizedController`);
+:class:`uam.MergeParallelEnv` is the PettingZoo view with one agent per aircraft.
+"""
+
+from uam.centralized import CentralizedController, decode_action
+from uam.core import MergeSim, StepEvents, team_reward
+from uam.parallel import MergeParallelEnv, global_observation
+from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficParams
+from uam.scenario import (
+    EXIT,
+    Scenario,
+    sample_scenario,
+    sample_scenarios,
+    scenario_preset,
+    traffic_preset,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CentralizedController",
+    "EXIT",
+    "LocalRewardParams",
+    "MergeParallelEnv",
+    "MergeSim",
+    "RewardParams",
+    "Scenario",
+    "SectorParams",
+    "StepEvents",
+    "TrafficParams",
+    "decode_action",
+    "global_observation",
+    "sample_scenario",
+    "sample_scenarios",
+    "scenario_preset",
+    "team_reward",
+    "traffic_preset",
+]
+
+
+def _register() -> None:
+    import gymnasium
+
+    if "uam/Merge-v0" not in gymnasium.registry:
+        gymnasium.register(id="uam/Merge-v0", entry_point="uam.centralized:CentralizedController")
+
+
+_register()

@@ -1,0 +1,194 @@
+"""The paper's single-agent view: one controller commands at most one aircraft a step."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from uam.core import ACTIVE, team_reward
+from uam.parallel import MergeParallelEnv, global_observation
+from uam.params import RewardParams, SectorParams, TrafficParams, check, with_overrides
+
+__all__ = ["CentralizedController", "decode_action"]
+
+
+def decode_action(action: int) -> tuple[int | None, int]:
+    """Paper action -> (aircraft index or None, delta): 0 none, 2i+1 slow i, 2i+2 speed up i."""
+    if action == 0:
+        return None, 0
+    i, r = divmod(action - 1, 2)
+    return i, (-1 if r == 0 else 1)
+
+
+class CentralizedController(gymnasium.Env):
+    """Centralized merging-point controller of Santana (2023), ``uam/Merge-v0``.
+
+    Wraps :class:`~uam.parallel.MergeParallelEnv` (flying every idle second, as
+    the paper does) and folds its N agents into one.
+
+    ## Action Space
+    ``Discrete(2N + 1)`` (Eq. 21): 0 = no command; ``2i + 1`` = slow aircraft i by
+    ``v_step``; ``2i + 2`` = speed it up (i from 0, in arrival order). A command to
+    an aircraft not in the sector, or one already at the envelope limit, changes
+    nothing and is counted as invalid. :meth:`action_masks` gives the valid ones
+    (sb3-contrib convention). Blocked aircraft (communication loss) accept the
+    command silently and ignore it, so the mask does not reveal them.
+
+    ## Observation Space
+    ``Box(-1, 1, (3N,), float32)`` (Eq. 20). Slot i = aircraft i:
+
+    | index | feature | range mapped to [-1, 1] |
+    |---|---|---|
+    | 3i | route angle, 0 on the exit route | [0, 360] deg |
+    | 3i + 1 | speed | [v_min, v_max] = [30, 90] m/s |
+    | 3i + 2 | distance to the merge point (always positive) | [0, route_length] = [0, 1800] m |
+
+    Slots of aircraft not yet arrived or already gone are ``[0, 0, 0]``.
+
+    ## Rewards
+    Eq. 26 with ``RewardParams`` (Table 2: L = 10, beta_s = -0.005, beta_v = 0.01,
+    beta_u = -0.1): on the terminal step +L (success) or -L (collision); otherwise
+    separation + speed + action terms. ``info["reward_components"]`` holds the
+    named terms; they sum to the reward.
+
+    ## Episode End
+    Terminated on the first pair at <= 75 m (collision) or when all N aircraft
+    have left (success). Never truncated: every aircraft flies at >= v_min.
+
+    ## Info
+    Every step: ``active`` (bool per slot), ``reward_components``, ``commanded``
+    (slot or None), ``valid_action``. At the end also ``success``, ``collision``,
+    ``crossing_times`` (s per aircraft, NaN if it did not exit), ``n_commands``
+    (per aircraft), ``n_actions`` and ``n_invalid`` (commands in the episode).
+
+    ## Arguments
+    ``n_aircraft``; ``sector``, ``traffic``, ``reward`` dataclasses; any field of
+    them as a keyword (``inter_arrival_mean=10``, ``n_routes_choices=(4,)``,
+    ``entry_angles=(165, 195)``, ``beta_u=0``, ...); ``render_mode``.
+    ``reset(options={"scenario": Scenario})`` flies an explicit scenario;
+    :meth:`uam.Scenario.placed` puts aircraft mid-route.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(
+        self,
+        n_aircraft: int | None = None,
+        sector: SectorParams | None = None,
+        traffic: TrafficParams | None = None,
+        reward: RewardParams | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ):
+        p = with_overrides(
+            overrides,
+            sector=sector or SectorParams(),
+            traffic=traffic or TrafficParams(),
+            reward=reward or RewardParams(),
+        )
+        self.parallel = MergeParallelEnv(
+            n_aircraft=n_aircraft,
+            sector=p["sector"],
+            traffic=p["traffic"],
+            reward=p["reward"],
+            skip_idle=False,
+            render_mode=render_mode,
+        )
+        self.sim = self.parallel.sim
+        self.sector = self.parallel.sector
+        self.traffic = self.parallel.traffic
+        self.reward_params = self.parallel.reward_params
+        self.render_mode = render_mode
+        n = self.n_aircraft = self.parallel.n_aircraft
+        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32)
+        self.action_space = gymnasium.spaces.Discrete(2 * n + 1)
+        self._deltas = np.zeros(n, dtype=np.int64)
+        self._obs = np.zeros(3 * n, dtype=np.float32)
+        self.n_actions = 0
+        self.n_invalid = 0
+        self.last_commanded: int | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        # The env's own np_random seeds the traffic, so reset(seed=s) fixes the episode.
+        if seed is not None or self.parallel._rng is None:
+            self.parallel._rng = self.np_random
+        self.parallel.begin(None, options)
+        self.n_actions = self.n_invalid = 0
+        self.last_commanded = None
+        obs = global_observation(self.sim, self._obs).copy()
+        info = {"active": self.sim.status == ACTIVE}
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def _valid(self, i: int, delta: int) -> bool:
+        sim, s = self.sim, self.sector
+        if sim.status[i] != ACTIVE:
+            return False
+        return sim.speed[i] > s.v_min if delta < 0 else sim.speed[i] < s.v_max
+
+    def action_masks(self) -> np.ndarray:
+        """Valid actions: no-op always; a command when its aircraft is in the sector
+        and can still change speed that way."""
+        sim, s = self.sim, self.sector
+        act = sim.status == ACTIVE
+        m = np.empty(2 * self.n_aircraft + 1, dtype=bool)
+        m[0] = True
+        m[1::2] = act & (sim.speed > s.v_min)
+        m[2::2] = act & (sim.speed < s.v_max)
+        return m
+
+    def step(self, action):
+        sim = self.sim
+        if sim.scenario is None:
+            raise RuntimeError("CentralizedController.step called before reset")
+        try:
+            a = int(action)
+            ok = a == action and not isinstance(action, bool)
+        except (TypeError, ValueError):
+            ok = False
+        check(ok and 0 <= a < 2 * self.n_aircraft + 1, "action",
+              f"an integer in [0, {2 * self.n_aircraft}]", action)
+        i, delta = decode_action(a)
+        valid = True
+        if i is not None:
+            valid = self._valid(i, delta)
+            self.n_actions += 1
+            self.n_invalid += not valid
+            self.sim.command_one(i, delta)
+        ev = self.parallel.advance()
+        self.last_commanded = i
+        comps = team_reward(sim, i is not None, self.reward_params)
+        reward = comps["episode"] + comps["separation"] + comps["speed"] + comps["action"]
+        obs = global_observation(sim, self._obs).copy()
+        info: dict[str, Any] = {
+            "active": sim.status == ACTIVE,
+            "reward_components": comps,
+            "commanded": i,
+            "valid_action": bool(valid),
+        }
+        if ev.terminated:
+            info.update(
+                success=sim.success,
+                collision=sim.collision,
+                crossing_times=sim.crossing_times,
+                n_commands=sim.n_commands.copy(),
+                n_actions=self.n_actions,
+                n_invalid=self.n_invalid,
+            )
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), bool(ev.terminated), False, info
+
+    def render(self):
+        i = self.last_commanded
+        return self.parallel.render(highlight=np.array([] if i is None else [i], dtype=int))
+
+    def close(self):
+        self.parallel.close()

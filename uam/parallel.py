@@ -1,0 +1,359 @@
+"""PettingZoo ParallelEnv over the merging-point simulator: one agent per aircraft."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from uam.core import ACTIVE, COLLIDED, LEFT, MergeSim, StepEvents, team_reward
+from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficParams, check
+from uam.scenario import EXIT, Scenario, sample_scenario
+
+__all__ = ["MergeParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_FEATURES"]
+
+OWN_FEATURES = ("route_angle", "speed", "distance_to_merge", "progress")
+INTRUDER_FEATURES = ("present", "distance", "along_track_gap", "speed", "same_segment")
+
+
+def global_observation(sim: MergeSim, out: np.ndarray | None = None) -> np.ndarray:
+    """The paper's observation (Eq. 20), float32 (3N,) in [-1, 1]; zeros for inactive slots."""
+    s = sim.sector
+    obs = np.empty(3 * sim.n, dtype=np.float32) if out is None else out
+    o = obs.reshape(sim.n, 3)
+    act = sim.status == ACTIVE
+    o[:, 0] = np.where(sim.on_entry, sim.angle_norm, -1.0)
+    o[:, 1] = sim.speed * (2.0 / (s.v_max - s.v_min)) - (2.0 * s.v_min / (s.v_max - s.v_min) + 1.0)
+    o[:, 2] = np.abs(sim.before_merge) * (2.0 / s.route_length) - 1.0
+    o *= act[:, None]
+    return obs
+
+
+class MergeParallelEnv(ParallelEnv):
+    """Merging-point sector with one agent per aircraft (after Brittain & Wei's D2MA).
+
+    ## Agents
+    ``possible_agents`` are ``"aircraft_0" .. "aircraft_{N-1}"`` in arrival order.
+    An aircraft joins ``agents`` on the step it arrives (it is in all five dicts
+    that step returns) and leaves when it exits the sector (terminated). A loss of
+    separation ends the episode for every aircraft in the sector.
+
+    Steps in which no aircraft is in the sector need no decision; with
+    ``skip_idle=True`` (default) reset and step fly through them, so ``agents``
+    is empty only once the episode is over.
+
+    ## Action Space
+    ``Discrete(3)`` per aircraft: 0 = slow down by ``v_step``, 1 = hold, 2 = speed up.
+
+    ## Observation Space
+    ``Box`` of shape ``(4 + 5 K,)``, float32. Ownship (4 values):
+
+    | index | feature | scaling |
+    |---|---|---|
+    | 0 | route angle (0 on the exit route) | [0, 360] deg -> [-1, 1] |
+    | 1 | speed | [v_min, v_max] -> [-1, 1] |
+    | 2 | distance to the merge point | [0, route_length] -> [-1, 1] |
+    | 3 | progress past the merge | (progress - L) / L, in [-1, 1] |
+
+    then K intruder blocks of 5, the K closest *relevant* intruders by distance
+    (same route segment; different entry routes, which converge; or one on the
+    exit route and one on an entry route, both within the outer boundary of the
+    merge point), padded with zeros:
+
+    | offset | feature | scaling |
+    |---|---|---|
+    | 0 | present | 1 or 0 (padding) |
+    | 1 | distance to ownship | metres / outer_boundary, in [0, 2 L / outer_boundary] |
+    | 2 | along-track gap (intruder progress - own) | metres / L, in [-2, 2] |
+    | 3 | intruder speed | [v_min, v_max] -> [-1, 1] |
+    | 4 | same route segment | 1 or 0 |
+
+    ``state()`` is the paper's global observation (Eq. 20), float32 (3N,).
+
+    ## Rewards
+    Local (default, ``LocalRewardParams``): ``collision`` for an aircraft involved
+    in a loss of separation; otherwise ``conflict * (1 - (d - inner) / (outer - inner))``
+    for the closest relevant intruder at distance ``d`` inside the outer boundary;
+    plus ``speed * (v - v_min) / (v_max - v_min)``; plus ``command`` on any speed
+    change request. With ``team_reward=True`` every aircraft in the sector gets the
+    paper's centralized reward (Eq. 26) instead.
+
+    ## Episode End
+    Success when every aircraft has left; failure on the first loss of
+    separation (distance <= inner boundary). Episodes always end (every aircraft
+    flies at >= v_min), so there is no truncation.
+
+    ## Arguments
+    ``n_aircraft`` (N), ``k_intruders`` (K, default 4; ``N - 1`` gives all),
+    ``sector``/``traffic``/``reward``/``local_reward`` parameter dataclasses,
+    ``team_reward``, ``skip_idle``, ``render_mode`` (``"rgb_array"`` or ``"human"``).
+    ``reset(options={"scenario": Scenario})`` flies an explicit scenario.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"name": "uam_merge_parallel_v0", "render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(
+        self,
+        n_aircraft: int | None = None,
+        k_intruders: int = 4,
+        sector: SectorParams | None = None,
+        traffic: TrafficParams | None = None,
+        reward: RewardParams | None = None,
+        local_reward: LocalRewardParams | None = None,
+        team_reward: bool = False,
+        skip_idle: bool = True,
+        render_mode: str | None = None,
+    ):
+        self.sector = sector or SectorParams()
+        traffic = traffic or TrafficParams()
+        if n_aircraft is not None:
+            check(
+                isinstance(n_aircraft, (int, np.integer)) and n_aircraft >= 1,
+                "n_aircraft",
+                "an integer >= 1",
+                n_aircraft,
+            )
+            traffic = TrafficParams(**{**traffic.__dict__, "n_aircraft": int(n_aircraft)})
+        self.traffic = traffic
+        n = self.n_aircraft = traffic.n_aircraft
+        check(
+            isinstance(k_intruders, (int, np.integer)) and k_intruders >= 1,
+            "k_intruders",
+            "an integer >= 1",
+            k_intruders,
+        )
+        self.k = int(k_intruders)
+        self.reward_params = reward or RewardParams()
+        self.local_reward = local_reward or LocalRewardParams()
+        self.team_reward = bool(team_reward)
+        self.skip_idle = bool(skip_idle)
+        check(
+            render_mode is None or render_mode in self.metadata["render_modes"],
+            "render_mode",
+            f"None or one of {self.metadata['render_modes']}",
+            render_mode,
+        )
+        self.render_mode = render_mode
+        self.possible_agents = [f"aircraft_{i}" for i in range(n)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.agents: list[str] = []
+        self.sim = MergeSim(self.sector)
+        self._rng: np.random.Generator | None = None
+        self._renderer = None
+        self.commanded: np.ndarray = np.zeros(n, dtype=np.int8)
+        s = self.sector
+        d_hi = s.crossing_distance / s.outer_boundary
+        lo = np.concatenate([[-1, -1, -1, -1], np.tile([0, 0, -2, -1, 0], self.k)]).astype(np.float32)
+        hi = np.concatenate([[1, 1, 1, 1], np.tile([1, d_hi, 2, 1, 1], self.k)]).astype(np.float32)
+        self._obs_space = gymnasium.spaces.Box(lo, hi, dtype=np.float32)
+        self._act_space = gymnasium.spaces.Discrete(3)
+        self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32)
+        self._deltas = np.zeros(n, dtype=np.int64)
+
+    # -- spaces ------------------------------------------------------------
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent: str) -> gymnasium.spaces.Discrete:
+        return self._act_space
+
+    # -- episode -----------------------------------------------------------
+    def begin(self, seed: int | None = None, options: dict[str, Any] | None = None) -> StepEvents:
+        """Start an episode in the simulator without building observations."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        elif self._rng is None:
+            self._rng = np.random.default_rng()
+        scenario = (options or {}).get("scenario")
+        if scenario is None:
+            scenario = sample_scenario(self._rng, self.traffic, self.sector)
+        check(isinstance(scenario, Scenario), "options['scenario']", "a uam.Scenario", type(scenario).__name__)
+        check(
+            scenario.n_aircraft == self.n_aircraft,
+            "options['scenario']",
+            f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
+            f"{scenario.n_aircraft} aircraft",
+        )
+        self.commanded[:] = 0
+        ev = self.sim.reset(scenario)
+        if self.skip_idle:
+            ev = self._skip_idle(ev)
+        self.agents = [self.possible_agents[i] for i in self.sim.active_idx]
+        return ev
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        self.begin(seed, options)
+        obs = self._observations(self.sim.active_idx)
+        return obs, {a: {} for a in self.agents}
+
+    def advance(self, deltas: np.ndarray | None = None) -> StepEvents:
+        """One simulator step with per-aircraft commands, without building dicts."""
+        sim = self.sim
+        ev = sim.step(deltas)
+        if self.skip_idle and not ev.terminated and sim.active_idx.size == 0:
+            more = self._skip_idle(ev)
+            ev = StepEvents(more.arrived, ev.left, ev.collided, more.terminated, more.success)
+        if ev.arrived.size or ev.left.size or ev.terminated:
+            self.agents = [self.possible_agents[i] for i in sim.active_idx]
+        return ev
+
+    def _skip_idle(self, ev: StepEvents) -> StepEvents:
+        sim = self.sim
+        while not sim.terminated and sim.active_idx.size == 0:
+            ev = sim.step(None)
+        return ev
+
+    def step(self, actions: dict[str, int]):
+        sim = self.sim
+        if sim.scenario is None:
+            raise RuntimeError("MergeParallelEnv.step called before reset")
+        deltas = self._deltas
+        deltas[:] = 0
+        for agent, a in actions.items():
+            i = self._index.get(agent)
+            check(
+                i is not None and sim.status[i] == ACTIVE,
+                "actions",
+                f"keyed by agents in the sector now ({self.agents})",
+                agent,
+            )
+            check(
+                isinstance(a, (int, np.integer)) and 0 <= a <= 2 and not isinstance(a, bool),
+                f"actions[{agent!r}]",
+                "0 (slow), 1 (hold) or 2 (speed up)",
+                a,
+            )
+            deltas[i] = int(a) - 1
+        self.commanded = deltas != 0
+        before = sim.active_idx
+        ev = self.advance(deltas)
+        report = np.union1d(before, ev.arrived) if ev.arrived.size else before
+        obs = self._observations(report)
+        rewards = self._rewards(report, ev)
+        names = [self.possible_agents[i] for i in report]
+        done = sim.terminated
+        status = sim.status
+        terminations = {a: bool(done or status[i] != ACTIVE) for a, i in zip(names, report)}
+        truncations = {a: False for a in names}
+        infos: dict[str, dict] = {a: {} for a in names}
+        if done:
+            for a in names:
+                infos[a] = {"success": sim.success, "collision": sim.collision}
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    # -- observations ------------------------------------------------------
+    def _relevance(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distances, relevance and same-segment flags among the aircraft ``idx`` (m x m)."""
+        sim, s = self.sim, self.sector
+        L = s.route_length
+        x, y = sim.x[idx], sim.y[idx]
+        d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+        p = sim.progress[idx]
+        on_exit = p >= L
+        seg = np.where(on_exit, EXIT, sim.route_angle[idx])
+        same = seg[:, None] == seg[None, :]
+        both_entry = ~on_exit[:, None] & ~on_exit[None, :]
+        near = np.abs(L - p) < s.outer_boundary
+        mixed = (on_exit[:, None] != on_exit[None, :]) & near[:, None] & near[None, :]
+        rel = same | both_entry | mixed
+        np.fill_diagonal(rel, False)
+        return d, rel, same
+
+    def local_observations(self, idx: np.ndarray) -> np.ndarray:
+        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``."""
+        sim, s, k = self.sim, self.sector, self.k
+        m = idx.size
+        out = np.zeros((m, 4 + 5 * k), dtype=np.float32)
+        if m == 0:
+            return out
+        L = s.route_length
+        p = sim.progress[idx]
+        vn = (sim.speed[idx] - s.v_min) / (s.v_max - s.v_min) * 2.0 - 1.0
+        out[:, 0] = np.where(p >= L, EXIT, sim.route_angle[idx]) / 180.0 - 1.0
+        out[:, 1] = vn
+        out[:, 2] = np.abs(L - p) / L * 2.0 - 1.0
+        out[:, 3] = np.clip((p - L) / L, -1.0, 1.0)
+        if m == 1:
+            return out
+        d, rel, same = self._relevance(idx)
+        dm = np.where(rel, d, np.inf)
+        kk = min(k, m - 1)
+        order = np.argsort(dm, axis=1, kind="stable")[:, :kk]
+        rows = np.arange(m)[:, None]
+        dsel = dm[rows, order]
+        present = np.isfinite(dsel)
+        block = np.zeros((m, kk, 5), dtype=np.float32)
+        block[..., 0] = present
+        block[..., 1] = np.where(present, dsel / s.outer_boundary, 0.0)
+        block[..., 2] = np.where(present, np.clip((p[order] - p[:, None]) / L, -2, 2), 0.0)
+        block[..., 3] = np.where(present, vn[order], 0.0)
+        block[..., 4] = np.where(present, same[rows, order], 0.0)
+        out[:, 4 : 4 + 5 * kk] = block.reshape(m, 5 * kk)
+        return out
+
+    def _observations(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        obs = self.local_observations(idx)
+        return {self.possible_agents[i]: obs[r] for r, i in enumerate(idx)}
+
+    # -- rewards -----------------------------------------------------------
+    def local_rewards(self, idx: np.ndarray, ev: StepEvents) -> np.ndarray:
+        """Brittain-style per-aircraft rewards of the aircraft ``idx`` after a step."""
+        sim, s, rp = self.sim, self.sector, self.local_reward
+        r = np.zeros(idx.size)
+        if idx.size == 0:
+            return r
+        status = sim.status[idx]
+        flying = status == ACTIVE
+        v = (sim.speed[idx] - s.v_min) / (s.v_max - s.v_min)
+        r += np.where(flying | (status == LEFT), rp.speed * v, 0.0)
+        r += np.where(self.commanded[idx], rp.command, 0.0)
+        r[status == COLLIDED] = rp.collision
+        live = idx[flying]
+        if live.size > 1:
+            d, rel, _ = self._relevance(live)
+            dm = np.where(rel, d, np.inf).min(axis=1)
+            w = 1.0 - (dm - s.inner_boundary) / (s.outer_boundary - s.inner_boundary)
+            shaping = np.where(dm < s.outer_boundary, rp.conflict * np.clip(w, 0.0, 1.0), 0.0)
+            r[flying] += shaping
+        return r
+
+    def _rewards(self, idx: np.ndarray, ev: StepEvents) -> dict[str, float]:
+        if self.team_reward:
+            team = sum(team_reward(self.sim, bool(self.commanded.any()), self.reward_params).values())
+            return {self.possible_agents[i]: float(team) for i in idx}
+        r = self.local_rewards(idx, ev)
+        return {self.possible_agents[i]: float(x) for i, x in zip(idx, r)}
+
+    # -- global view -------------------------------------------------------
+    def state(self) -> np.ndarray:
+        return global_observation(self.sim)
+
+    def render(self, highlight: np.ndarray | None = None):
+        """Draw the sector; ``highlight`` (default: aircraft commanded this step) in orange."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode")
+            return None
+        from uam.render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.sector, human=self.render_mode == "human")
+        if highlight is None:
+            highlight = np.flatnonzero(self.commanded)
+        frame = self._renderer.draw(self.sim, commanded=highlight)
+        return None if self.render_mode == "human" else frame
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,287 @@
+"""Parameters of the merging-point sector, its traffic and its rewards.
+
+All values are SI (metres, seconds, metres per second, degrees for route
+angles). Every dataclass is frozen and validates itself on construction; an
+invalid value raises ``ValueError`` naming the field and the allowed values.
+Derived quantities are properties, never defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = ["SectorParams", "TrafficParams", "RewardParams", "LocalRewardParams", "check"]
+
+
+def check(ok: bool, name: str, allowed: str, value: object) -> None:
+    """Raise ``ValueError`` for field ``name`` unless ``ok``."""
+    if not ok:
+        raise ValueError(f"{name} must be {allowed}; got {value!r}")
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check_numbers(obj: object) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        v = getattr(obj, f.name)
+        if f.type in ("float", float):
+            check(_finite(v), f"{type(obj).__name__}.{f.name}", "a finite number", v)
+        if f.type in ("int", int):
+            check(
+                isinstance(v, int) and not isinstance(v, bool),
+                f"{type(obj).__name__}.{f.name}",
+                "an integer",
+                v,
+            )
+
+
+@dataclass(frozen=True)
+class SectorParams:
+    """Geometry and dynamics of the sector (Santana 2023, section 3.1.2).
+
+    Attributes:
+        route_length: controlled length of every route, before and after the
+            merge point [m]. Aircraft appear this far before the merge and leave
+            this far after it.
+        v_min: lowest commandable speed [m/s].
+        v_max: highest commandable speed [m/s].
+        v_step: speed change of one command [m/s]; must divide ``v_max - v_min``.
+        inner_boundary: loss-of-separation (collision) distance [m].
+        outer_boundary: distance inside which a pair is in conflict [m].
+        dt: simulation step [s].
+        angle_grid_step: spacing of the entry-route angle grid [deg].
+        min_entry_angle: smallest entry angle, measured counter-clockwise from
+            the exit route [deg]; the grid runs from it to ``360 - min_entry_angle``.
+    """
+
+    route_length: float = 1800.0
+    v_min: float = 30.0
+    v_max: float = 90.0
+    v_step: float = 10.0
+    inner_boundary: float = 75.0
+    outer_boundary: float = 1000.0
+    dt: float = 1.0
+    angle_grid_step: float = 15.0
+    min_entry_angle: float = 90.0
+
+    def __post_init__(self) -> None:
+        _check_numbers(self)
+        n = "SectorParams"
+        check(self.route_length > 0, f"{n}.route_length", "> 0 m", self.route_length)
+        check(self.v_min > 0, f"{n}.v_min", "> 0 m/s", self.v_min)
+        check(self.v_max > self.v_min, f"{n}.v_max", f"> v_min ({self.v_min} m/s)", self.v_max)
+        check(self.v_step > 0, f"{n}.v_step", "> 0 m/s", self.v_step)
+        span = (self.v_max - self.v_min) / self.v_step
+        check(
+            abs(span - round(span)) < 1e-9,
+            f"{n}.v_step",
+            f"a divisor of v_max - v_min = {self.v_max - self.v_min} m/s",
+            self.v_step,
+        )
+        check(self.inner_boundary > 0, f"{n}.inner_boundary", "> 0 m", self.inner_boundary)
+        check(
+            self.outer_boundary > self.inner_boundary,
+            f"{n}.outer_boundary",
+            f"> inner_boundary ({self.inner_boundary} m)",
+            self.outer_boundary,
+        )
+        check(self.dt > 0, f"{n}.dt", "> 0 s", self.dt)
+        check(
+            0 < self.angle_grid_step <= 90,
+            f"{n}.angle_grid_step",
+            "in (0, 90] deg",
+            self.angle_grid_step,
+        )
+        check(
+            0 < self.min_entry_angle <= 180,
+            f"{n}.min_entry_angle",
+            "in (0, 180] deg",
+            self.min_entry_angle,
+        )
+
+    @property
+    def speeds(self) -> tuple[float, ...]:
+        """The commandable speed grid [m/s]."""
+        k = round((self.v_max - self.v_min) / self.v_step)
+        return tuple(self.v_min + i * self.v_step for i in range(k + 1))
+
+    @property
+    def entry_angles(self) -> tuple[float, ...]:
+        """Allowed entry-route angles [deg], counter-clockwise from the exit route."""
+        lo, hi, step = self.min_entry_angle, 360.0 - self.min_entry_angle, self.angle_grid_step
+        k = int(math.floor((hi - lo) / step + 1e-9))
+        return tuple(lo + i * step for i in range(k + 1))
+
+    @property
+    def crossing_distance(self) -> float:
+        """Path length from the entry point to the exit point [m]."""
+        return 2.0 * self.route_length
+
+    def route_number(self, angle: float) -> int:
+        """Paper's route number: 1 is the exit route, 2.. the entry grid."""
+        if angle == 0:
+            return 1
+        return 2 + self.entry_angles.index(float(angle))
+
+    def angle_of_route(self, number: int) -> float:
+        """Inverse of :meth:`route_number` for entry routes."""
+        angles = self.entry_angles
+        check(
+            isinstance(number, int) and 2 <= number <= len(angles) + 1,
+            "route number",
+            f"an integer in 2..{len(angles) + 1} (1 is the exit route)",
+            number,
+        )
+        return angles[number - 2]
+
+
+@dataclass(frozen=True)
+class TrafficParams:
+    """The training distribution of scenarios (DESIGN.md, "Traffic").
+
+    Attributes:
+        n_aircraft: aircraft per episode (N).
+        n_routes_choices: entry-route counts, one drawn uniformly per episode.
+        inter_arrival_mean: Poisson expectation lambda of the per-route
+            inter-arrival time [s].
+        min_inter_arrival: floor applied to every inter-arrival time [s].
+        entry_speed: speed of every aircraft on arrival [m/s].
+        arrival_process: ``"poisson"`` (the paper: integer Poisson gaps per
+            route) or ``"exponential"`` (continuous gaps, an alternative
+            reading; gives a lower no-controller success rate).
+        entry_angles: if given, every episode uses exactly these entry routes
+            [deg] (e.g. the paper's Figure 2 sector, ``(165.0, 195.0)``) and
+            ``n_routes_choices`` is ignored; if ``None`` the routes are drawn
+            without replacement from the sector's angle grid.
+    """
+
+    n_aircraft: int = 10
+    n_routes_choices: tuple[int, ...] = (2, 3)
+    inter_arrival_mean: float = 20.0
+    min_inter_arrival: float = 3.0
+    entry_speed: float = 50.0
+    arrival_process: str = "poisson"
+    entry_angles: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        _check_numbers(self)
+        n = "TrafficParams"
+        if self.entry_angles is not None:
+            check(
+                isinstance(self.entry_angles, tuple)
+                and len(self.entry_angles) > 0
+                and all(_finite(a) for a in self.entry_angles)
+                and len(set(self.entry_angles)) == len(self.entry_angles),
+                f"{n}.entry_angles",
+                "None or a non-empty tuple of distinct angles in degrees",
+                self.entry_angles,
+            )
+        check(self.n_aircraft >= 1, f"{n}.n_aircraft", "an integer >= 1", self.n_aircraft)
+        choices = self.n_routes_choices
+        check(
+            isinstance(choices, tuple)
+            and len(choices) > 0
+            and all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in choices),
+            f"{n}.n_routes_choices",
+            "a non-empty tuple of integers >= 1",
+            choices,
+        )
+        check(
+            self.inter_arrival_mean > 0,
+            f"{n}.inter_arrival_mean",
+            "> 0 s",
+            self.inter_arrival_mean,
+        )
+        check(
+            self.min_inter_arrival >= 0,
+            f"{n}.min_inter_arrival",
+            ">= 0 s",
+            self.min_inter_arrival,
+        )
+        check(self.entry_speed > 0, f"{n}.entry_speed", "> 0 m/s", self.entry_speed)
+        check(
+            self.arrival_process in ("poisson", "exponential"),
+            f"{n}.arrival_process",
+            "one of 'poisson', 'exponential'",
+            self.arrival_process,
+        )
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """The paper's team reward (Eqs. 22-26, Table 2).
+
+    Attributes:
+        terminal: L, given as +L on success and -L on collision (terminal step only).
+        beta_s: separation weight, multiplies ``outer_boundary - d`` for pairs in conflict.
+        beta_v: speed weight, multiplies each active aircraft's speed [per m/s].
+        beta_u: action weight, added on any step with a command.
+    """
+
+    terminal: float = 10.0
+    beta_s: float = -0.005
+    beta_v: float = 0.01
+    beta_u: float = -0.1
+
+    def __post_init__(self) -> None:
+        _check_numbers(self)
+        check(self.terminal >= 0, "RewardParams.terminal", ">= 0", self.terminal)
+
+
+@dataclass(frozen=True)
+class LocalRewardParams:
+    """Per-aircraft reward after Brittain & Wei (D2MA), used by the ParallelEnv.
+
+    Attributes:
+        collision: reward of an aircraft involved in a loss of separation.
+        conflict: largest shaping penalty, reached when the closest relevant
+            intruder is at the inner boundary; it falls linearly to 0 at the outer
+            boundary.
+        speed: weight of ``(v - v_min) / (v_max - v_min)`` per step, so that holding
+            everybody at the slowest speed is not free.
+        command: penalty per speed change (D2MAV-A); 0 switches it off.
+    """
+
+    collision: float = -1.0
+    conflict: float = -0.1
+    speed: float = 0.02
+    command: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_numbers(self)
+        check(self.collision <= 0, "LocalRewardParams.collision", "<= 0", self.collision)
+        check(self.conflict <= 0, "LocalRewardParams.conflict", "<= 0", self.conflict)
+        check(self.command <= 0, "LocalRewardParams.command", "<= 0", self.command)
+
+
+
+def with_overrides(
+    overrides: dict[str, object],
+    **bases: object,
+) -> dict[str, object]:
+    """Apply flat keyword overrides to parameter dataclasses.
+
+    ``bases`` maps a name (``sector``, ``traffic``, ...) to a dataclass instance;
+    every key of ``overrides`` must be a field of exactly one of them. Returns
+    the updated instances under the same names. Unknown keys raise ``ValueError``
+    listing the accepted ones.
+    """
+    from dataclasses import replace
+
+    owners = {f.name: name for name, obj in bases.items() for f in fields(obj)}  # type: ignore[arg-type]
+    unknown = sorted(set(overrides) - set(owners))
+    check(not unknown, "keyword arguments", f"among {sorted(owners)}", unknown)
+    out = dict(bases)
+    for name in bases:
+        mine = {k: v for k, v in overrides.items() if owners[k] == name}
+        if mine:
+            if "n_routes_choices" in mine and isinstance(mine["n_routes_choices"], (list, int)):
+                c = mine["n_routes_choices"]
+                mine["n_routes_choices"] = (c,) if isinstance(c, int) else tuple(c)
+            if "entry_angles" in mine and isinstance(mine["entry_angles"], list):
+                mine["entry_angles"] = tuple(float(a) for a in mine["entry_angles"])
+            out[name] = replace(bases[name], **mine)  # type: ignore[type-var]
+    return out

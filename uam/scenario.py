@@ -1,0 +1,285 @@
+"""Scenarios: one concrete traffic situation, sampled or given explicitly.
+
+A :class:`Scenario` fixes everything random about an episode: which entry
+routes exist, which route every aircraft flies, when it arrives, at what speed,
+and whether it ignores commands (communication loss, the paper's experiment
+III). Aircraft are indexed in order of arrival; that index is their ID and
+their observation slot.
+
+Aircraft can also start mid-route (the paper's verification step, Part III
+ch. 2): :meth:`Scenario.placed` builds a scenario whose aircraft are already in
+the sector at ``t = 0`` at given distances and speeds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from uam.params import SectorParams, TrafficParams, check
+
+__all__ = [
+    "EXIT",
+    "Scenario",
+    "sample_scenario",
+    "sample_scenarios",
+    "TRAFFIC_PRESETS",
+    "traffic_preset",
+    "scenario_preset",
+    "SCENARIO_PRESETS",
+]
+
+EXIT = 0.0
+"""Route angle of the exit route."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One traffic situation.
+
+    Attributes:
+        entry_angles: the sector's entry routes [deg, counter-clockwise from the exit].
+        routes: route angle of each aircraft; an entry angle, or ``0.0`` for an
+            aircraft placed on the exit route (only with ``start_progress``).
+        arrival_times: time at which each aircraft appears [s], non-decreasing.
+        entry_speeds: speed of each aircraft on arrival [m/s].
+        blocked: aircraft that ignore every command.
+        start_progress: distance already flown along the route at arrival [m]
+            (0 = the entry point, ``route_length`` = the merge point); ``None``
+            means every aircraft starts at its entry point.
+    """
+
+    entry_angles: tuple[float, ...]
+    routes: tuple[float, ...]
+    arrival_times: tuple[float, ...]
+    entry_speeds: tuple[float, ...]
+    blocked: tuple[bool, ...] | None = None
+    start_progress: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.routes)
+        check(n >= 1, "Scenario.routes", "a sequence of at least one route angle", self.routes)
+        for name in ("arrival_times", "entry_speeds", "blocked", "start_progress"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            check(
+                len(v) == n,
+                f"Scenario.{name}",
+                f"of the same length as Scenario.routes ({n})",
+                f"length {len(v)}",
+            )
+        check(
+            all(isinstance(t, (int, float)) and math.isfinite(t) and t >= 0 for t in self.arrival_times),
+            "Scenario.arrival_times",
+            "finite and >= 0 s",
+            self.arrival_times,
+        )
+        check(
+            all(b >= a for a, b in zip(self.arrival_times, self.arrival_times[1:])),
+            "Scenario.arrival_times",
+            "non-decreasing (aircraft are numbered in arrival order)",
+            self.arrival_times,
+        )
+        check(
+            len(set(self.entry_angles)) == len(self.entry_angles) and len(self.entry_angles) >= 1,
+            "Scenario.entry_angles",
+            "a non-empty tuple of distinct angles",
+            self.entry_angles,
+        )
+        for i, r in enumerate(self.routes):
+            on_exit = r == EXIT and self.start_progress is not None
+            check(
+                r in self.entry_angles or on_exit,
+                f"Scenario.routes[{i}]",
+                f"one of the entry angles {self.entry_angles}"
+                + (" or 0.0 (exit route) for a placed aircraft" if self.start_progress is not None else ""),
+                r,
+            )
+
+    @property
+    def n_aircraft(self) -> int:
+        return len(self.routes)
+
+    @property
+    def blocked_mask(self) -> np.ndarray:
+        if self.blocked is None:
+            return np.zeros(self.n_aircraft, dtype=bool)
+        return np.asarray(self.blocked, dtype=bool)
+
+    def validate(self, sector: SectorParams) -> None:
+        """Check the scenario against a sector's grid and envelope."""
+        grid = sector.entry_angles
+        for a in self.entry_angles:
+            check(
+                a in grid,
+                "Scenario.entry_angles",
+                f"angles on the grid {grid} deg (>= {sector.min_entry_angle} deg from the exit route, "
+                f"steps of {sector.angle_grid_step} deg)",
+                a,
+            )
+        for i, v in enumerate(self.entry_speeds):
+            check(
+                isinstance(v, (int, float)) and sector.v_min <= v <= sector.v_max,
+                f"Scenario.entry_speeds[{i}]",
+                f"in [{sector.v_min}, {sector.v_max}] m/s",
+                v,
+            )
+        if self.start_progress is not None:
+            total = sector.crossing_distance
+            for i, (r, s) in enumerate(zip(self.routes, self.start_progress)):
+                lo = sector.route_length if r == EXIT else 0.0
+                hi = total if r == EXIT else sector.route_length
+                ok = isinstance(s, (int, float)) and lo <= s and (s < hi if r == EXIT else s <= hi)
+                check(ok, f"Scenario.start_progress[{i}]", f"in [{lo}, {hi}] m on route {r}", s)
+
+    def with_blocked(self, index: int) -> "Scenario":
+        """The same traffic with aircraft ``index`` ignoring every command."""
+        check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
+        b = [False] * self.n_aircraft
+        b[index] = True
+        return replace(self, blocked=tuple(b))
+
+    def with_entry_speed(self, index: int, speed: float) -> "Scenario":
+        """The same traffic with aircraft ``index`` arriving at ``speed``."""
+        check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
+        speeds = list(self.entry_speeds)
+        speeds[index] = float(speed)
+        return replace(self, entry_speeds=tuple(speeds))
+
+    @classmethod
+    def placed(
+        cls,
+        routes: Sequence[float],
+        distances: Sequence[float],
+        speeds: Sequence[float],
+        *,
+        entry_angles: Sequence[float] | None = None,
+        sector: SectorParams | None = None,
+        blocked: Sequence[bool] | None = None,
+    ) -> "Scenario":
+        """Aircraft already in the sector at ``t = 0``.
+
+        ``routes[i]`` is an entry angle, or ``0.0`` for the exit route;
+        ``distances[i]`` is the distance to the merge point [m] (before it on an
+        entry route, past it on the exit route); ``speeds[i]`` in m/s. Order the
+        aircraft as you want them numbered.
+        """
+        sector = sector or SectorParams()
+        n = len(routes)
+        for name, v in (("distances", distances), ("speeds", speeds)):
+            check(len(v) == n, name, f"of the same length as routes ({n})", f"length {len(v)}")
+        L = sector.route_length
+        progress = []
+        for i, (r, d) in enumerate(zip(routes, distances)):
+            check(0 <= d <= L, f"distances[{i}]", f"in [0, {L}] m", d)
+            progress.append(L + float(d) if r == EXIT else L - float(d))
+        if entry_angles is None:
+            entry_angles = sorted({float(r) for r in routes if r != EXIT}) or [sector.entry_angles[0]]
+        return cls(
+            entry_angles=tuple(float(a) for a in entry_angles),
+            routes=tuple(float(r) for r in routes),
+            arrival_times=(0.0,) * n,
+            entry_speeds=tuple(float(v) for v in speeds),
+            blocked=None if blocked is None else tuple(bool(b) for b in blocked),
+            start_progress=tuple(progress),
+        )
+
+
+def sample_scenario(
+    rng: np.random.Generator,
+    traffic: TrafficParams | None = None,
+    sector: SectorParams | None = None,
+) -> Scenario:
+    """Draw one scenario from the training distribution (DESIGN.md, "Traffic").
+
+    Route count uniform on ``traffic.n_routes_choices``; routes without
+    replacement from the sector's grid; each aircraft's route uniform over the
+    episode's routes; per route, Poisson(lambda) integer inter-arrival times
+    floored at ``min_inter_arrival``, the first one counted from ``t = 0``.
+    Aircraft are then numbered in order of arrival.
+    """
+    traffic = traffic or TrafficParams()
+    sector = sector or SectorParams()
+    grid = np.asarray(sector.entry_angles)
+    if traffic.entry_angles is not None:
+        angles = np.asarray(traffic.entry_angles, dtype=float)
+    else:
+        k = int(rng.choice(np.asarray(traffic.n_routes_choices)))
+        check(
+            k <= len(grid),
+            "TrafficParams.n_routes_choices",
+            f"route counts <= {len(grid)} (the size of the angle grid)",
+            traffic.n_routes_choices,
+        )
+        angles = np.sort(rng.choice(grid, size=k, replace=False))
+    n = traffic.n_aircraft
+    route_idx = rng.integers(len(angles), size=n)
+    if traffic.arrival_process == "poisson":
+        gaps = rng.poisson(traffic.inter_arrival_mean, size=n).astype(float)
+    else:
+        gaps = rng.exponential(traffic.inter_arrival_mean, size=n)
+    gaps = np.maximum(gaps, traffic.min_inter_arrival)
+    times = np.empty(n)
+    for r in range(len(angles)):
+        sel = route_idx == r
+        times[sel] = np.cumsum(gaps[sel])
+    order = np.argsort(times, kind="stable")
+    return Scenario(
+        entry_angles=tuple(float(a) for a in angles),
+        routes=tuple(float(angles[route_idx[i]]) for i in order),
+        arrival_times=tuple(float(times[i]) for i in order),
+        entry_speeds=(float(traffic.entry_speed),) * n,
+    )
+
+
+def sample_scenarios(
+    seed: int,
+    n: int,
+    traffic: TrafficParams | None = None,
+    sector: SectorParams | None = None,
+) -> list[Scenario]:
+    """``n`` scenarios, scenario ``k`` drawn from ``default_rng([seed, k])``.
+
+    Scenario ``k`` does not depend on ``n``, so a longer list extends a shorter one.
+    """
+    check(isinstance(n, int) and n >= 0, "n", "an integer >= 0", n)
+    return [sample_scenario(np.random.default_rng([seed, k]), traffic, sector) for k in range(n)]
+
+
+TRAFFIC_PRESETS: dict[str, TrafficParams] = {
+    "training": TrafficParams(),
+    "figure2": TrafficParams(entry_angles=(165.0, 195.0)),
+}
+"""Named traffic distributions: the paper's training distribution and its
+Figure 2 sector (entry routes 7 and 9, used in experiment I)."""
+
+
+def traffic_preset(name: str, **overrides: object) -> TrafficParams:
+    """A named :class:`TrafficParams`, with fields overridden by keyword."""
+    check(name in TRAFFIC_PRESETS, "preset", f"one of {sorted(TRAFFIC_PRESETS)}", name)
+    return replace(TRAFFIC_PRESETS[name], **overrides)
+
+
+def _verification() -> Scenario:
+    # Part III ch. 2: aircraft 1 on the exit route 500 m past the merge at 90 m/s,
+    # aircraft 2 on route 9 (195 deg) 50 m before it at 80 m/s, aircraft 3 on
+    # route 7 (165 deg) 1200 m before it at 60 m/s.
+    return Scenario.placed(
+        routes=[EXIT, 195.0, 165.0],
+        distances=[500.0, 50.0, 1200.0],
+        speeds=[90.0, 80.0, 60.0],
+        entry_angles=[165.0, 195.0],
+    )
+
+
+SCENARIO_PRESETS = {"verification": _verification}
+
+
+def scenario_preset(name: str) -> Scenario:
+    """A named explicit :class:`Scenario` (``"verification"``: Part III ch. 2)."""
+    check(name in SCENARIO_PRESETS, "preset", f"one of {sorted(SCENARIO_PRESETS)}", name)
+    return SCENARIO_PRESETS[name]()
