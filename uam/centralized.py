@@ -11,7 +11,7 @@ from uam.core import ACTIVE, team_reward
 from uam.parallel import MergeParallelEnv, global_observation
 from uam.params import RewardParams, SectorParams, TrafficParams, check, with_overrides
 
-__all__ = ["CentralizedController", "decode_action"]
+__all__ = ["CentralizedController", "decode_action", "decode_observation"]
 
 
 def decode_action(action: int) -> tuple[int | None, int]:
@@ -192,3 +192,27 @@ class CentralizedController(gymnasium.Env):
 
     def close(self):
         self.parallel.close()
+
+
+def decode_observation(obs: np.ndarray, sector: SectorParams | None = None) -> dict[str, np.ndarray]:
+    """Invert Eq. 20: the state of every slot from the paper's observation.
+
+    Returns arrays per slot: ``active`` (non-zero slot), ``angle`` [deg, 0 on
+    the exit route], ``speed`` [m/s], ``distance`` to the merge [m], ``progress``
+    (metres flown from the entry point), and position ``x``, ``y`` [m]. Values of
+    inactive slots are meaningless.
+    """
+    s = sector or SectorParams()
+    o = np.asarray(obs, dtype=float).reshape(-1, 3)
+    active = np.any(o != 0.0, axis=1)
+    angle = (o[:, 0] + 1.0) * 180.0
+    angle = np.where(np.abs(angle) < 1e-3, 0.0, angle)
+    speed = (o[:, 1] + 1.0) / 2.0 * (s.v_max - s.v_min) + s.v_min
+    dist = (o[:, 2] + 1.0) / 2.0 * s.route_length
+    on_exit = angle == 0.0
+    progress = np.where(on_exit, s.route_length + dist, s.route_length - dist)
+    t = np.deg2rad(angle)
+    x = np.where(on_exit, dist, dist * np.cos(t))
+    y = np.where(on_exit, 0.0, dist * np.sin(t))
+    return {"active": active, "angle": angle, "speed": speed, "distance": dist,
+            "progress": progress, "on_exit": on_exit, "x": x, "y": y}

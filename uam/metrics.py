@@ -1,0 +1,160 @@
+"""Episode metrics and the statistics used to report them (numpy only).
+
+Per episode (:func:`episode_record`): success, collision, length [steps],
+return, crossing times, commands and invalid commands, and where along the
+route speed-ups and slow-downs were given. Over a set of episodes
+(:func:`summarize`): success with a 95 % Wilson interval, mean crossing time
+per aircraft (aircraft of successful episodes, as the paper), invalid share of
+all commands, mean episode length, commands per aircraft.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from uam.core import MergeSim
+
+__all__ = [
+    "ActionLog",
+    "episode_record",
+    "summarize",
+    "wilson_interval",
+    "z_test_proportion",
+    "mcnemar_test",
+    "cv_curve",
+    "normal_cdf",
+]
+
+BIN_WIDTH = 300.0
+"""Width of the distance-travelled bins of the action distribution [m]."""
+
+
+def normal_cdf(z: float) -> float:
+    return 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95 % by default)."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    p = successes / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def z_test_proportion(p: float, p0: float, n: int) -> tuple[float, float]:
+    """One-sided Z-test for a proportion, H1: p < p0 (the paper's Eq. 29).
+
+    Returns ``(Z, p_value)`` with ``Z = (p - p0) / sqrt(p0 (1 - p0) / n)``.
+    """
+    if not (0 < p0 < 1) or n <= 0:
+        raise ValueError(f"p0 must be in (0, 1) and n >= 1; got p0={p0!r}, n={n!r}")
+    z = (p - p0) / math.sqrt(p0 * (1 - p0) / n)
+    return z, normal_cdf(z)
+
+
+def mcnemar_test(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
+    """Exact two-sided McNemar test on paired successes ``a`` and ``b``.
+
+    Returns the discordant counts (``a_only``: a succeeded where b failed, and
+    ``b_only``) and the exact binomial p-value.
+    """
+    a = np.asarray(a, dtype=bool)
+    b = np.asarray(b, dtype=bool)
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must be paired (same length); got {a.shape} and {b.shape}")
+    n01 = int((a & ~b).sum())
+    n10 = int((~a & b).sum())
+    n = n01 + n10
+    if n == 0:
+        return {"a_only": 0, "b_only": 0, "p_value": 1.0}
+    k = min(n01, n10)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return {"a_only": n01, "b_only": n10, "p_value": min(1.0, 2.0 * tail)}
+
+
+def cv_curve(values: Sequence[float], step: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficient of variation sigma/mu of the first k values, every ``step`` (Part III ch. 3)."""
+    v = np.asarray(values, dtype=float)
+    v = v[~np.isnan(v)]
+    ks = np.arange(step, v.size + 1, step)
+    cv = np.array([np.std(v[:k]) / np.mean(v[:k]) if np.mean(v[:k]) != 0 else np.nan for k in ks])
+    return ks, cv
+
+
+class ActionLog:
+    """Counts of speed-ups and slow-downs by distance travelled along the path."""
+
+    def __init__(self, crossing_distance: float):
+        self.n_bins = int(math.ceil(crossing_distance / BIN_WIDTH))
+        self.up = np.zeros(self.n_bins, dtype=np.int64)
+        self.down = np.zeros(self.n_bins, dtype=np.int64)
+
+    def add(self, progress: float, delta: int) -> None:
+        b = min(int(progress // BIN_WIDTH), self.n_bins - 1)
+        if delta > 0:
+            self.up[b] += 1
+        elif delta < 0:
+            self.down[b] += 1
+
+
+def episode_record(
+    sim: MergeSim,
+    episode: int,
+    ret: float,
+    n_actions: int,
+    n_invalid: int,
+    log: ActionLog,
+) -> dict:
+    """One finished episode as a flat record."""
+    ct = sim.crossing_times
+    exited = ~np.isnan(ct)
+    return {
+        "episode": int(episode),
+        "success": bool(sim.success),
+        "collision": bool(sim.collision),
+        "length": int(sim.steps),
+        "return": float(ret),
+        "mean_crossing_time": float(ct[exited].mean()) if exited.any() else math.nan,
+        "crossing_times": ct.tolist(),
+        "n_aircraft": int(sim.n),
+        "n_actions": int(n_actions),
+        "n_invalid": int(n_invalid),
+        "commands_per_aircraft": n_actions / sim.n,
+        "speed_up_by_distance": log.up.tolist(),
+        "slow_down_by_distance": log.down.tolist(),
+    }
+
+
+def summarize(records: Iterable[dict]) -> dict:
+    """Aggregate episode records into the paper's section 5.1 figures."""
+    recs = list(records)
+    n = len(recs)
+    if n == 0:
+        raise ValueError("records must be a non-empty list of episode records; got none")
+    succ = np.array([r["success"] for r in recs])
+    k = int(succ.sum())
+    lo, hi = wilson_interval(k, n)
+    ct = np.concatenate([np.asarray(r["crossing_times"], float) for r, s in zip(recs, succ) if s]) if k else np.array([])
+    n_act = sum(r["n_actions"] for r in recs)
+    n_inv = sum(r["n_invalid"] for r in recs)
+    return {
+        "episodes": n,
+        "successes": k,
+        "success_rate": k / n,
+        "success_ci_low": lo,
+        "success_ci_high": hi,
+        "mean_crossing_time": float(ct.mean()) if ct.size else math.nan,
+        "std_crossing_time": float(ct.std()) if ct.size else math.nan,
+        "invalid_share": n_inv / n_act if n_act else 0.0,
+        "n_commands": int(n_act),
+        "n_invalid": int(n_inv),
+        "mean_length": float(np.mean([r["length"] for r in recs])),
+        "mean_return": float(np.mean([r["return"] for r in recs])),
+        "commands_per_aircraft": float(np.mean([r["commands_per_aircraft"] for r in recs])),
+    }
