@@ -104,7 +104,13 @@ class MergeSim:
         arrived = self._arrive()
         self._positions()
         collided = self._separation()
-        return self._finish(arrived, np.empty(0, dtype=np.int64), collided)
+        check(
+            collided.size == 0,
+            "Scenario",
+            f"aircraft that start more than inner_boundary = {s.inner_boundary} m apart",
+            f"aircraft {collided.tolist()} in loss of separation at t = 0",
+        )
+        return self._finish(arrived, _EMPTY, collided)
 
     # -- one step --------------------------------------------------------
     def step(self, deltas: np.ndarray | None = None) -> StepEvents:

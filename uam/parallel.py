@@ -186,7 +186,7 @@ class MergeParallelEnv(ParallelEnv):
         ev = self.sim.reset(scenario)
         if self.skip_idle:
             ev = self._skip_idle(ev)
-        self.agents = [self.possible_agents[i] for i in self.sim.active_idx]
+        self.agents = [] if ev.terminated else [self.possible_agents[i] for i in self.sim.active_idx]
         return ev
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -201,7 +201,9 @@ class MergeParallelEnv(ParallelEnv):
         if self.skip_idle and not ev.terminated and sim.active_idx.size == 0:
             more = self._skip_idle(ev)
             ev = StepEvents(more.arrived, ev.left, ev.collided, more.terminated, more.success)
-        if ev.arrived.size or ev.left.size or ev.terminated:
+        if ev.terminated:
+            self.agents = []
+        elif ev.arrived.size or ev.left.size:
             self.agents = [self.possible_agents[i] for i in sim.active_idx]
         return ev
 
@@ -282,7 +284,7 @@ class MergeParallelEnv(ParallelEnv):
         vn = (sim.speed[idx] - s.v_min) / (s.v_max - s.v_min) * 2.0 - 1.0
         out[:, 0] = np.where(p >= L, EXIT, sim.route_angle[idx]) / 180.0 - 1.0
         out[:, 1] = vn
-        out[:, 2] = np.abs(L - p) / L * 2.0 - 1.0
+        out[:, 2] = np.minimum(np.abs(L - p), L) / L * 2.0 - 1.0  # an aircraft that just left: L
         out[:, 3] = np.clip((p - L) / L, -1.0, 1.0)
         if m == 1:
             return out

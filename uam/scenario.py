@@ -204,6 +204,13 @@ def sample_scenario(
     """
     traffic = traffic or TrafficParams()
     sector = sector or SectorParams()
+    check(
+        traffic.min_inter_arrival * traffic.entry_speed > sector.inner_boundary,
+        "TrafficParams.min_inter_arrival",
+        f"> inner_boundary / entry_speed = {sector.inner_boundary / traffic.entry_speed:g} s "
+        "(so that two aircraft never appear inside the inner boundary of each other)",
+        traffic.min_inter_arrival,
+    )
     grid = np.asarray(sector.entry_angles)
     if traffic.entry_angles is not None:
         angles = np.asarray(traffic.entry_angles, dtype=float)

@@ -1,0 +1,85 @@
+"""Property tests over random scenarios and random actions."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import uam
+from uam.core import ACTIVE, COLLIDED, LEFT, WAITING
+
+traffic = st.builds(
+    uam.TrafficParams,
+    n_aircraft=st.integers(1, 12),
+    n_routes_choices=st.sampled_from([(1,), (2,), (2, 3), (5,), (13,)]),
+    inter_arrival_mean=st.floats(2.0, 40.0),
+    min_inter_arrival=st.sampled_from([2.6, 3.0, 6.0]),
+    entry_speed=st.sampled_from([30.0, 50.0, 55.0, 90.0]),
+    arrival_process=st.sampled_from(["poisson", "exponential"]),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(traffic=traffic, seed=st.integers(0, 2**31 - 1))
+def test_centralized_invariants(traffic, seed):
+    env = uam.CentralizedController(traffic=traffic)
+    obs, info = env.reset(seed=seed)
+    sim, sec = env.sim, env.sector
+    n = traffic.n_aircraft
+    rng = np.random.default_rng(seed)
+    assert env.observation_space.contains(obs)
+    while True:
+        prev_progress = sim.progress.copy()
+        prev_status = sim.status.copy()
+        a = int(rng.integers(2 * n + 1))
+        obs, r, term, trunc, info = env.step(a)
+        assert np.isfinite(obs).all() and env.observation_space.contains(obs)
+        act = sim.status == ACTIVE
+        # speeds inside the envelope
+        assert ((sim.speed[act] >= sec.v_min) & (sim.speed[act] <= sec.v_max)).all()
+        # every aircraft accounted for, and inactive slots are zero
+        counts = [(sim.status == s).sum() for s in (WAITING, ACTIVE, LEFT, COLLIDED)]
+        assert sum(counts) == n
+        assert (obs.reshape(n, 3)[~act] == 0).all()
+        np.testing.assert_array_equal(info["active"], act)
+        # reward equals the sum of its components
+        assert abs(r - sum(info["reward_components"].values())) < 1e-12
+        assert not trunc
+        # kinematics: aircraft in the sector before and after advanced v dt
+        still = (prev_status == ACTIVE) & (sim.status != WAITING)
+        np.testing.assert_allclose(sim.progress[still] - prev_progress[still], sim.speed[still] * sec.dt)
+        # positions follow the route geometry
+        L = sec.route_length
+        for i in np.flatnonzero(act):
+            d = L - sim.progress[i]
+            if d > 0:
+                t = np.deg2rad(sim.route_angle[i])
+                np.testing.assert_allclose([sim.x[i], sim.y[i]], [d * np.cos(t), d * np.sin(t)], atol=1e-9)
+            else:
+                np.testing.assert_allclose([sim.x[i], sim.y[i]], [-d, 0.0], atol=1e-9)
+        # no surviving pair inside the inner boundary
+        if not sim.collision and sim.pair_d.size:
+            assert (sim.pair_d > sec.inner_boundary).all()
+        if term:
+            assert sim.success != sim.collision
+            assert sim.success == (counts[2] == n)
+            break
+
+
+@settings(max_examples=40, deadline=None)
+@given(traffic=traffic, seed=st.integers(0, 2**31 - 1), k=st.integers(1, 12), team=st.booleans())
+def test_parallel_invariants(traffic, seed, k, team):
+    env = uam.MergeParallelEnv(traffic=traffic, k_intruders=k, team_reward=team)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    space = env.observation_space(env.possible_agents[0])
+    while env.agents:
+        for o in obs.values():
+            assert np.isfinite(o).all() and space.contains(o)
+        obs, rew, term, trunc, info = env.step({a: int(rng.integers(3)) for a in env.agents})
+        assert set(obs) == set(rew) == set(term) == set(trunc) == set(info)
+        assert all(np.isfinite(v) for v in rew.values())
+        for a, o in obs.items():
+            assert space.contains(o), (a, o)
+    sim = env.sim
+    assert sim.terminated
+    assert sum((sim.status == s).sum() for s in (WAITING, ACTIVE, LEFT, COLLIDED)) == traffic.n_aircraft
