@@ -1,0 +1,445 @@
+"""Decentralized shared-parameter PPO after Brittain & Wei (D2MA, D2MAV-A).
+
+One network is shared by every aircraft; each aircraft picks slow / hold /
+speed up every second from its own observation (:class:`uam.MergeParallelEnv`).
+
+Training goes through the pipeline PettingZoo users know:
+``AircraftPool -> supersuit.pettingzoo_env_to_vec_env_v1 ->
+supersuit.concat_vec_envs_v1 -> SB3 PPO``. SuperSuit needs every agent present
+at every step, while aircraft join and leave a sector; :class:`AircraftPool`
+bridges that: it flies ``n_sectors`` independent sectors and exposes a fixed set
+of ``n_slots`` agents ("slots"). An aircraft takes a free slot when it arrives
+and frees it when it leaves, and the slot reports ``terminated`` on that step,
+which SB3 reads as the end of that slot's episode (so returns never run from
+one aircraft into the next). A sector whose episode ends is reset at once, so
+the pool never ends as a whole and SuperSuit never resets it mid-rollout.
+Pooling several sectors keeps the slots busy: transitions of empty slots are a
+small share of the buffer (reported by :attr:`AircraftPool.stats`). Aircraft
+that find no free slot hold their speed until one frees up (counted as
+``overflow``); evaluation always flies every aircraft through the plain
+ParallelEnv.
+
+SuperSuit 3.11's ``ConcatVecEnv`` cannot be seeded through SB3
+(``VecEnv.seed`` is missing); :class:`SeedableVecEnv` passes SB3's seed to
+``ConcatVecEnv.reset(seed=...)``, which seeds copy ``i`` with ``seed + i``. The
+RNG of each sector is created in ``reset``, never in ``__init__``, so the
+cloudpickled copies differ.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.vec_env import VecEnvWrapper
+
+import torch
+from torch import nn
+
+from baselines.common import TrainEvalCallback, latest_checkpoint, read_card, set_torch_threads, write_card
+from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
+from uam.params import LocalRewardParams, TrafficParams, check
+from uam.scenario import sample_scenarios
+
+__all__ = [
+    "AircraftPool",
+    "SeedableVecEnv",
+    "IntruderAttention",
+    "DecentralizedConfig",
+    "make_pool_vec_env",
+    "train_decentralized",
+    "SB3Decentralized",
+    "load_decentralized",
+    "VARIANTS",
+]
+
+EVAL_SEED = 1_000_003
+N_OWN = len(OWN_FEATURES)
+N_INT = len(INTRUDER_FEATURES)
+
+
+class AircraftPool(ParallelEnv):
+    """A fixed set of slots over several independent sectors (see module docstring).
+
+    Args:
+        n_slots: agents exposed ("slot_0" ...).
+        n_sectors: independent :class:`MergeParallelEnv` sectors flown together.
+        **env_kwargs: passed to every sector.
+    """
+
+    metadata = {"name": "uam_aircraft_pool_v0", "render_modes": []}
+
+    def __init__(self, n_slots: int = 16, n_sectors: int = 4, **env_kwargs: Any):
+        check(isinstance(n_slots, int) and n_slots >= 1, "n_slots", "an integer >= 1", n_slots)
+        check(isinstance(n_sectors, int) and n_sectors >= 1, "n_sectors", "an integer >= 1", n_sectors)
+        self.n_slots, self.n_sectors = n_slots, n_sectors
+        self.env_kwargs = env_kwargs
+        self.sectors = [MergeParallelEnv(**env_kwargs) for _ in range(n_sectors)]
+        self.possible_agents = [f"slot_{j}" for j in range(n_slots)]
+        self.agents: list[str] = []
+        self._space = self.sectors[0].observation_space(self.sectors[0].possible_agents[0])
+        self._zeros = np.zeros(self._space.shape, dtype=np.float32)
+        self.render_mode = None
+        self.stats = {"slot_steps": 0, "empty_slot_steps": 0, "overflow_aircraft_steps": 0,
+                      "forced_continue": 0, "sector_episodes": 0, "sector_successes": 0}
+
+    def observation_space(self, agent):
+        return self._space
+
+    def action_space(self, agent):
+        return self.sectors[0].action_space(self.sectors[0].possible_agents[0])
+
+    # slot bookkeeping: occupant[j] = (sector, aircraft name) or None
+    def _assign(self, obs_by_sector: list[dict]) -> set[int]:
+        """Give free slots to aircraft without one, oldest first; returns the slots filled."""
+        placed = {o for o in self.occupant if o is not None}
+        filled = set()
+        free = [j for j in range(self.n_slots) if self.occupant[j] is None]
+        for k, env in enumerate(self.sectors):
+            for a in env.agents:
+                if (k, a) in placed:
+                    continue
+                if not free:
+                    self.stats["overflow_aircraft_steps"] += 1
+                    continue
+                j = free.pop(0)
+                self.occupant[j] = (k, a)
+                filled.add(j)
+        return filled
+
+    def _obs(self, obs_by_sector: list[dict]) -> dict[str, np.ndarray]:
+        out = {}
+        for j, occ in enumerate(self.occupant):
+            out[self.possible_agents[j]] = self._zeros if occ is None else obs_by_sector[occ[0]][occ[1]]
+        return out
+
+    def _reset_sector(self, k: int) -> dict:
+        obs, _ = self.sectors[k].reset(seed=None if self._seeds is None else self._seeds[k])
+        return obs
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            ss = np.random.SeedSequence(seed).spawn(self.n_sectors)
+            self._seeds = [int(s.generate_state(1)[0]) for s in ss]
+        else:
+            self._seeds = None
+        self.occupant: list[tuple[int, str] | None] = [None] * self.n_slots
+        obs = [self._reset_sector(k) for k in range(self.n_sectors)]
+        self._seeds = None  # later sector resets continue each sector's own stream
+        self._assign(obs)
+        self.agents = list(self.possible_agents)
+        return self._obs(obs), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, int]):
+        per_sector: list[dict] = [{} for _ in self.sectors]
+        for j, occ in enumerate(self.occupant):
+            if occ is not None:
+                per_sector[occ[0]][occ[1]] = int(actions[self.possible_agents[j]])
+        obs_by_sector, rew_by_sector, term_by_sector = [], [], []
+        for k, env in enumerate(self.sectors):
+            acts = {a: per_sector[k].get(a, 1) for a in env.agents}  # overflow aircraft hold
+            o, r, te, _, _ = env.step(acts)
+            rew_by_sector.append(r)
+            term_by_sector.append(te)
+            if not env.agents:  # sector episode over: fly the next one at once
+                self.stats["sector_episodes"] += 1
+                self.stats["sector_successes"] += int(env.sim.success)
+                o = self._reset_sector(k)
+            obs_by_sector.append(o)
+        rewards, terms = {}, {}
+        for j, occ in enumerate(self.occupant):
+            name = self.possible_agents[j]
+            if occ is None:
+                rewards[name], terms[name] = 0.0, False
+                continue
+            k, a = occ
+            rewards[name] = float(rew_by_sector[k][a])
+            terms[name] = bool(term_by_sector[k][a])
+            if terms[name]:
+                self.occupant[j] = None
+        filled = self._assign(obs_by_sector)
+        if all(terms.values()) and filled:
+            # every slot closing at once would make SuperSuit reset the pool; keep one open
+            terms[self.possible_agents[min(filled)]] = False
+            self.stats["forced_continue"] += 1
+        self.stats["slot_steps"] += self.n_slots
+        self.stats["empty_slot_steps"] += sum(o is None for o in self.occupant)
+        truncs = {a: False for a in self.possible_agents}
+        infos = {a: {} for a in self.possible_agents}
+        return self._obs(obs_by_sector), rewards, terms, truncs, infos
+
+    def state(self):  # pragma: no cover - not used by SuperSuit
+        raise NotImplementedError("AircraftPool has no global state; use a sector's state()")
+
+
+class SeedableVecEnv(VecEnvWrapper):
+    """SB3 view of SuperSuit's ``ConcatVecEnv`` that can be seeded.
+
+    ``seed(s)`` (called by SB3 when a model is created with ``seed=s``) makes the
+    next ``reset`` call ``ConcatVecEnv.reset(seed=s)``, which seeds copy ``i``
+    with ``s + i``.
+    """
+
+    def __init__(self, concat_vec_env):
+        self.concat = concat_vec_env
+        super().__init__(concat_vec_env.venv if hasattr(concat_vec_env, "venv") else concat_vec_env)
+        self._seed: int | None = None
+
+    def seed(self, seed: int | None = None):
+        self._seed = seed
+        return [None if seed is None else seed + i for i in range(self.num_envs)]
+
+    def reset(self, seed=None, options=None):
+        if seed is not None:
+            self._seed = seed
+        obs, self.reset_infos = self.venv.reset(seed=self._seed, options=options)
+        self._seed = None
+        return obs
+
+    def step_async(self, actions):
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        obs, rew, term, trunc, infos = self.venv.step_wait()
+        return obs, rew, np.asarray(term, dtype=bool) | np.asarray(trunc, dtype=bool), infos
+
+    def get_attr(self, attr_name, indices=None):
+        if attr_name == "render_mode":
+            return [None] * self.num_envs
+        raise AttributeError(f"{attr_name} is not available through SuperSuit's ConcatVecEnv")
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * self.num_envs
+
+    def close(self):
+        self.venv.close()
+
+
+class IntruderAttention(BaseFeaturesExtractor):
+    """D2MAV-A encoder: ownship embedding attends over a padded, masked set of intruders.
+
+    The observation is ``[own (4), intruder_1 (5), ..., intruder_K (5)]`` with
+    ``present`` (first intruder feature) as the mask. A learned "nobody" token is
+    always attendable, so an aircraft alone in its view is well defined.
+    """
+
+    def __init__(self, observation_space: gymnasium.spaces.Box, embed: int = 32, heads: int = 2):
+        super().__init__(observation_space, features_dim=2 * embed)
+        d = observation_space.shape[0]
+        check((d - N_OWN) % N_INT == 0, "observation_space", f"4 + 5 K values", d)
+        self.k = (d - N_OWN) // N_INT
+        self.own = nn.Sequential(nn.Linear(N_OWN, embed), nn.Tanh())
+        self.intr = nn.Sequential(nn.Linear(N_OWN + N_INT, embed), nn.Tanh())
+        self.null = nn.Parameter(torch.zeros(1, 1, embed))
+        self.attn = nn.MultiheadAttention(embed, heads, batch_first=True)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        b = obs.shape[0]
+        own = obs[:, :N_OWN]
+        intr = obs[:, N_OWN:].reshape(b, self.k, N_INT)
+        q = self.own(own)
+        kv = self.intr(torch.cat([own.unsqueeze(1).expand(b, self.k, N_OWN), intr], dim=-1))
+        kv = torch.cat([self.null.expand(b, 1, -1), kv], dim=1)
+        pad = torch.cat([torch.zeros(b, 1, dtype=torch.bool, device=obs.device), intr[..., 0] < 0.5], dim=1)
+        ctx, _ = self.attn(q.unsqueeze(1), kv, kv, key_padding_mask=pad, need_weights=False)
+        return torch.cat([q, ctx.squeeze(1)], dim=-1)
+
+
+VARIANTS = {
+    # name: (k_intruders, attention, command penalty)
+    "d2ma": (4, False, 0.0),
+    "d2mav-a": (None, True, -0.005),  # None: all N - 1 intruders
+}
+
+
+@dataclass
+class DecentralizedConfig:
+    """Recipe of a decentralized shared-parameter PPO run."""
+
+    variant: str = "d2ma"
+    """``"d2ma"`` (K closest intruders, MLP) or ``"d2mav-a"`` (all intruders, attention)."""
+    total_timesteps: int = 2_000_000
+    """Aircraft-slot transitions over all envs."""
+    seed: int = 0
+    team_reward: bool = False
+    """Train on the paper's team reward (Eq. 26) instead of Brittain's local reward."""
+    n_aircraft: int = 10
+    k_intruders: int | None = None
+    """Override the variant's K."""
+    command_penalty: float | None = None
+    """Override the variant's penalty per speed change."""
+    n_envs: int = 2
+    """SuperSuit copies of the pool (concat_vec_envs_v1)."""
+    n_slots: int = 16
+    n_sectors: int = 4
+    learning_rate: float = 3e-4
+    n_steps: int = 256
+    batch_size: int = 512
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    eval_freq: int = 50_000
+    eval_episodes: int = 100
+    checkpoint_freq: int = 100_000
+
+    def __post_init__(self) -> None:
+        check(self.variant in VARIANTS, "DecentralizedConfig.variant", f"one of {sorted(VARIANTS)}", self.variant)
+        for name in ("total_timesteps", "n_aircraft", "n_envs", "n_slots", "n_sectors", "n_steps",
+                     "batch_size", "n_epochs", "eval_freq", "eval_episodes", "checkpoint_freq"):
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, f"DecentralizedConfig.{name}", "an integer >= 1", v)
+
+    @property
+    def k(self) -> int:
+        k = self.k_intruders if self.k_intruders is not None else VARIANTS[self.variant][0]
+        return self.n_aircraft - 1 if k is None else max(1, min(k, self.n_aircraft - 1))
+
+    @property
+    def attention(self) -> bool:
+        return VARIANTS[self.variant][1]
+
+    @property
+    def penalty(self) -> float:
+        return self.command_penalty if self.command_penalty is not None else VARIANTS[self.variant][2]
+
+    @property
+    def env_kwargs(self) -> dict:
+        return {
+            "k_intruders": self.k,
+            "team_reward": self.team_reward,
+            "local_reward": LocalRewardParams(command=self.penalty),
+            "traffic": TrafficParams(n_aircraft=self.n_aircraft),
+        }
+
+
+def make_pool_vec_env(cfg: DecentralizedConfig) -> SeedableVecEnv:
+    import supersuit as ss
+
+    pool = AircraftPool(n_slots=cfg.n_slots, n_sectors=cfg.n_sectors, **cfg.env_kwargs)
+    vec = ss.pettingzoo_env_to_vec_env_v1(pool)
+    vec = ss.concat_vec_envs_v1(vec, cfg.n_envs, num_cpus=0, base_class="stable_baselines3")
+    return SeedableVecEnv(vec)
+
+
+class SB3Decentralized:
+    """A shared-parameter SB3 policy as a controller for :func:`baselines.evaluate.evaluate`."""
+
+    kind = "decentralized"
+
+    def __init__(self, model, k_intruders: int, name: str = "decentralized"):
+        self.model = model
+        self.env_kwargs = {"k_intruders": int(k_intruders)}
+        self.name = name
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        a, _ = self.model.predict(obs, deterministic=True)
+        return a
+
+
+def train_decentralized(cfg: DecentralizedConfig, out_dir: str | Path, resume: bool = False,
+                        progress_bar: bool = True, verbose: int = 0) -> dict:
+    """Train; writes the same files as :func:`baselines.centralized.train_centralized`."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import configure
+
+    set_torch_threads(1)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    vec = make_pool_vec_env(cfg)
+    ckpt = latest_checkpoint(out) if resume else None
+    if resume and ckpt is None:
+        raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
+    wall_before = 0.0
+    if ckpt is not None:
+        model = PPO.load(ckpt, env=vec, device="cpu")
+        prior = read_card(out / "card.json") if (out / "card.json").exists() else {}
+        wall_before = float(prior.get("wall_time_s", 0.0))
+    else:
+        policy_kwargs: dict[str, Any] = dict(
+            net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)),
+            activation_fn=nn.Tanh,
+            ortho_init=True,
+        )
+        if cfg.attention:
+            policy_kwargs.update(features_extractor_class=IntruderAttention,
+                                 features_extractor_kwargs=dict(embed=32, heads=2))
+        model = PPO(
+            "MlpPolicy", vec, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef,
+            policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=verbose,
+        )
+    model.set_logger(configure(str(out), ["csv", "tensorboard"]))
+    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, TrafficParams(n_aircraft=cfg.n_aircraft))
+    cb = TrainEvalCallback(lambda m: SB3Decentralized(m, cfg.k), scen, out, eval_freq=cfg.eval_freq,
+                           checkpoint_freq=cfg.checkpoint_freq)
+    recipe = asdict(cfg)
+    card = {
+        "kind": "decentralized",
+        "algorithm": "PPO (shared parameters)",
+        "variant": cfg.variant,
+        "n_aircraft": cfg.n_aircraft,
+        "k_intruders": cfg.k,
+        "observation_shape": [N_OWN + N_INT * cfg.k],
+        "attention": cfg.attention,
+        "command_penalty": cfg.penalty,
+        "team_reward": cfg.team_reward,
+        "recipe": recipe,
+        "status": "training",
+    }
+    write_card(out / "card.json", {**card, "wall_time_s": wall_before})
+    t0 = time.time()
+    start = model.num_timesteps
+    remaining = cfg.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False, progress_bar=progress_bar)
+    wall = time.time() - t0
+    model.save(out / "final_model")
+    if not (out / "best_model.zip").exists():
+        model.save(out / "best_model")
+    pool_stats = [e.par_env.stats for e in vec.venv.vec_envs]
+    slot_steps = sum(s["slot_steps"] for s in pool_stats)
+    card.update(
+        status="done",
+        timesteps=int(model.num_timesteps),
+        wall_time_s=round(wall_before + wall, 1),
+        steps_per_s=round((model.num_timesteps - start) / wall, 1) if wall > 0 else None,
+        best_eval_mean_return=float(cb.best_return),
+        first_step_eval_success_99=cb.first_99,
+        empty_slot_share=(sum(s["empty_slot_steps"] for s in pool_stats) / slot_steps) if slot_steps else None,
+        overflow_aircraft_steps=sum(s["overflow_aircraft_steps"] for s in pool_stats),
+        resumed_from=str(ckpt) if ckpt is not None else None,
+    )
+    write_card(out / "card.json", card)
+    return card
+
+
+def load_decentralized(path: str | Path) -> SB3Decentralized:
+    """Load a decentralized policy (``.zip`` with its ``.json`` card beside it).
+
+    The policy sees K intruders whatever the sector's N, so it flies any N."""
+    from stable_baselines3 import PPO
+
+    set_torch_threads(1)
+    p = Path(path)
+    zip_path = p if p.suffix == ".zip" else p.with_suffix(".zip")
+    card_path = zip_path.with_suffix(".json")
+    card = read_card(card_path) if card_path.exists() else read_card(zip_path.parent / "card.json")
+    check(card.get("kind") == "decentralized", f"policy card {card_path}", "kind 'decentralized'", card.get("kind"))
+    model = PPO.load(zip_path, device="cpu")
+    k = int(card["k_intruders"])
+    want = (N_OWN + N_INT * k,)
+    got = tuple(model.observation_space.shape)
+    check(got == want, f"policy {zip_path.name}", f"an observation of shape {want} (K = {k} intruders)",
+          f"observation {got}")
+    return SB3Decentralized(model, k, name=zip_path.stem)
