@@ -1,0 +1,107 @@
+"""Throughput benchmarks (figures printed, never asserted in tests).
+
+Env figures use random actions from a seeded Generator. The training figure
+compares SB3 PPO on ``uam/Merge-v0`` with SB3 PPO on ``CartPole-v1`` under
+identical settings (MlpPolicy 64x64, n_steps 2048, batch 64, 10 epochs, 4
+DummyVecEnv envs, one torch thread), measured back to back in one process, so
+the ratio is what the environment costs PPO.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from uam.centralized import CentralizedController
+from uam.core import MergeSim
+from uam.parallel import MergeParallelEnv
+from uam.scenario import sample_scenarios
+
+__all__ = ["bench_core", "bench_centralized", "bench_parallel", "bench_no_controller", "bench_ppo"]
+
+
+def bench_core(steps: int = 100_000, seed: int = 0) -> float:
+    sim = MergeSim()
+    rng = np.random.default_rng(seed)
+    scen = sample_scenarios(seed, 2000)
+    targets = rng.integers(0, 10, size=steps)
+    deltas = rng.choice([-1, 1], size=steps)
+    sim.reset(scen[0])
+    k = 1
+    t = time.perf_counter()
+    for n in range(steps):
+        sim.command_one(int(targets[n]), int(deltas[n]))
+        sim.step()
+        if sim.terminated:
+            sim.reset(scen[k % len(scen)])
+            k += 1
+    return steps / (time.perf_counter() - t)
+
+
+def bench_centralized(steps: int = 100_000, seed: int = 0) -> float:
+    env = CentralizedController()
+    env.reset(seed=seed)
+    acts = np.random.default_rng(seed).integers(0, env.action_space.n, size=steps).tolist()
+    t = time.perf_counter()
+    for n in range(steps):
+        if env.step(acts[n])[2]:
+            env.reset()
+    return steps / (time.perf_counter() - t)
+
+
+def bench_parallel(steps: int = 20_000, seed: int = 0) -> tuple[float, float]:
+    """Returns (env steps/s, aircraft decisions/s)."""
+    env = MergeParallelEnv()
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    decisions = 0
+    t = time.perf_counter()
+    for _ in range(steps):
+        acts = {a: int(u) for a, u in zip(env.agents, rng.integers(0, 3, size=len(env.agents)))}
+        decisions += len(acts)
+        env.step(acts)
+        if not env.agents:
+            env.reset()
+    dt = time.perf_counter() - t
+    return steps / dt, decisions / dt
+
+
+def bench_no_controller(episodes: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Episodes/s of the no-controller evaluation: (bare core, through the batched evaluator)."""
+    from baselines.evaluate import evaluate
+    from baselines.rules import NoAction
+
+    scen = sample_scenarios(seed, episodes)
+    sim = MergeSim()
+    t = time.perf_counter()
+    for sc in scen:
+        sim.reset(sc)
+        while not sim.terminated:
+            sim.step()
+    core = episodes / (time.perf_counter() - t)
+    t = time.perf_counter()
+    evaluate(NoAction(), scen)
+    full = episodes / (time.perf_counter() - t)
+    return core, full
+
+
+def bench_ppo(steps: int = 32_768, seed: int = 0) -> dict[str, float]:
+    """SB3 PPO steps/s on uam/Merge-v0 and on CartPole-v1, identical settings, one run."""
+    import gymnasium
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import uam  # noqa: F401  (registers uam/Merge-v0)
+
+    torch.set_num_threads(1)
+    out = {}
+    for env_id in ("CartPole-v1", "uam/Merge-v0"):
+        vec = make_vec_env(lambda: gymnasium.make(env_id), n_envs=4, seed=seed)
+        model = PPO("MlpPolicy", vec, n_steps=2048, batch_size=64, n_epochs=10, seed=seed, device="cpu")
+        t = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        out[env_id] = model.num_timesteps / (time.perf_counter() - t)
+    out["ratio"] = out["uam/Merge-v0"] / out["CartPole-v1"]
+    return out
