@@ -67,6 +67,12 @@ N_INT = len(INTRUDER_FEATURES)
 class AircraftPool(ParallelEnv):
     """A fixed set of slots over several independent sectors (see module docstring).
 
+    It speaks the ParallelEnv API for SuperSuit, with vector-env semantics: a slot
+    that reports ``terminated`` starts its next episode at once (like Gymnasium's
+    autoreset), so ``agents`` always holds every slot. PettingZoo's
+    ``parallel_api_test`` (which forbids revival) does not apply to it; it applies
+    to :class:`uam.MergeParallelEnv`, which is what a PettingZoo user flies.
+
     Args:
         n_slots: agents exposed ("slot_0" ...).
         n_sectors: independent :class:`MergeParallelEnv` sectors flown together.

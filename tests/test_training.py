@@ -1,0 +1,106 @@
+"""Training commands run end to end from the CLI, reproduce from a seed, and resume."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import uam
+from baselines.centralized import load_centralized
+from baselines.decentralized import load_decentralized
+from baselines.evaluate import evaluate
+from uam.metrics import summarize
+
+SHORT = ["--steps", "4096", "--n-steps", "512", "--eval-freq", "2048", "--eval-episodes", "5",
+         "--checkpoint-freq", "2048", "--no-progress"]
+
+
+def run(module, *args):
+    r = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def _evals(out):
+    with open(Path(out) / "evaluations.csv") as f:
+        return [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
+
+
+def _card_for(out, stem="final_model"):
+    card = json.loads((Path(out) / "card.json").read_text())
+    (Path(out) / f"{stem}.json").write_text(json.dumps(card))
+    return Path(out) / f"{stem}.zip"
+
+
+@pytest.mark.parametrize("masked", [False, True], ids=["ppo", "masked"])
+def test_centralized_cli_writes_loadable_model(tmp_path, masked):
+    out = tmp_path / "run"
+    run("scripts.train_centralized", "--out", str(out), *SHORT, *(["--masked"] if masked else []))
+    for f in ("final_model.zip", "best_model.zip", "card.json", "evaluations.csv", "progress.csv"):
+        assert (out / f).exists(), f
+    assert list(out.glob("events.out.tfevents.*")), "no TensorBoard log"
+    card = json.loads((out / "card.json").read_text())
+    assert card["status"] == "done" and card["timesteps"] >= 4096
+    assert card["algorithm"] == ("MaskablePPO" if masked else "PPO")
+    ctl = load_centralized(_card_for(out))
+    recs = evaluate(ctl, uam.sample_scenarios(5, 8))
+    assert len(recs) == 8
+    if masked:
+        assert summarize(recs)["invalid_share"] == 0.0
+    rows = _evals(out)
+    assert [int(r["timesteps"]) for r in rows] == [2048, 4096]
+
+
+def test_centralized_same_seed_same_result(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        run("scripts.train_centralized", "--out", str(out), *SHORT, "--seed", "3")
+    assert _evals(a) == _evals(b)
+    pa = load_centralized(_card_for(a)).model.policy.state_dict()
+    pb = load_centralized(_card_for(b)).model.policy.state_dict()
+    for k in pa:
+        assert np.array_equal(pa[k].numpy(), pb[k].numpy()), k
+
+
+def test_centralized_resume_continues_step_count(tmp_path):
+    out = tmp_path / "run"
+    run("scripts.train_centralized", "--out", str(out), *SHORT)
+    assert (out / "checkpoints" / "ckpt_4096_steps.zip").exists()
+    args = [a if a != "4096" else "8192" for a in SHORT]
+    run("scripts.train_centralized", "--out", str(out), *args, "--resume")
+    card = json.loads((out / "card.json").read_text())
+    assert card["timesteps"] == 8192 and card["resumed_from"].endswith("ckpt_4096_steps.zip")
+    assert [int(r["timesteps"]) for r in _evals(out)] == [2048, 4096, 6144, 8192]
+
+
+def test_resume_without_checkpoint_fails_clearly(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "scripts.train_centralized", "--out", str(tmp_path), "--resume",
+                        *SHORT], capture_output=True, text=True)
+    assert r.returncode != 0 and "no checkpoint under" in r.stderr
+
+
+@pytest.mark.parametrize("variant", ["d2ma", "d2mav-a"])
+def test_decentralized_cli_writes_loadable_model(tmp_path, variant):
+    out = tmp_path / "run"
+    run("scripts.train_decentralized", "--out", str(out), "--variant", variant, "--steps", "4096",
+        "--n-steps", "64", "--batch-size", "256", "--eval-freq", "2048", "--eval-episodes", "4",
+        "--checkpoint-freq", "2048", "--no-progress")
+    card = json.loads((out / "card.json").read_text())
+    assert card["status"] == "done" and card["variant"] == variant
+    assert card["empty_slot_share"] < 0.3
+    ctl = load_decentralized(_card_for(out))
+    assert len(evaluate(ctl, uam.sample_scenarios(5, 4))) == 4
+
+
+def test_decentralized_resume(tmp_path):
+    out = tmp_path / "run"
+    base = ["--out", str(out), "--n-steps", "64", "--batch-size", "256", "--eval-freq", "2048",
+            "--eval-episodes", "4", "--checkpoint-freq", "2048", "--no-progress"]
+    run("scripts.train_decentralized", *base, "--steps", "4096")
+    run("scripts.train_decentralized", *base, "--steps", "8192", "--resume")
+    card = json.loads((out / "card.json").read_text())
+    assert card["timesteps"] >= 8192 and card["resumed_from"]
