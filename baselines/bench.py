@@ -88,7 +88,6 @@ def bench_no_controller(episodes: int = 2000, seed: int = 0) -> tuple[float, flo
 
 def bench_ppo(steps: int = 32_768, seed: int = 0) -> dict[str, float]:
     """SB3 PPO steps/s on uam/Merge-v0 and on CartPole-v1, identical settings, one run."""
-    import gymnasium
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -98,7 +97,7 @@ def bench_ppo(steps: int = 32_768, seed: int = 0) -> dict[str, float]:
     torch.set_num_threads(1)
     out = {}
     for env_id in ("CartPole-v1", "uam/Merge-v0"):
-        vec = make_vec_env(lambda: gymnasium.make(env_id), n_envs=4, seed=seed)
+        vec = make_vec_env(env_id, n_envs=4, seed=seed)
         model = PPO("MlpPolicy", vec, n_steps=2048, batch_size=64, n_epochs=10, seed=seed, device="cpu")
         t = time.perf_counter()
         model.learn(total_timesteps=steps)

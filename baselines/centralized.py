@@ -51,8 +51,17 @@ class CentralizedConfig:
     """Extra keyword arguments of ``uam/Merge-v0`` (e.g. ``{"inter_arrival_mean": 15}``)."""
 
     def __post_init__(self) -> None:
-        for name in ("total_timesteps", "n_envs", "n_aircraft", "n_steps", "batch_size", "n_epochs",
-                     "eval_freq", "eval_episodes", "checkpoint_freq"):
+        for name in (
+            "total_timesteps",
+            "n_envs",
+            "n_aircraft",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "eval_freq",
+            "eval_episodes",
+            "checkpoint_freq",
+        ):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, f"CentralizedConfig.{name}", "an integer >= 1", v)
         check(0 < self.gamma <= 1, "CentralizedConfig.gamma", "in (0, 1]", self.gamma)

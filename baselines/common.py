@@ -8,8 +8,9 @@ import json
 import os
 import re
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -106,8 +107,7 @@ class TrainEvalCallback(BaseCallback):
         return True
 
     def run_eval(self) -> dict:
-        recs = evaluate(self.make_controller(self.model), self.scenarios, self.env_kwargs,
-                        batch=len(self.scenarios))
+        recs = evaluate(self.make_controller(self.model), self.scenarios, self.env_kwargs, batch=len(self.scenarios))
         s = summarize(recs)
         row = {
             "timesteps": self.num_timesteps,

@@ -5,14 +5,15 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from baselines.runner import Condition, run_conditions
 from baselines.zoo import CONTROLLERS
 from uam.metrics import mcnemar_test, summarize
+from uam.params import check
 
 __all__ = ["PAPER", "compare", "paired_crossing_difference", "summary_table", "display_name"]
 
@@ -22,8 +23,18 @@ PAPER = {
     "ppo": {"success_rate": 0.99, "mean_crossing_time": 46.0, "invalid_share": 0.11, "mean_length": 150.0},
 }
 
-COLUMNS = ["controller", "episodes", "success_rate", "success_ci_low", "success_ci_high", "mean_crossing_time",
-           "commands_per_aircraft", "invalid_share", "mean_length", "mean_return"]
+COLUMNS = [
+    "controller",
+    "episodes",
+    "success_rate",
+    "success_ci_low",
+    "success_ci_high",
+    "mean_crossing_time",
+    "commands_per_aircraft",
+    "invalid_share",
+    "mean_length",
+    "mean_return",
+]
 
 
 def display_name(name: str) -> str:
@@ -32,13 +43,18 @@ def display_name(name: str) -> str:
 
 def paired_crossing_difference(a: Sequence[dict], b: Sequence[dict]) -> dict:
     """Mean per-episode crossing-time difference a - b over episodes both won, with a 95 % CI."""
-    d = np.array([ra["mean_crossing_time"] - rb["mean_crossing_time"]
-                  for ra, rb in zip(a, b) if ra["success"] and rb["success"]])
+    d = np.array(
+        [ra["mean_crossing_time"] - rb["mean_crossing_time"] for ra, rb in zip(a, b) if ra["success"] and rb["success"]]
+    )
     if d.size < 2:
         return {"pairs": int(d.size), "mean_diff": math.nan, "ci_low": math.nan, "ci_high": math.nan}
     half = 1.959963984540054 * d.std(ddof=1) / math.sqrt(d.size)
-    return {"pairs": int(d.size), "mean_diff": float(d.mean()), "ci_low": float(d.mean() - half),
-            "ci_high": float(d.mean() + half)}
+    return {
+        "pairs": int(d.size),
+        "mean_diff": float(d.mean()),
+        "ci_low": float(d.mean() - half),
+        "ci_high": float(d.mean() + half),
+    }
 
 
 def _fmt(x: float, pct: bool = False, nd: int = 1) -> str:
@@ -48,17 +64,28 @@ def _fmt(x: float, pct: bool = False, nd: int = 1) -> str:
 
 
 def summary_table(summaries: dict[str, dict]) -> list[list[str]]:
-    rows = [["controller", "success [95 % CI]", "crossing time [s]", "commands / aircraft",
-             "invalid share", "episode length [s]"]]
+    rows = [
+        [
+            "controller",
+            "success [95 % CI]",
+            "crossing time [s]",
+            "commands / aircraft",
+            "invalid share",
+            "episode length [s]",
+        ]
+    ]
     for name, s in summaries.items():
-        rows.append([
-            display_name(name),
-            f"{_fmt(s['success_rate'], True)} [{_fmt(s['success_ci_low'], True)}, {_fmt(s['success_ci_high'], True)}]",
-            _fmt(s["mean_crossing_time"]),
-            _fmt(s["commands_per_aircraft"], nd=2),
-            _fmt(s["invalid_share"], True),
-            _fmt(s["mean_length"]),
-        ])
+        rows.append(
+            [
+                display_name(name),
+                f"{_fmt(s['success_rate'], True)} "
+                f"[{_fmt(s['success_ci_low'], True)}, {_fmt(s['success_ci_high'], True)}]",
+                _fmt(s["mean_crossing_time"]),
+                _fmt(s["commands_per_aircraft"], nd=2),
+                _fmt(s["invalid_share"], True),
+                _fmt(s["mean_length"]),
+            ]
+        )
     return rows
 
 
@@ -90,11 +117,25 @@ def compare(
     """Evaluate ``controllers`` on the same ``episodes`` seeded scenarios and write
     ``summary.csv``, ``episodes.csv``, ``paired.csv``, ``summary.md``, ``summary.json``
     and PNG plots into ``out_dir``. Returns the summaries and paired tests."""
+    for c in controllers:
+        check(
+            c in CONTROLLERS or (str(c).endswith(".zip") and Path(c).exists()),
+            "controller",
+            f"one of {sorted(CONTROLLERS)} or an existing policy .zip",
+            c,
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cond = condition or Condition(seed=seed, episodes=episodes, label="training distribution")
-    (recs,) = run_conditions(controllers, [cond], workers=workers, backend=backend, ray_address=ray_address,
-                             progress=progress, desc="compare")
+    (recs,) = run_conditions(
+        controllers,
+        [cond],
+        workers=workers,
+        backend=backend,
+        ray_address=ray_address,
+        progress=progress,
+        desc="compare",
+    )
     by = {c: [r for r in recs if r["controller"] == c] for c in controllers}
     summaries = {c: summarize(by[c]) for c in controllers}
     ref = reference or next((c for c in ("ppo", "masked", "fcfs") if c in controllers), controllers[0])
@@ -104,16 +145,37 @@ def compare(
             continue
         m = mcnemar_test([r["success"] for r in by[c]], [r["success"] for r in by[ref]])
         t = paired_crossing_difference(by[c], by[ref])
-        paired.append({"controller": c, "reference": ref, "success_diff":
-                       summaries[c]["success_rate"] - summaries[ref]["success_rate"],
-                       "wins_only_controller": m["a_only"], "wins_only_reference": m["b_only"],
-                       "mcnemar_p": m["p_value"], "crossing_pairs": t["pairs"],
-                       "crossing_diff": t["mean_diff"], "crossing_diff_ci_low": t["ci_low"],
-                       "crossing_diff_ci_high": t["ci_high"]})
-    _write_csv(out / "summary.csv", [{"controller": c, **{k: s[k] for k in COLUMNS[1:]}}
-                                      for c, s in summaries.items()], COLUMNS)
-    ep_cols = ["controller", "episode", "success", "collision", "length", "return", "mean_crossing_time",
-               "n_actions", "n_invalid", "commands_per_aircraft"]
+        paired.append(
+            {
+                "controller": c,
+                "reference": ref,
+                "success_diff": summaries[c]["success_rate"] - summaries[ref]["success_rate"],
+                "wins_only_controller": m["a_only"],
+                "wins_only_reference": m["b_only"],
+                "mcnemar_p": m["p_value"],
+                "crossing_pairs": t["pairs"],
+                "crossing_diff": t["mean_diff"],
+                "crossing_diff_ci_low": t["ci_low"],
+                "crossing_diff_ci_high": t["ci_high"],
+            }
+        )
+    _write_csv(
+        out / "summary.csv",
+        [{"controller": c, **{k: s[k] for k in COLUMNS[1:]}} for c, s in summaries.items()],
+        COLUMNS,
+    )
+    ep_cols = [
+        "controller",
+        "episode",
+        "success",
+        "collision",
+        "length",
+        "return",
+        "mean_crossing_time",
+        "n_actions",
+        "n_invalid",
+        "commands_per_aircraft",
+    ]
     _write_csv(out / "episodes.csv", [{k: r[k] for k in ep_cols} for r in recs], ep_cols)
     if paired:
         _write_csv(out / "paired.csv", paired, list(paired[0]))
@@ -121,36 +183,60 @@ def compare(
     text = _text_table(rows)
     md = _markdown(summaries, paired, rows, cond, ref)
     (out / "summary.md").write_text(md)
-    (out / "summary.json").write_text(json.dumps({"condition": cond.label, "seed": cond.seed,
-                                                  "episodes": cond.episodes, "summaries": summaries,
-                                                  "paired": paired}, indent=2, default=float))
+    (out / "summary.json").write_text(
+        json.dumps(
+            {
+                "condition": cond.label,
+                "seed": cond.seed,
+                "episodes": cond.episodes,
+                "summaries": summaries,
+                "paired": paired,
+            },
+            indent=2,
+            default=float,
+        )
+    )
     from baselines.plots import plot_action_distribution, plot_comparison
 
     plot_comparison(summaries, out / "comparison.png", PAPER, display_name)
-    plot_action_distribution({c: by[c] for c in controllers if summaries[c]["n_commands"]},
-                             out / "actions_by_distance.png", display_name)
+    plot_action_distribution(
+        {c: by[c] for c in controllers if summaries[c]["n_commands"]}, out / "actions_by_distance.png", display_name
+    )
     return {"summaries": summaries, "paired": paired, "table": text, "reference": ref}
 
 
 def _markdown(summaries, paired, rows, cond, ref) -> str:
-    lines = [f"# Controllers side by side: {cond.label}", "",
-             f"{cond.episodes} seeded scenarios (seed {cond.seed}), identical for every controller; "
-             "deterministic policies. Crossing time: mean over the aircraft of successful episodes. "
-             "Invalid: commands that change nothing (aircraft not in the sector or at the speed limit).", "",
-             _md_table(rows), "",
-             "Paper (Santana 2023, section 5.1): PPO 99 % success, 46 s crossing time, ~11 % invalid actions, "
-             "~150 steps per episode; no controller ~38 % (0.383), 72 s.", ""]
+    lines = [
+        f"# Controllers side by side: {cond.label}",
+        "",
+        f"{cond.episodes} seeded scenarios (seed {cond.seed}), identical for every controller; "
+        "deterministic policies. Crossing time: mean over the aircraft of successful episodes. "
+        "Invalid: commands that change nothing (aircraft not in the sector or at the speed limit).",
+        "",
+        _md_table(rows),
+        "",
+        "Paper (Santana 2023, section 5.1): PPO 99 % success, 46 s crossing time, ~11 % invalid actions, "
+        "~150 steps per episode; no controller ~38 % (0.383), 72 s.",
+        "",
+    ]
     if paired:
-        lines += [f"## Paired against {display_name(ref)}", "",
-                  "McNemar's exact test on success (same scenarios), and the mean per-episode crossing-time "
-                  "difference over episodes both controllers won (95 % CI).", "",
-                  "| controller | success diff | only it won | only reference won | McNemar p | "
-                  "crossing diff [s] (95 % CI) |", "|---|---|---|---|---|---|"]
+        lines += [
+            f"## Paired against {display_name(ref)}",
+            "",
+            "McNemar's exact test on success (same scenarios), and the mean per-episode crossing-time "
+            "difference over episodes both controllers won (95 % CI).",
+            "",
+            "| controller | success diff | only it won | only reference won | McNemar p | "
+            "crossing diff [s] (95 % CI) |",
+            "|---|---|---|---|---|---|",
+        ]
         for p in paired:
-            lines.append(f"| {display_name(p['controller'])} | {100 * p['success_diff']:+.1f} pp | "
-                         f"{p['wins_only_controller']} | {p['wins_only_reference']} | {p['mcnemar_p']:.3g} | "
-                         f"{_fmt(p['crossing_diff'], nd=2)} ({_fmt(p['crossing_diff_ci_low'], nd=2)}, "
-                         f"{_fmt(p['crossing_diff_ci_high'], nd=2)}) |")
+            lines.append(
+                f"| {display_name(p['controller'])} | {100 * p['success_diff']:+.1f} pp | "
+                f"{p['wins_only_controller']} | {p['wins_only_reference']} | {p['mcnemar_p']:.3g} | "
+                f"{_fmt(p['crossing_diff'], nd=2)} ({_fmt(p['crossing_diff_ci_low'], nd=2)}, "
+                f"{_fmt(p['crossing_diff_ci_high'], nd=2)}) |"
+            )
         lines.append("")
     lines += ["![comparison](comparison.png)", "", "![actions by distance](actions_by_distance.png)", ""]
     return "\n".join(lines)

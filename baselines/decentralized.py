@@ -35,11 +35,10 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+import torch
 from pettingzoo import ParallelEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
-
-import torch
 from torch import nn
 
 from baselines.common import TrainEvalCallback, latest_checkpoint, read_card, set_torch_threads, write_card
@@ -92,8 +91,14 @@ class AircraftPool(ParallelEnv):
         self._space = self.sectors[0].observation_space(self.sectors[0].possible_agents[0])
         self._zeros = np.zeros(self._space.shape, dtype=np.float32)
         self.render_mode = None
-        self.stats = {"slot_steps": 0, "empty_slot_steps": 0, "overflow_aircraft_steps": 0,
-                      "forced_continue": 0, "sector_episodes": 0, "sector_successes": 0}
+        self.stats = {
+            "slot_steps": 0,
+            "empty_slot_steps": 0,
+            "overflow_aircraft_steps": 0,
+            "forced_continue": 0,
+            "sector_episodes": 0,
+            "sector_successes": 0,
+        }
 
     def observation_space(self, agent):
         return self._space
@@ -238,7 +243,7 @@ class IntruderAttention(BaseFeaturesExtractor):
     def __init__(self, observation_space: gymnasium.spaces.Box, embed: int = 32, heads: int = 2):
         super().__init__(observation_space, features_dim=2 * embed)
         d = observation_space.shape[0]
-        check((d - N_OWN) % N_INT == 0, "observation_space", f"4 + 5 K values", d)
+        check((d - N_OWN) % N_INT == 0, "observation_space", "4 + 5 K values", d)
         self.k = (d - N_OWN) // N_INT
         self.own = nn.Sequential(nn.Linear(N_OWN, embed), nn.Tanh())
         self.intr = nn.Sequential(nn.Linear(N_OWN + N_INT, embed), nn.Tanh())
@@ -300,8 +305,19 @@ class DecentralizedConfig:
 
     def __post_init__(self) -> None:
         check(self.variant in VARIANTS, "DecentralizedConfig.variant", f"one of {sorted(VARIANTS)}", self.variant)
-        for name in ("total_timesteps", "n_aircraft", "n_envs", "n_slots", "n_sectors", "n_steps",
-                     "batch_size", "n_epochs", "eval_freq", "eval_episodes", "checkpoint_freq"):
+        for name in (
+            "total_timesteps",
+            "n_aircraft",
+            "n_envs",
+            "n_slots",
+            "n_sectors",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "eval_freq",
+            "eval_episodes",
+            "checkpoint_freq",
+        ):
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, f"DecentralizedConfig.{name}", "an integer >= 1", v)
 
@@ -352,8 +368,9 @@ class SB3Decentralized:
         return a
 
 
-def train_decentralized(cfg: DecentralizedConfig, out_dir: str | Path, resume: bool = False,
-                        progress_bar: bool = True, verbose: int = 0) -> dict:
+def train_decentralized(
+    cfg: DecentralizedConfig, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, verbose: int = 0
+) -> dict:
     """Train; writes the same files as :func:`baselines.centralized.train_centralized`."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
@@ -377,18 +394,31 @@ def train_decentralized(cfg: DecentralizedConfig, out_dir: str | Path, resume: b
             ortho_init=True,
         )
         if cfg.attention:
-            policy_kwargs.update(features_extractor_class=IntruderAttention,
-                                 features_extractor_kwargs=dict(embed=32, heads=2))
+            policy_kwargs.update(
+                features_extractor_class=IntruderAttention, features_extractor_kwargs=dict(embed=32, heads=2)
+            )
         model = PPO(
-            "MlpPolicy", vec, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size, n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range, vf_coef=cfg.vf_coef, ent_coef=cfg.ent_coef,
-            policy_kwargs=policy_kwargs, seed=cfg.seed, device="cpu", verbose=verbose,
+            "MlpPolicy",
+            vec,
+            learning_rate=cfg.learning_rate,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            vf_coef=cfg.vf_coef,
+            ent_coef=cfg.ent_coef,
+            policy_kwargs=policy_kwargs,
+            seed=cfg.seed,
+            device="cpu",
+            verbose=verbose,
         )
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, TrafficParams(n_aircraft=cfg.n_aircraft))
-    cb = TrainEvalCallback(lambda m: SB3Decentralized(m, cfg.k), scen, out, eval_freq=cfg.eval_freq,
-                           checkpoint_freq=cfg.checkpoint_freq)
+    cb = TrainEvalCallback(
+        lambda m: SB3Decentralized(m, cfg.k), scen, out, eval_freq=cfg.eval_freq, checkpoint_freq=cfg.checkpoint_freq
+    )
     recipe = asdict(cfg)
     card = {
         "kind": "decentralized",
@@ -446,6 +476,10 @@ def load_decentralized(path: str | Path) -> SB3Decentralized:
     k = int(card["k_intruders"])
     want = (N_OWN + N_INT * k,)
     got = tuple(model.observation_space.shape)
-    check(got == want, f"policy {zip_path.name}", f"an observation of shape {want} (K = {k} intruders)",
-          f"observation {got}")
+    check(
+        got == want,
+        f"policy {zip_path.name}",
+        f"an observation of shape {want} (K = {k} intruders)",
+        f"observation {got}",
+    )
     return SB3Decentralized(model, k, name=zip_path.stem)

@@ -15,7 +15,8 @@ A controller is any object with ``kind`` and ``act``:
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -56,14 +57,17 @@ def evaluate(
     to the episode numbers in the records (for chunks of a longer list).
     """
     kind = getattr(controller, "kind", None)
-    check(kind in ("centralized", "decentralized"), "controller.kind",
-          "'centralized' or 'decentralized'", kind)
+    check(kind in ("centralized", "decentralized"), "controller.kind", "'centralized' or 'decentralized'", kind)
     check(isinstance(batch, int) and batch >= 1, "batch", "an integer >= 1", batch)
     if not scenarios:
         return []
     n = scenarios[0].n_aircraft
-    check(all(s.n_aircraft == n for s in scenarios), "scenarios",
-          f"scenarios of one aircraft count ({n})", sorted({s.n_aircraft for s in scenarios}))
+    check(
+        all(s.n_aircraft == n for s in scenarios),
+        "scenarios",
+        f"scenarios of one aircraft count ({n})",
+        sorted({s.n_aircraft for s in scenarios}),
+    )
     bar = _progress(len(scenarios), desc, progress)
     run = _run_centralized if kind == "centralized" else _run_decentralized
     try:

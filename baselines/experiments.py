@@ -16,9 +16,9 @@ import csv
 import json
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -26,8 +26,7 @@ from baselines.compare import PAPER, _md_table, display_name, summary_table
 from baselines.plots import _plt, color, plot_action_distribution
 from baselines.runner import Condition, run_conditions
 from baselines.zoo import CONTROLLERS, PRETRAINED
-from uam.metrics import BIN_WIDTH, cv_curve, mcnemar_test, summarize, z_test_proportion
-from uam.params import TrafficParams
+from uam.metrics import cv_curve, mcnemar_test, summarize, z_test_proportion
 from uam.scenario import traffic_preset
 
 __all__ = ["ExperimentPlan", "run_experiments"]
@@ -48,9 +47,17 @@ class ExperimentPlan:
     seed: int = 2023
 
     @classmethod
-    def quick(cls) -> "ExperimentPlan":
-        return cls(lambdas=(5, 10, 15, 20), lambda_episodes=40, speeds=(30.0, 60.0, 90.0), speed_episodes=40,
-                   routes=(2, 4, 6), route_episodes=40, blocked_episodes=100, baseline_episodes=200)
+    def quick(cls) -> ExperimentPlan:
+        return cls(
+            lambdas=(5, 10, 15, 20),
+            lambda_episodes=40,
+            speeds=(30.0, 60.0, 90.0),
+            speed_episodes=40,
+            routes=(2, 4, 6),
+            route_episodes=40,
+            blocked_episodes=100,
+            baseline_episodes=200,
+        )
 
 
 def run_experiments(
@@ -70,26 +77,41 @@ def run_experiments(
     train = traffic_preset("training")
     conds: list[Condition] = []
     conds += [Condition(replace(train), plan.seed, plan.baseline_episodes, label="baseline")]
-    conds += [Condition(replace(fig2, inter_arrival_mean=float(lam)), plan.seed + 1, plan.lambda_episodes,
-                        label=f"lambda={lam}") for lam in plan.lambdas]
-    conds += [Condition(fig2, plan.seed + 2, plan.speed_episodes, entry_speed=(4, v), label=f"speed={v:g}")
-              for v in plan.speeds]
-    conds += [Condition(replace(train, n_routes_choices=(k,)), plan.seed + 3, plan.route_episodes,
-                        label=f"routes={k}") for k in plan.routes]
+    conds += [
+        Condition(
+            replace(fig2, inter_arrival_mean=float(lam)), plan.seed + 1, plan.lambda_episodes, label=f"lambda={lam}"
+        )
+        for lam in plan.lambdas
+    ]
+    conds += [
+        Condition(fig2, plan.seed + 2, plan.speed_episodes, entry_speed=(4, v), label=f"speed={v:g}")
+        for v in plan.speeds
+    ]
+    conds += [
+        Condition(replace(train, n_routes_choices=(k,)), plan.seed + 3, plan.route_episodes, label=f"routes={k}")
+        for k in plan.routes
+    ]
     conds += [Condition(train, plan.seed + 4, plan.blocked_episodes, blocked="random", label="blocked")]
     if 10 not in plan.lambdas:
-        conds += [Condition(replace(fig2, inter_arrival_mean=10.0), plan.seed + 1, plan.lambda_episodes,
-                            label="lambda=10")]
+        conds += [
+            Condition(replace(fig2, inter_arrival_mean=10.0), plan.seed + 1, plan.lambda_episodes, label="lambda=10")
+        ]
     if 20 not in plan.lambdas:
         conds += [Condition(fig2, plan.seed + 1, plan.lambda_episodes, label="lambda=20")]
-    results = run_conditions(list(controllers), conds, workers=workers, backend=backend, progress=progress,
-                             desc="experiments")
-    by = {c.label: {n: [r for r in recs if r["controller"] == n] for n in controllers}
-          for c, recs in zip(conds, results)}
-    report: list[str] = ["# The paper's results section, for every controller", "",
-                         f"Controllers: {', '.join(display_name(c) for c in controllers)}. Every controller flies "
-                         "the same seeded scenarios in each condition (paired). Success rates carry 95 % Wilson "
-                         "intervals; crossing time is the mean over aircraft of successful episodes.", ""]
+    results = run_conditions(
+        list(controllers), conds, workers=workers, backend=backend, progress=progress, desc="experiments"
+    )
+    by = {
+        c.label: {n: [r for r in recs if r["controller"] == n] for n in controllers} for c, recs in zip(conds, results)
+    }
+    report: list[str] = [
+        "# The paper's results section, for every controller",
+        "",
+        f"Controllers: {', '.join(display_name(c) for c in controllers)}. Every controller flies "
+        "the same seeded scenarios in each condition (paired). Success rates carry 95 % Wilson "
+        "intervals; crossing time is the mean over aircraft of successful episodes.",
+        "",
+    ]
     figures: dict[str, str] = {}
     report += _training_section(out, controllers, training_logs, figures)
     report += _baseline_section(out, controllers, by["baseline"], plan, figures)
@@ -163,19 +185,28 @@ def _training_section(out, controllers, logs, figures) -> list[str]:
     fig.savefig(out / "training_curves.png", dpi=110)
     plt.close(fig)
     figures["training"] = "training_curves.png"
-    lines += ["![training curves](training_curves.png)", "",
-              "Paper: success quickly passes the no-controller 38 % and converges to ~99-100 %; the mean return "
-              "rises from about -20 to about 90; the episode length settles near 150 steps. Decentralized runs "
-              "report the sum of their local rewards, which is on another scale, and count aircraft-slot "
-              "transitions as steps.", ""]
+    lines += [
+        "![training curves](training_curves.png)",
+        "",
+        "Paper: success quickly passes the no-controller 38 % and converges to ~99-100 %; the mean return "
+        "rises from about -20 to about 90; the episode length settles near 150 steps. Decentralized runs "
+        "report the sum of their local rewards, which is on another scale, and count aircraft-slot "
+        "transitions as steps.",
+        "",
+    ]
     return lines
 
 
 def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
     summaries = {n: summarize(recs[n]) for n in controllers}
-    lines = [f"## Training distribution (paper section 5.1), {plan.baseline_episodes} episodes", "",
-             _md_table(summary_table(summaries)), "",
-             "Paper: PPO 99 % success, 46 s, ~11 % invalid actions, ~150 steps; no controller ~38 %, 72 s.", ""]
+    lines = [
+        f"## Training distribution (paper section 5.1), {plan.baseline_episodes} episodes",
+        "",
+        _md_table(summary_table(summaries)),
+        "",
+        "Paper: PPO 99 % success, 46 s, ~11 % invalid actions, ~150 steps; no controller ~38 %, 72 s.",
+        "",
+    ]
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for i, n in enumerate(controllers):
@@ -195,9 +226,15 @@ def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
     fig.savefig(out / "cv_curves.png", dpi=110)
     plt.close(fig)
     figures["cv"] = "cv_curves.png"
-    lines += ["### Coefficient of variation (Part III ch. 3)", "", "![cv](cv_curves.png)", "",
-              "Paper: the CV of the success rate stabilises after about 6k episodes, with or without the agent, "
-              "and that of the crossing time after about 4k; hence 6000 episodes for section 5.1.", ""]
+    lines += [
+        "### Coefficient of variation (Part III ch. 3)",
+        "",
+        "![cv](cv_curves.png)",
+        "",
+        "Paper: the CV of the success rate stabilises after about 6k episodes, with or without the agent, "
+        "and that of the crossing time after about 4k; hence 6000 episodes for section 5.1.",
+        "",
+    ]
     return lines
 
 
@@ -220,15 +257,25 @@ def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
     plt.close(fig)
     acting = [n for n in controllers if any(r["n_actions"] for r in by["lambda=20"][n])]
     for lam in (20, 10):
-        plot_action_distribution({n: by[f"lambda={lam}"][n] for n in acting}, out / f"exp1_actions_lambda{lam}.png",
-                                 display_name, title=f"Commands by distance travelled, lambda = {lam}")
+        plot_action_distribution(
+            {n: by[f"lambda={lam}"][n] for n in acting},
+            out / f"exp1_actions_lambda{lam}.png",
+            display_name,
+            title=f"Commands by distance travelled, lambda = {lam}",
+        )
     figures.update(lambda_="exp1_lambda.png")
-    lines = ["## Experiment I: arrival rate (paper Figures 8-10)", "", "![lambda](exp1_lambda.png)", "",
-             "Paper (Figure 8): an S-shaped success curve, roughly linear between lambda = 6 and 11 and reaching "
-             "1 for lambda >= 14. (Figure 9): the crossing time falls linearly as lambda grows (72 s without "
-             "commands).", "",
-             "| controller | commands / ep, lambda 20 | slow-down share | commands / ep, lambda 10 | slow-down share |",
-             "|---|---|---|---|---|"]
+    lines = [
+        "## Experiment I: arrival rate (paper Figures 8-10)",
+        "",
+        "![lambda](exp1_lambda.png)",
+        "",
+        "Paper (Figure 8): an S-shaped success curve, roughly linear between lambda = 6 and 11 and reaching "
+        "1 for lambda >= 14. (Figure 9): the crossing time falls linearly as lambda grows (72 s without "
+        "commands).",
+        "",
+        "| controller | commands / ep, lambda 20 | slow-down share | commands / ep, lambda 10 | slow-down share |",
+        "|---|---|---|---|---|",
+    ]
     for n in acting:
         cells = []
         for lam in (20, 10):
@@ -237,9 +284,16 @@ def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
             dn = np.mean([sum(r["slow_down_by_distance"]) for r in rs])
             cells += [f"{up + dn:.1f}", f"{100 * dn / (up + dn):.0f} %" if up + dn else "-"]
         lines.append(f"| {display_name(n)} | " + " | ".join(cells) + " |")
-    lines += ["", "![actions 20](exp1_actions_lambda20.png)", "", "![actions 10](exp1_actions_lambda10.png)", "",
-              "Paper (Figure 10, entry route only, valid commands): ~54 commands per episode with ~8 % slow-downs "
-              "at lambda = 20; ~58 with ~24 % slow-downs at lambda = 10, concentrated in the first 900 m.", ""]
+    lines += [
+        "",
+        "![actions 20](exp1_actions_lambda20.png)",
+        "",
+        "![actions 10](exp1_actions_lambda10.png)",
+        "",
+        "Paper (Figure 10, entry route only, valid commands): ~54 commands per episode with ~8 % slow-downs "
+        "at lambda = 20; ~58 with ~24 % slow-downs at lambda = 10, concentrated in the first 900 m.",
+        "",
+    ]
     return lines
 
 
@@ -257,8 +311,14 @@ def _speed_section(out, controllers, by, plan, figures) -> list[str]:
     fig.savefig(out / "exp1_entry_speed.png", dpi=110)
     plt.close(fig)
     figures["speed"] = "exp1_entry_speed.png"
-    return ["### Entry speed of one aircraft (paper Figure 11)", "", "![speed](exp1_entry_speed.png)", "",
-            "Paper: no loss for entry speeds <= 60 m/s; success falls roughly linearly above (>= 70 m/s hurts).", ""]
+    return [
+        "### Entry speed of one aircraft (paper Figure 11)",
+        "",
+        "![speed](exp1_entry_speed.png)",
+        "",
+        "Paper: no loss for entry speeds <= 60 m/s; success falls roughly linearly above (>= 70 m/s hurts).",
+        "",
+    ]
 
 
 def _routes_section(out, controllers, by, plan, figures) -> list[str]:
@@ -277,27 +337,45 @@ def _routes_section(out, controllers, by, plan, figures) -> list[str]:
     fig.tight_layout()
     fig.savefig(out / "exp2_routes.png", dpi=110)
     plt.close(fig)
-    lines = ["## Experiment II: number of entry routes (paper Figures 12-14)", "", "![routes](exp2_routes.png)", "",
-             "Paper (Figure 12): success drops for 4-6 routes (not trained on) and already from 2 to 3. "
-             "(Figure 13): crossing time grows with the route count, most from 2 to 3.", ""]
+    lines = [
+        "## Experiment II: number of entry routes (paper Figures 12-14)",
+        "",
+        "![routes](exp2_routes.png)",
+        "",
+        "Paper (Figure 12): success drops for 4-6 routes (not trained on) and already from 2 to 3. "
+        "(Figure 13): crossing time grows with the route count, most from 2 to 3.",
+        "",
+    ]
     acting = [n for n in controllers if any(r["n_actions"] for r in by[f"routes={xs[0]}"][n])]
     for k in xs[:2]:
-        plot_action_distribution({n: by[f"routes={k}"][n] for n in acting}, out / f"exp2_actions_routes{k}.png",
-                                 display_name, title=f"Commands by distance travelled, {k} entry routes")
+        plot_action_distribution(
+            {n: by[f"routes={k}"][n] for n in acting},
+            out / f"exp2_actions_routes{k}.png",
+            display_name,
+            title=f"Commands by distance travelled, {k} entry routes",
+        )
         lines += [f"![actions {k} routes](exp2_actions_routes{k}.png)", ""]
-    lines += ["Paper (Figure 14): slow-downs are 7.5 % of commands with 2 routes and ~16 % with 3; total commands "
-              "per episode 53 -> 57.", ""]
+    lines += [
+        "Paper (Figure 14): slow-downs are 7.5 % of commands with 2 routes and ~16 % with 3; total commands "
+        "per episode 53 -> 57.",
+        "",
+    ]
     figures["routes"] = "exp2_routes.png"
     return lines
 
 
 def _blocked_section(controllers, recs, plan, baseline) -> list[str]:
-    lines = [f"## Experiment III: one random aircraft ignores every command ({plan.blocked_episodes} episodes)", "",
-             "One-sided Z-test for a proportion (Eq. 29), H1: success with the controller < p0. Two p0: the "
-             "no-controller success on these same scenarios (blocking changes nothing without commands), and the "
-             "paper's 0.383. McNemar's exact test pairs each controller with no controller on the same scenarios.",
-             "", "| controller | success [95 % CI] | p0 (no controller, same scenarios) | Z | p-value | "
-             "Z vs 0.383 | p-value | McNemar p vs none |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"## Experiment III: one random aircraft ignores every command ({plan.blocked_episodes} episodes)",
+        "",
+        "One-sided Z-test for a proportion (Eq. 29), H1: success with the controller < p0. Two p0: the "
+        "no-controller success on these same scenarios (blocking changes nothing without commands), and the "
+        "paper's 0.383. McNemar's exact test pairs each controller with no controller on the same scenarios.",
+        "",
+        "| controller | success [95 % CI] | p0 (no controller, same scenarios) | Z | p-value | "
+        "Z vs 0.383 | p-value | McNemar p vs none |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     if "none" in recs:
         p0 = summarize(recs["none"])["success_rate"]
     else:
@@ -307,11 +385,20 @@ def _blocked_section(controllers, recs, plan, baseline) -> list[str]:
         n_ep = s["episodes"]
         z, pv = z_test_proportion(s["success_rate"], p0, n_ep) if 0 < p0 < 1 else (math.nan, math.nan)
         z2, pv2 = z_test_proportion(s["success_rate"], 0.383, n_ep)
-        mc = mcnemar_test([r["success"] for r in recs[n]], [r["success"] for r in recs["none"]])["p_value"] \
-            if "none" in recs else math.nan
-        lines.append(f"| {display_name(n)} | {100 * s['success_rate']:.1f} % [{100 * s['success_ci_low']:.1f}, "
-                     f"{100 * s['success_ci_high']:.1f}] | {p0:.3f} | {z:.2f} | {pv:.3g} | {z2:.2f} | {pv2:.3g} | "
-                     f"{mc:.3g} |")
-    lines += ["", "Paper: the PPO agent reached 0.30 on 100 episodes against p0 = 0.383, Z = -1.7, p = 0.0446: "
-              "with one aircraft not responding, the agent made the sector less safe than no controller.", ""]
+        mc = (
+            mcnemar_test([r["success"] for r in recs[n]], [r["success"] for r in recs["none"]])["p_value"]
+            if "none" in recs
+            else math.nan
+        )
+        lines.append(
+            f"| {display_name(n)} | {100 * s['success_rate']:.1f} % [{100 * s['success_ci_low']:.1f}, "
+            f"{100 * s['success_ci_high']:.1f}] | {p0:.3f} | {z:.2f} | {pv:.3g} | {z2:.2f} | {pv2:.3g} | "
+            f"{mc:.3g} |"
+        )
+    lines += [
+        "",
+        "Paper: the PPO agent reached 0.30 on 100 episodes against p0 = 0.383, Z = -1.7, p = 0.0446: "
+        "with one aircraft not responding, the agent made the sector less safe than no controller.",
+        "",
+    ]
     return lines

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -19,8 +19,15 @@ def _plt():
     return plt
 
 
-COLORS = {"none": "#7f7f7f", "fcfs": "#2ca02c", "mvp": "#17becf", "ppo": "#1f77b4", "masked": "#ff7f0e",
-          "d2ma": "#9467bd", "d2mav-a": "#d62728"}
+COLORS = {
+    "none": "#7f7f7f",
+    "fcfs": "#2ca02c",
+    "mvp": "#17becf",
+    "ppo": "#1f77b4",
+    "masked": "#ff7f0e",
+    "d2ma": "#9467bd",
+    "d2mav-a": "#d62728",
+}
 
 
 def color(name: str, i: int = 0) -> str:
@@ -59,8 +66,12 @@ def plot_comparison(summaries: dict, path: Path, paper: dict, label: Callable[[s
     plt.close(fig)
 
 
-def plot_action_distribution(by: dict[str, list[dict]], path: Path, label: Callable[[str], str],
-                             title: str = "Commands by distance travelled (mean per episode)") -> None:
+def plot_action_distribution(
+    by: dict[str, list[dict]],
+    path: Path,
+    label: Callable[[str], str],
+    title: str = "Commands by distance travelled (mean per episode)",
+) -> None:
     """The paper's Figures 10 and 14: speed-ups and slow-downs by distance travelled."""
     plt = _plt()
     if not by:

@@ -10,9 +10,9 @@ the number of workers.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -82,8 +82,9 @@ def run_task(task: tuple[str, dict, int, int]) -> list[dict]:
     """Evaluate one controller on episodes ``[start, stop)`` of a condition."""
     name, cond_dict, start, stop = task
     cond_dict = dict(cond_dict)
-    cond_dict["traffic"] = TrafficParams(**{k: tuple(v) if isinstance(v, list) else v
-                                            for k, v in cond_dict["traffic"].items()})
+    cond_dict["traffic"] = TrafficParams(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in cond_dict["traffic"].items()}
+    )
     if cond_dict.get("entry_speed") is not None:
         cond_dict["entry_speed"] = tuple(cond_dict["entry_speed"])
     cond = Condition(**cond_dict)

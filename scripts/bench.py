@@ -1,7 +1,7 @@
 """Print throughput figures for the simulator, both envs, evaluation and PPO training.
 
-    uam-bench            # env figures (~1 minute)
-    uam-bench --ppo      # plus PPO on uam/Merge-v0 vs CartPole-v1, same settings, same run
+uam-bench            # env figures (~1 minute)
+uam-bench --ppo      # plus PPO on uam/Merge-v0 vs CartPole-v1, same settings, same run
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Put every controller side by side on identical seeded traffic (the project's main job).
 
-    uam-compare                              # all controllers, shipped policies, 2000 episodes -> out/compare
-    uam-compare --quick                      # 200 episodes
-    uam-compare --policy runs/ppo/best_model.zip --controllers fcfs masked
-    uam-compare --backend ray                # same results, on Ray (pip install 'uam[ray]')
+uam-compare                              # all controllers, shipped policies, 2000 episodes -> out/compare
+uam-compare --quick                      # 200 episodes
+uam-compare --policy runs/ppo/best_model.zip --controllers fcfs masked
+uam-compare --backend ray                # same results, on Ray (pip install 'uam[ray]')
 """
 
 from __future__ import annotations
@@ -18,8 +18,13 @@ from uam.scenario import TRAFFIC_PRESETS, traffic_preset
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controllers", nargs="+", default=DEFAULT_COMPARISON, choices=sorted(CONTROLLERS),
-                   help="registry names (default: all)")
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=DEFAULT_COMPARISON,
+        choices=sorted(CONTROLLERS),
+        help="registry names (default: all)",
+    )
     p.add_argument("--policy", nargs="*", default=[], help="extra policy .zip files (card .json beside each)")
     p.add_argument("--episodes", type=int, default=2000)
     p.add_argument("--quick", action="store_true", help="200 episodes")
@@ -37,11 +42,21 @@ def main(argv=None) -> None:
     n = 200 if a.quick else a.episodes
     ctls = list(a.controllers) + list(a.policy)
     cond = Condition(traffic=traffic_preset(a.preset), seed=a.seed, episodes=n, label=f"{a.preset} distribution")
-    res = compare(ctls, a.out, workers=a.workers, backend=a.backend, ray_address=a.ray_address,
-                  reference=a.reference, progress=not a.no_progress, condition=cond)
+    res = compare(
+        ctls,
+        a.out,
+        workers=a.workers,
+        backend=a.backend,
+        ray_address=a.ray_address,
+        reference=a.reference,
+        progress=not a.no_progress,
+        condition=cond,
+    )
     print(res["table"])
-    print(f"\n{n} paired episodes (seed {a.seed}); files written to {a.out}/: summary.md, summary.csv, "
-          "episodes.csv, paired.csv, summary.json, comparison.png, actions_by_distance.png")
+    print(
+        f"\n{n} paired episodes (seed {a.seed}); files written to {a.out}/: summary.md, summary.csv, "
+        "episodes.csv, paired.csv, summary.json, comparison.png, actions_by_distance.png"
+    )
 
 
 if __name__ == "__main__":

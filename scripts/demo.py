@@ -1,8 +1,8 @@
 """Fly one episode and write it as an animated GIF (the picture of the paper's Figure 2).
 
-    uam-demo                                   # FCFS scheduler, seed 0, replay.gif
-    uam-demo --controller masked --seed 3      # the shipped masked PPO
-    uam-demo --controller none --preset figure2 --out none.gif
+uam-demo                                   # FCFS scheduler, seed 0, replay.gif
+uam-demo --controller masked --seed 3      # the shipped masked PPO
+uam-demo --controller none --preset figure2 --out none.gif
 """
 
 from __future__ import annotations
@@ -40,9 +40,11 @@ def main(argv=None) -> None:
     ct = info["crossing_times"]
     done = ct[~(ct != ct)]
     outcome = "success" if info["success"] else "collision"
-    print(f"{ctl.name}: {outcome} after {env.sim.steps} s; {done.size}/{env.n_aircraft} aircraft crossed, "
-          f"mean crossing time {done.mean():.1f} s; {info['n_actions']} commands "
-          f"({info['n_invalid']} invalid); replay written to {a.out}")
+    print(
+        f"{ctl.name}: {outcome} after {env.sim.steps} s; {done.size}/{env.n_aircraft} aircraft crossed, "
+        f"mean crossing time {done.mean():.1f} s; {info['n_actions']} commands "
+        f"({info['n_invalid']} invalid); replay written to {a.out}"
+    )
 
 
 if __name__ == "__main__":

@@ -1,9 +1,9 @@
 """Train Brittain-style decentralized shared-parameter PPO over the ParallelEnv.
 
-    uam-train-decentralized --variant d2ma --out runs/d2ma
-    uam-train-decentralized --variant d2mav-a --out runs/d2mava
-    uam-train-decentralized --variant d2ma --team-reward --out runs/d2ma_team
-    uam-train-decentralized --variant d2ma --out runs/d2ma --resume
+uam-train-decentralized --variant d2ma --out runs/d2ma
+uam-train-decentralized --variant d2mav-a --out runs/d2mava
+uam-train-decentralized --variant d2ma --team-reward --out runs/d2ma_team
+uam-train-decentralized --variant d2ma --out runs/d2ma --resume
 """
 
 from __future__ import annotations
@@ -45,15 +45,42 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> None:
     a = parse_args(argv)
     cfg = DecentralizedConfig(
-        variant=a.variant, total_timesteps=a.steps, seed=a.seed, team_reward=a.team_reward,
-        n_aircraft=a.n_aircraft, k_intruders=a.k_intruders, command_penalty=a.command_penalty,
-        n_envs=a.n_envs, n_slots=a.n_slots, n_sectors=a.n_sectors, learning_rate=a.lr, n_steps=a.n_steps,
-        batch_size=a.batch_size, n_epochs=a.n_epochs, gamma=a.gamma, ent_coef=a.ent_coef,
-        eval_freq=a.eval_freq, eval_episodes=a.eval_episodes, checkpoint_freq=a.checkpoint_freq,
+        variant=a.variant,
+        total_timesteps=a.steps,
+        seed=a.seed,
+        team_reward=a.team_reward,
+        n_aircraft=a.n_aircraft,
+        k_intruders=a.k_intruders,
+        command_penalty=a.command_penalty,
+        n_envs=a.n_envs,
+        n_slots=a.n_slots,
+        n_sectors=a.n_sectors,
+        learning_rate=a.lr,
+        n_steps=a.n_steps,
+        batch_size=a.batch_size,
+        n_epochs=a.n_epochs,
+        gamma=a.gamma,
+        ent_coef=a.ent_coef,
+        eval_freq=a.eval_freq,
+        eval_episodes=a.eval_episodes,
+        checkpoint_freq=a.checkpoint_freq,
     )
     card = train_decentralized(cfg, a.out, resume=a.resume, progress_bar=not a.no_progress)
-    print(json.dumps({k: card[k] for k in ("variant", "timesteps", "wall_time_s", "steps_per_s",
-                                           "best_eval_mean_return", "empty_slot_share")}))
+    print(
+        json.dumps(
+            {
+                k: card[k]
+                for k in (
+                    "variant",
+                    "timesteps",
+                    "wall_time_s",
+                    "steps_per_s",
+                    "best_eval_mean_return",
+                    "empty_slot_share",
+                )
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -38,10 +38,14 @@ from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficPar
         (lambda: uam.Scenario((165.0,), (165.0, 165.0), (5.0, 1.0), (50.0, 50.0)), "Scenario.arrival_times"),
         (lambda: uam.Scenario((165.0,), (195.0,), (1.0,), (50.0,)), "Scenario.routes[0]"),
         (lambda: uam.Scenario.placed([165.0], [1900.0], [50.0]), "distances[0]"),
-        (lambda: uam.sample_scenario(np.random.default_rng(0), TrafficParams(n_routes_choices=(14,))),
-         "TrafficParams.n_routes_choices"),
-        (lambda: uam.sample_scenario(np.random.default_rng(0), TrafficParams(min_inter_arrival=1.0)),
-         "TrafficParams.min_inter_arrival"),
+        (
+            lambda: uam.sample_scenario(np.random.default_rng(0), TrafficParams(n_routes_choices=(14,))),
+            "TrafficParams.n_routes_choices",
+        ),
+        (
+            lambda: uam.sample_scenario(np.random.default_rng(0), TrafficParams(min_inter_arrival=1.0)),
+            "TrafficParams.min_inter_arrival",
+        ),
     ],
 )
 def test_invalid_parameters(make, field):

@@ -1,7 +1,6 @@
 """The SuperSuit pipeline: copies differ, seeds reproduce, empty slots stay few."""
 
 import numpy as np
-from pettingzoo.test import parallel_api_test
 
 from baselines.decentralized import AircraftPool, DecentralizedConfig, make_pool_vec_env
 
@@ -72,7 +71,7 @@ def test_slot_terminates_when_its_aircraft_leaves_and_pool_never_ends():
         obs, rew, term, trunc, info = pool.step({a: 1 for a in pool.agents})
         assert pool.agents == pool.possible_agents
         assert not all(term.values())
-        for j, (a, t) in enumerate(term.items()):
+        for j, t in enumerate(term.values()):
             if t:
                 ends += 1
                 assert occupants[j] is not None

@@ -27,8 +27,11 @@ def test_fcfs_training_distribution(training_set):
     assert s["invalid_share"] == 0.0
 
 
-@pytest.mark.parametrize("traffic", [uam.TrafficParams(inter_arrival_mean=10.0),
-                                     uam.TrafficParams(n_routes_choices=(6,))], ids=["lambda10", "6routes"])
+@pytest.mark.parametrize(
+    "traffic",
+    [uam.TrafficParams(inter_arrival_mean=10.0), uam.TrafficParams(n_routes_choices=(6,))],
+    ids=["lambda10", "6routes"],
+)
 def test_fcfs_harder_traffic(traffic):
     s = summarize(evaluate(FCFS(), uam.sample_scenarios(78, 200, traffic)))
     assert s["success_rate"] >= 0.99

@@ -57,8 +57,9 @@ def test_no_controller_success_rate_matches_paper():
 
 def test_step_order_arrival_after_move_and_leave():
     """An aircraft arriving at t appears at the entry point at the end of step t."""
-    sc = uam.Scenario(entry_angles=(165.0,), routes=(165.0, 165.0), arrival_times=(2.0, 80.0),
-                      entry_speeds=(50.0, 50.0))
+    sc = uam.Scenario(
+        entry_angles=(165.0,), routes=(165.0, 165.0), arrival_times=(2.0, 80.0), entry_speeds=(50.0, 50.0)
+    )
     sim = MergeSim()
     sim.reset(sc)
     assert (sim.status == WAITING).all()
@@ -84,12 +85,13 @@ def test_merge_carries_remainder_onto_exit_route():
 
 
 def test_collision_ends_episode_for_everyone():
-    sc = uam.Scenario.placed(routes=[165.0, 195.0, 165.0], distances=[300.0, 300.0, 1500.0],
-                             speeds=[50.0, 50.0, 50.0])
+    sc = uam.Scenario.placed(routes=[165.0, 195.0, 165.0], distances=[300.0, 300.0, 1500.0], speeds=[50.0, 50.0, 50.0])
     env = uam.CentralizedController(n_aircraft=3)
     env.reset(options={"scenario": sc})
-    for steps in range(1, 11):
+    steps = 0
+    while steps < 10:
         obs, r, term, _, info = env.step(0)
+        steps += 1
         if term:
             break
     assert steps == 4  # 2 * 100 m * sin(15 deg) = 52 m <= 75 m after four steps at 50 m/s
@@ -115,8 +117,9 @@ def test_success_reward_and_info():
 
 
 def test_commands_to_inactive_and_blocked_change_nothing_but_count():
-    sc = uam.Scenario.placed(routes=[165.0, 195.0], distances=[1000.0, 1500.0], speeds=[50.0, 50.0],
-                             blocked=[False, True])
+    sc = uam.Scenario.placed(
+        routes=[165.0, 195.0], distances=[1000.0, 1500.0], speeds=[50.0, 50.0], blocked=[False, True]
+    )
     env = uam.CentralizedController(n_aircraft=2)
     env.reset(options={"scenario": sc})
     _, r, _, _, info = env.step(4)  # speed up blocked aircraft 1

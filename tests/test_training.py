@@ -15,8 +15,19 @@ from baselines.decentralized import load_decentralized
 from baselines.evaluate import evaluate
 from uam.metrics import summarize
 
-SHORT = ["--steps", "4096", "--n-steps", "512", "--eval-freq", "2048", "--eval-episodes", "5",
-         "--checkpoint-freq", "2048", "--no-progress"]
+SHORT = [
+    "--steps",
+    "4096",
+    "--n-steps",
+    "512",
+    "--eval-freq",
+    "2048",
+    "--eval-episodes",
+    "5",
+    "--checkpoint-freq",
+    "2048",
+    "--no-progress",
+]
 
 
 def run(module, *args):
@@ -78,17 +89,37 @@ def test_centralized_resume_continues_step_count(tmp_path):
 
 
 def test_resume_without_checkpoint_fails_clearly(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "scripts.train_centralized", "--out", str(tmp_path), "--resume",
-                        *SHORT], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "scripts.train_centralized", "--out", str(tmp_path), "--resume", *SHORT],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode != 0 and "no checkpoint under" in r.stderr
 
 
 @pytest.mark.parametrize("variant", ["d2ma", "d2mav-a"])
 def test_decentralized_cli_writes_loadable_model(tmp_path, variant):
     out = tmp_path / "run"
-    run("scripts.train_decentralized", "--out", str(out), "--variant", variant, "--steps", "4096",
-        "--n-steps", "64", "--batch-size", "256", "--eval-freq", "2048", "--eval-episodes", "4",
-        "--checkpoint-freq", "2048", "--no-progress")
+    run(
+        "scripts.train_decentralized",
+        "--out",
+        str(out),
+        "--variant",
+        variant,
+        "--steps",
+        "4096",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "256",
+        "--eval-freq",
+        "2048",
+        "--eval-episodes",
+        "4",
+        "--checkpoint-freq",
+        "2048",
+        "--no-progress",
+    )
     card = json.loads((out / "card.json").read_text())
     assert card["status"] == "done" and card["variant"] == variant
     assert card["empty_slot_share"] < 0.3
@@ -98,8 +129,21 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant):
 
 def test_decentralized_resume(tmp_path):
     out = tmp_path / "run"
-    base = ["--out", str(out), "--n-steps", "64", "--batch-size", "256", "--eval-freq", "2048",
-            "--eval-episodes", "4", "--checkpoint-freq", "2048", "--no-progress"]
+    base = [
+        "--out",
+        str(out),
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "256",
+        "--eval-freq",
+        "2048",
+        "--eval-episodes",
+        "4",
+        "--checkpoint-freq",
+        "2048",
+        "--no-progress",
+    ]
     run("scripts.train_decentralized", *base, "--steps", "4096")
     run("scripts.train_decentralized", *base, "--steps", "8192", "--resume")
     card = json.loads((out / "card.json").read_text())

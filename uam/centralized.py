@@ -153,8 +153,7 @@ class CentralizedController(gymnasium.Env):
             ok = a == action and not isinstance(action, bool)
         except (TypeError, ValueError):
             ok = False
-        check(ok and 0 <= a < 2 * self.n_aircraft + 1, "action",
-              f"an integer in [0, {2 * self.n_aircraft}]", action)
+        check(ok and 0 <= a < 2 * self.n_aircraft + 1, "action", f"an integer in [0, {2 * self.n_aircraft}]", action)
         i, delta = decode_action(a)
         valid = True
         if i is not None:
@@ -214,5 +213,13 @@ def decode_observation(obs: np.ndarray, sector: SectorParams | None = None) -> d
     t = np.deg2rad(angle)
     x = np.where(on_exit, dist, dist * np.cos(t))
     y = np.where(on_exit, 0.0, dist * np.sin(t))
-    return {"active": active, "angle": angle, "speed": speed, "distance": dist,
-            "progress": progress, "on_exit": on_exit, "x": x, "y": y}
+    return {
+        "active": active,
+        "angle": angle,
+        "speed": speed,
+        "distance": dist,
+        "progress": progress,
+        "on_exit": on_exit,
+        "x": x,
+        "y": y,
+    }

@@ -237,8 +237,12 @@ def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> dict[st
     aircraft) and the action term (``beta_u`` for any command).
     """
     if sim.terminated:
-        return {"episode": params.terminal if sim.success else -params.terminal,
-                "separation": 0.0, "speed": 0.0, "action": 0.0}
+        return {
+            "episode": params.terminal if sim.success else -params.terminal,
+            "separation": 0.0,
+            "speed": 0.0,
+            "action": 0.0,
+        }
     sp = sim.sector
     d = sim.pair_d
     if d.size:
@@ -248,8 +252,7 @@ def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> dict[st
         r_s = 0.0
     idx = sim.active_idx
     r_v = float(params.beta_v * sim.speed[idx].sum() / idx.size) if idx.size else 0.0
-    return {"episode": 0.0, "separation": r_s, "speed": r_v,
-            "action": params.beta_u if commanded else 0.0}
+    return {"episode": 0.0, "separation": r_s, "speed": r_v, "action": params.beta_u if commanded else 0.0}
 
 
 def check_deltas(deltas: np.ndarray, n: int) -> None:

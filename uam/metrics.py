@@ -11,7 +11,7 @@ all commands, mean episode length, commands per aircraft.
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -140,7 +140,8 @@ def summarize(records: Iterable[dict]) -> dict:
     succ = np.array([r["success"] for r in recs])
     k = int(succ.sum())
     lo, hi = wilson_interval(k, n)
-    ct = np.concatenate([np.asarray(r["crossing_times"], float) for r, s in zip(recs, succ) if s]) if k else np.array([])
+    won = [np.asarray(r["crossing_times"], float) for r, s in zip(recs, succ) if s]
+    ct = np.concatenate(won) if won else np.array([])
     n_act = sum(r["n_actions"] for r in recs)
     n_inv = sum(r["n_invalid"] for r in recs)
     return {

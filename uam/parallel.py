@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import gymnasium
@@ -156,12 +155,10 @@ class MergeParallelEnv(ParallelEnv):
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32)
         self._deltas = np.zeros(n, dtype=np.int64)
 
-    # -- spaces ------------------------------------------------------------
-    @functools.lru_cache(maxsize=None)
+    # -- spaces: one shared object for every agent ---------------------------
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         return self._obs_space
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> gymnasium.spaces.Discrete:
         return self._act_space
 

@@ -257,7 +257,6 @@ class LocalRewardParams:
         check(self.command <= 0, "LocalRewardParams.command", "<= 0", self.command)
 
 
-
 def with_overrides(
     overrides: dict[str, object],
     **bases: object,

@@ -14,8 +14,8 @@ the sector at ``t = 0`` at given distances and speeds.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
 
 import numpy as np
 
@@ -136,14 +136,14 @@ class Scenario:
                 ok = isinstance(s, (int, float)) and lo <= s and (s < hi if r == EXIT else s <= hi)
                 check(ok, f"Scenario.start_progress[{i}]", f"in [{lo}, {hi}] m on route {r}", s)
 
-    def with_blocked(self, index: int) -> "Scenario":
+    def with_blocked(self, index: int) -> Scenario:
         """The same traffic with aircraft ``index`` ignoring every command."""
         check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
         b = [False] * self.n_aircraft
         b[index] = True
         return replace(self, blocked=tuple(b))
 
-    def with_entry_speed(self, index: int, speed: float) -> "Scenario":
+    def with_entry_speed(self, index: int, speed: float) -> Scenario:
         """The same traffic with aircraft ``index`` arriving at ``speed``."""
         check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
         speeds = list(self.entry_speeds)
@@ -160,7 +160,7 @@ class Scenario:
         entry_angles: Sequence[float] | None = None,
         sector: SectorParams | None = None,
         blocked: Sequence[bool] | None = None,
-    ) -> "Scenario":
+    ) -> Scenario:
         """Aircraft already in the sector at ``t = 0``.
 
         ``routes[i]`` is an entry angle, or ``0.0`` for the exit route;

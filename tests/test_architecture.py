@@ -1,0 +1,49 @@
+"""Dependencies point one way: the numpy core knows no RL API; the envs know no torch."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+@pytest.mark.parametrize("module", ["params", "scenario", "core", "metrics"])
+def test_core_modules_know_no_rl_api(module):
+    found = imports(ROOT / "uam" / f"{module}.py")
+    assert not found & {"gymnasium", "pettingzoo", "torch", "stable_baselines3", "sb3_contrib", "supersuit"}
+
+
+def test_env_package_knows_no_torch():
+    for path in (ROOT / "uam").glob("*.py"):
+        assert not imports(path) & {"torch", "stable_baselines3", "sb3_contrib", "supersuit", "baselines"}, path
+
+
+def test_import_uam_loads_no_learning_stack():
+    code = (
+        "import sys, uam, gymnasium; gymnasium.make('uam/Merge-v0'); "
+        "bad = [m for m in ('torch', 'stable_baselines3', 'supersuit', 'matplotlib') if m in sys.modules]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_ruff_clean():
+    ruff = pytest.importorskip("ruff")
+    r = subprocess.run([sys.executable, "-m", "ruff", "check", str(ROOT)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-3000:]
+    assert ruff
