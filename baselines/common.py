@@ -9,6 +9,7 @@ import os
 import re
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines.evaluate import evaluate
 from uam.metrics import summarize
+from uam.params import check
 from uam.scenario import Scenario
 
 __all__ = [
@@ -26,6 +28,10 @@ __all__ = [
     "read_card",
     "EVAL_COLUMNS",
     "set_torch_threads",
+    "PPOConfig",
+    "add_ppo_args",
+    "ppo_args",
+    "run_training",
 ]
 
 EVAL_COLUMNS = [
@@ -173,3 +179,187 @@ def _json_default(o):
 
 def cpu_count() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+@dataclass
+class PPOConfig:
+    """What every PPO recipe here shares (defaults: the paper's Table 1)."""
+
+    total_timesteps: int = 3_000_000
+    """Transitions collected over all envs."""
+    seed: int = 0
+    """Seeds the network, the PPO sampling and the training traffic."""
+    n_aircraft: int = 10
+    learning_rate: float = 3e-4
+    n_steps: int = 2048
+    """Rollout length per env."""
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    """Hidden layers of the separate actor and critic (tanh, orthogonal init)."""
+    eval_freq: int = 10_000
+    """Transitions between evaluations."""
+    eval_episodes: int = 100
+    checkpoint_freq: int = 50_000
+
+    INT_FIELDS = (
+        "total_timesteps",
+        "n_aircraft",
+        "n_steps",
+        "batch_size",
+        "n_epochs",
+        "eval_freq",
+        "eval_episodes",
+        "checkpoint_freq",
+    )
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        for name in self.INT_FIELDS:
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
+        check(0 < self.gamma <= 1, f"{n}.gamma", "in (0, 1]", self.gamma)
+        check(0 <= self.gae_lambda <= 1, f"{n}.gae_lambda", "in [0, 1]", self.gae_lambda)
+        check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
+        check(self.clip_range > 0, f"{n}.clip_range", "> 0", self.clip_range)
+
+    def ppo_kwargs(self) -> dict[str, Any]:
+        import torch
+
+        return dict(
+            learning_rate=self.learning_rate,
+            n_steps=self.n_steps,
+            batch_size=self.batch_size,
+            n_epochs=self.n_epochs,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            clip_range=self.clip_range,
+            vf_coef=self.vf_coef,
+            ent_coef=self.ent_coef,
+            seed=self.seed,
+            device="cpu",
+            policy_kwargs=dict(
+                net_arch=dict(pi=list(self.net_arch), vf=list(self.net_arch)),
+                activation_fn=torch.nn.Tanh,
+                ortho_init=True,
+            ),
+        )
+
+
+def add_ppo_args(p, d: PPOConfig) -> None:
+    """Command-line flags for the shared PPO recipe, defaults from ``d``."""
+    p.add_argument("--out", required=True, help="output folder (models, logs, checkpoints, card)")
+    p.add_argument("--steps", type=int, default=d.total_timesteps, help="total transitions")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--n-aircraft", type=int, default=d.n_aircraft)
+    p.add_argument("--lr", type=float, default=d.learning_rate)
+    p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout length per env")
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--n-epochs", type=int, default=d.n_epochs)
+    p.add_argument("--gamma", type=float, default=d.gamma)
+    p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
+    p.add_argument("--clip", type=float, default=d.clip_range)
+    p.add_argument("--vf-coef", type=float, default=d.vf_coef)
+    p.add_argument("--ent-coef", type=float, default=d.ent_coef)
+    p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="transitions between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
+    p.add_argument("--checkpoint-freq", type=int, default=d.checkpoint_freq)
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def ppo_args(a) -> dict[str, Any]:
+    """The :class:`PPOConfig` fields from flags added by :func:`add_ppo_args`."""
+    return dict(
+        total_timesteps=a.steps,
+        seed=a.seed,
+        n_aircraft=a.n_aircraft,
+        learning_rate=a.lr,
+        n_steps=a.n_steps,
+        batch_size=a.batch_size,
+        n_epochs=a.n_epochs,
+        gamma=a.gamma,
+        gae_lambda=a.gae_lambda,
+        clip_range=a.clip,
+        vf_coef=a.vf_coef,
+        ent_coef=a.ent_coef,
+        eval_freq=a.eval_freq,
+        eval_episodes=a.eval_episodes,
+        checkpoint_freq=a.checkpoint_freq,
+    )
+
+
+def run_training(
+    cfg: PPOConfig,
+    out_dir: str | Path,
+    algo,
+    vec,
+    policy_kwargs: dict[str, Any],
+    make_controller: Callable[[Any], Any],
+    scenarios: list[Scenario],
+    card: dict,
+    resume: bool,
+    progress_bar: bool,
+    verbose: int = 0,
+    env_kwargs: dict | None = None,
+) -> tuple[dict, Any]:
+    """Create (or resume) a model, learn with evaluation and checkpoints, write the card.
+
+    Writes ``final_model.zip``, ``best_model.zip``, ``card.json``, ``evaluations.csv``,
+    ``progress.csv``, TensorBoard events and ``checkpoints/`` into ``out_dir``.
+    """
+    from dataclasses import asdict
+
+    from stable_baselines3.common.logger import configure
+
+    set_torch_threads(1)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = latest_checkpoint(out) if resume else None
+    if resume and ckpt is None:
+        raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
+    wall_before = 0.0
+    if ckpt is not None:
+        model = algo.load(ckpt, env=vec, device="cpu")
+        if (out / "card.json").exists():
+            wall_before = float(read_card(out / "card.json").get("wall_time_s", 0.0))
+    else:
+        kw = cfg.ppo_kwargs()
+        kw["policy_kwargs"].update(policy_kwargs)
+        model = algo("MlpPolicy", vec, verbose=verbose, **kw)
+    model.set_logger(configure(str(out), ["csv", "tensorboard"]))
+    cb = TrainEvalCallback(
+        make_controller,
+        scenarios,
+        out,
+        eval_freq=cfg.eval_freq,
+        checkpoint_freq=cfg.checkpoint_freq,
+        env_kwargs=env_kwargs,
+    )
+    card = {**card, "recipe": asdict(cfg), "status": "training"}
+    write_card(out / "card.json", {**card, "wall_time_s": wall_before})
+    t0 = time.time()
+    start = model.num_timesteps
+    remaining = cfg.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False, progress_bar=progress_bar)
+    wall = time.time() - t0
+    model.save(out / "final_model")
+    if not (out / "best_model.zip").exists():
+        model.save(out / "best_model")
+    card.update(
+        status="done",
+        timesteps=int(model.num_timesteps),
+        wall_time_s=round(wall_before + wall, 1),
+        steps_per_s=round((model.num_timesteps - start) / wall, 1) if wall > 0 else None,
+        best_eval_mean_return=float(cb.best_return),
+        first_step_eval_success_99=cb.first_99,
+        resumed_from=str(ckpt) if ckpt is not None else None,
+    )
+    write_card(out / "card.json", card)
+    return card, model

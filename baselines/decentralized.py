@@ -28,8 +28,7 @@ cloudpickled copies differ.
 
 from __future__ import annotations
 
-import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +40,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
 
-from baselines.common import TrainEvalCallback, latest_checkpoint, read_card, set_torch_threads, write_card
+from baselines.common import PPOConfig, read_card, run_training, set_torch_threads, write_card
 from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
 from uam.params import LocalRewardParams, TrafficParams, check
 from uam.scenario import sample_scenarios
@@ -270,17 +269,15 @@ VARIANTS = {
 
 
 @dataclass
-class DecentralizedConfig:
+class DecentralizedConfig(PPOConfig):
     """Recipe of a decentralized shared-parameter PPO run."""
 
     variant: str = "d2ma"
     """``"d2ma"`` (K closest intruders, MLP) or ``"d2mav-a"`` (all intruders, attention)."""
     total_timesteps: int = 2_000_000
     """Aircraft-slot transitions over all envs."""
-    seed: int = 0
     team_reward: bool = False
     """Train on the paper's team reward (Eq. 26) instead of Brittain's local reward."""
-    n_aircraft: int = 10
     k_intruders: int | None = None
     """Override the variant's K."""
     command_penalty: float | None = None
@@ -289,37 +286,16 @@ class DecentralizedConfig:
     """SuperSuit copies of the pool (concat_vec_envs_v1)."""
     n_slots: int = 16
     n_sectors: int = 4
-    learning_rate: float = 3e-4
     n_steps: int = 256
     batch_size: int = 512
-    n_epochs: int = 10
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    vf_coef: float = 0.5
-    ent_coef: float = 0.0
-    net_arch: list[int] = field(default_factory=lambda: [64, 64])
     eval_freq: int = 50_000
-    eval_episodes: int = 100
     checkpoint_freq: int = 100_000
+
+    INT_FIELDS = PPOConfig.INT_FIELDS + ("n_envs", "n_slots", "n_sectors")
 
     def __post_init__(self) -> None:
         check(self.variant in VARIANTS, "DecentralizedConfig.variant", f"one of {sorted(VARIANTS)}", self.variant)
-        for name in (
-            "total_timesteps",
-            "n_aircraft",
-            "n_envs",
-            "n_slots",
-            "n_sectors",
-            "n_steps",
-            "batch_size",
-            "n_epochs",
-            "eval_freq",
-            "eval_episodes",
-            "checkpoint_freq",
-        ):
-            v = getattr(self, name)
-            check(isinstance(v, int) and v >= 1, f"DecentralizedConfig.{name}", "an integer >= 1", v)
+        super().__post_init__()
 
     @property
     def k(self) -> int:
@@ -371,55 +347,13 @@ class SB3Decentralized:
 def train_decentralized(
     cfg: DecentralizedConfig, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, verbose: int = 0
 ) -> dict:
-    """Train; writes the same files as :func:`baselines.centralized.train_centralized`."""
+    """Train (see :func:`baselines.common.run_training` for the files written); returns the card."""
     from stable_baselines3 import PPO
-    from stable_baselines3.common.logger import configure
 
-    set_torch_threads(1)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     vec = make_pool_vec_env(cfg)
-    ckpt = latest_checkpoint(out) if resume else None
-    if resume and ckpt is None:
-        raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
-    wall_before = 0.0
-    if ckpt is not None:
-        model = PPO.load(ckpt, env=vec, device="cpu")
-        prior = read_card(out / "card.json") if (out / "card.json").exists() else {}
-        wall_before = float(prior.get("wall_time_s", 0.0))
-    else:
-        policy_kwargs: dict[str, Any] = dict(
-            net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)),
-            activation_fn=nn.Tanh,
-            ortho_init=True,
-        )
-        if cfg.attention:
-            policy_kwargs.update(
-                features_extractor_class=IntruderAttention, features_extractor_kwargs=dict(embed=32, heads=2)
-            )
-        model = PPO(
-            "MlpPolicy",
-            vec,
-            learning_rate=cfg.learning_rate,
-            n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs,
-            gamma=cfg.gamma,
-            gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range,
-            vf_coef=cfg.vf_coef,
-            ent_coef=cfg.ent_coef,
-            policy_kwargs=policy_kwargs,
-            seed=cfg.seed,
-            device="cpu",
-            verbose=verbose,
-        )
-    model.set_logger(configure(str(out), ["csv", "tensorboard"]))
-    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, TrafficParams(n_aircraft=cfg.n_aircraft))
-    cb = TrainEvalCallback(
-        lambda m: SB3Decentralized(m, cfg.k), scen, out, eval_freq=cfg.eval_freq, checkpoint_freq=cfg.checkpoint_freq
-    )
-    recipe = asdict(cfg)
+    extra: dict[str, Any] = {}
+    if cfg.attention:
+        extra = dict(features_extractor_class=IntruderAttention, features_extractor_kwargs=dict(embed=32, heads=2))
     card = {
         "kind": "decentralized",
         "algorithm": "PPO (shared parameters)",
@@ -430,33 +364,18 @@ def train_decentralized(
         "attention": cfg.attention,
         "command_penalty": cfg.penalty,
         "team_reward": cfg.team_reward,
-        "recipe": recipe,
-        "status": "training",
     }
-    write_card(out / "card.json", {**card, "wall_time_s": wall_before})
-    t0 = time.time()
-    start = model.num_timesteps
-    remaining = cfg.total_timesteps - model.num_timesteps
-    if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False, progress_bar=progress_bar)
-    wall = time.time() - t0
-    model.save(out / "final_model")
-    if not (out / "best_model.zip").exists():
-        model.save(out / "best_model")
-    pool_stats = [e.par_env.stats for e in vec.venv.vec_envs]
-    slot_steps = sum(s["slot_steps"] for s in pool_stats)
-    card.update(
-        status="done",
-        timesteps=int(model.num_timesteps),
-        wall_time_s=round(wall_before + wall, 1),
-        steps_per_s=round((model.num_timesteps - start) / wall, 1) if wall > 0 else None,
-        best_eval_mean_return=float(cb.best_return),
-        first_step_eval_success_99=cb.first_99,
-        empty_slot_share=(sum(s["empty_slot_steps"] for s in pool_stats) / slot_steps) if slot_steps else None,
-        overflow_aircraft_steps=sum(s["overflow_aircraft_steps"] for s in pool_stats),
-        resumed_from=str(ckpt) if ckpt is not None else None,
+    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, TrafficParams(n_aircraft=cfg.n_aircraft))
+    card, _ = run_training(
+        cfg, out_dir, PPO, vec, extra, lambda m: SB3Decentralized(m, cfg.k), scen, card, resume, progress_bar, verbose
     )
-    write_card(out / "card.json", card)
+    stats = [e.par_env.stats for e in vec.venv.vec_envs]
+    slot_steps = sum(s["slot_steps"] for s in stats)
+    card.update(
+        empty_slot_share=(sum(s["empty_slot_steps"] for s in stats) / slot_steps) if slot_steps else None,
+        overflow_aircraft_steps=sum(s["overflow_aircraft_steps"] for s in stats),
+    )
+    write_card(Path(out_dir) / "card.json", card)
     return card
 
 

@@ -238,23 +238,40 @@ def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
     return lines
 
 
-def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
+def _sweep_pair(out, controllers, by, xs, key, xlabel, title, fname, baseline_time=None) -> None:
+    """Success (with CI band) and crossing time against a swept parameter."""
     plt = _plt()
-    xs = list(plan.lambdas)
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for i, n in enumerate(controllers):
-        _ci_plot(axes[0], xs, [by[f"lambda={x}"][n] for x in xs], n, i, "success")
-        _ci_plot(axes[1], xs, [by[f"lambda={x}"][n] for x in xs], n, i, "time")
+        recs = [by[key.format(x)][n] for x in xs]
+        _ci_plot(axes[0], xs, recs, n, i, "success")
+        _ci_plot(axes[1], xs, recs, n, i, "time")
     axes[0].set_ylabel("success rate [%]")
     axes[1].set_ylabel("mean crossing time [s]")
-    axes[1].axhline(72, color="k", ls=":", lw=1)
+    if baseline_time is not None:
+        axes[1].axhline(baseline_time, color="k", ls=":", lw=1)
     for ax in axes:
-        ax.set_xlabel("Poisson parameter lambda [s]")
+        ax.set_xlabel(xlabel)
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"Experiment I: Figure 2 sector (routes 7 and 9), {plan.lambda_episodes} episodes per point")
+    fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(out / "exp1_lambda.png", dpi=110)
+    fig.savefig(out / fname, dpi=110)
     plt.close(fig)
+
+
+def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
+    xs = list(plan.lambdas)
+    _sweep_pair(
+        out,
+        controllers,
+        by,
+        xs,
+        "lambda={}",
+        "Poisson parameter lambda [s]",
+        f"Experiment I: Figure 2 sector (routes 7 and 9), {plan.lambda_episodes} episodes per point",
+        "exp1_lambda.png",
+        baseline_time=72,
+    )
     acting = [n for n in controllers if any(r["n_actions"] for r in by["lambda=20"][n])]
     for lam in (20, 10):
         plot_action_distribution(
@@ -322,21 +339,17 @@ def _speed_section(out, controllers, by, plan, figures) -> list[str]:
 
 
 def _routes_section(out, controllers, by, plan, figures) -> list[str]:
-    plt = _plt()
     xs = list(plan.routes)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    for i, n in enumerate(controllers):
-        _ci_plot(axes[0], xs, [by[f"routes={x}"][n] for x in xs], n, i, "success")
-        _ci_plot(axes[1], xs, [by[f"routes={x}"][n] for x in xs], n, i, "time")
-    axes[0].set_ylabel("success rate [%]")
-    axes[1].set_ylabel("mean crossing time [s]")
-    for ax in axes:
-        ax.set_xlabel("number of entry routes")
-    axes[0].legend(fontsize=8)
-    fig.suptitle(f"Experiment II: random routes, lambda = 20, {plan.route_episodes} episodes per point")
-    fig.tight_layout()
-    fig.savefig(out / "exp2_routes.png", dpi=110)
-    plt.close(fig)
+    _sweep_pair(
+        out,
+        controllers,
+        by,
+        xs,
+        "routes={}",
+        "number of entry routes",
+        f"Experiment II: random routes, lambda = 20, {plan.route_episodes} episodes per point",
+        "exp2_routes.png",
+    )
     lines = [
         "## Experiment II: number of entry routes (paper Figures 12-14)",
         "",

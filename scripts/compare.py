@@ -30,6 +30,8 @@ def main(argv=None) -> None:
     p.add_argument("--quick", action="store_true", help="200 episodes")
     p.add_argument("--seed", type=int, default=2023)
     p.add_argument("--preset", default="training", choices=sorted(TRAFFIC_PRESETS), help="traffic distribution")
+    p.add_argument("--inter-arrival-mean", type=float, default=None, help="override lambda [s]")
+    p.add_argument("--n-routes", type=int, nargs="+", default=None, help="override the entry-route counts")
     p.add_argument("--out", default="out/compare", help="output folder")
     p.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
@@ -41,7 +43,14 @@ def main(argv=None) -> None:
         p.error(f"--episodes must be >= 1; got {a.episodes}")
     n = 200 if a.quick else a.episodes
     ctls = list(a.controllers) + list(a.policy)
-    cond = Condition(traffic=traffic_preset(a.preset), seed=a.seed, episodes=n, label=f"{a.preset} distribution")
+    overrides, label = {}, f"{a.preset} distribution"
+    if a.inter_arrival_mean is not None:
+        overrides["inter_arrival_mean"] = a.inter_arrival_mean
+        label += f", lambda = {a.inter_arrival_mean:g} s"
+    if a.n_routes is not None:
+        overrides["n_routes_choices"] = tuple(a.n_routes)
+        label += f", {'/'.join(map(str, a.n_routes))} entry routes"
+    cond = Condition(traffic=traffic_preset(a.preset, **overrides), seed=a.seed, episodes=n, label=label)
     res = compare(
         ctls,
         a.out,
