@@ -37,6 +37,8 @@ def test_mcnemar_exact():
     assert r["a_only"] == 5 and r["b_only"] == 0
     assert r["p_value"] == pytest.approx(2 / 32)
     assert mcnemar_test([True, False], [True, False])["p_value"] == 1.0
+    big = mcnemar_test([True] * 1300 + [False] * 1200, [False] * 1300 + [True] * 1200)
+    assert big["a_only"] == 1300 and 0.04 < big["p_value"] < 0.06  # normal approx: z = 2.0, p = 0.046
     with pytest.raises(ValueError, match="paired"):
         mcnemar_test([True], [True, False])
 

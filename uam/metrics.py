@@ -74,7 +74,10 @@ def mcnemar_test(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
     if n == 0:
         return {"a_only": 0, "b_only": 0, "p_value": 1.0}
     k = min(n01, n10)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    # binomial(n, 1/2) lower tail in log space (2**n overflows a float beyond n ~ 1000)
+    logs = [math.lgamma(n + 1) - math.lgamma(i + 1) - math.lgamma(n - i + 1) - n * math.log(2.0) for i in range(k + 1)]
+    top = max(logs)
+    tail = math.exp(top) * sum(math.exp(x - top) for x in logs)
     return {"a_only": n01, "b_only": n10, "p_value": min(1.0, 2.0 * tail)}
 
 
