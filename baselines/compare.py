@@ -20,7 +20,7 @@ __all__ = ["PAPER", "compare", "paired_crossing_difference", "summary_table", "d
 PAPER = {
     # the paper's section 5.1 figures
     "none": {"success_rate": 0.383, "mean_crossing_time": 72.0},
-    "ppo": {"success_rate": 0.99, "mean_crossing_time": 46.0, "invalid_share": 0.11, "mean_length": 150.0},
+    "ppo": {"success_rate": 0.99, "mean_crossing_time": 46.0, "inactive_share": 0.11, "mean_length": 150.0},
 }
 
 COLUMNS = [
@@ -32,6 +32,7 @@ COLUMNS = [
     "mean_crossing_time",
     "commands_per_aircraft",
     "invalid_share",
+    "inactive_share",
     "mean_length",
     "mean_return",
 ]
@@ -174,6 +175,7 @@ def compare(
         "mean_crossing_time",
         "n_actions",
         "n_invalid",
+        "n_inactive",
         "commands_per_aircraft",
     ]
     _write_csv(out / "episodes.csv", [{k: r[k] for k in ep_cols} for r in recs], ep_cols)
@@ -211,11 +213,13 @@ def _markdown(summaries, paired, rows, cond, ref) -> str:
         "",
         f"{cond.episodes} seeded scenarios (seed {cond.seed}), identical for every controller; "
         "deterministic policies. Crossing time: mean over the aircraft of successful episodes. "
-        "Invalid: commands that change nothing (aircraft not in the sector or at the speed limit).",
+        "Invalid: commands that change nothing (aircraft not in the sector or at the speed limit); "
+        "'to inactive aircraft' counts only the former, which is what the paper calls invalid actions.",
         "",
         _md_table(rows),
         "",
-        "Paper (Santana 2023, section 5.1): PPO 99 % success, 46 s crossing time, ~11 % invalid actions, "
+        "Paper (Santana 2023, section 5.1): PPO 99 % success, 46 s crossing time, ~11 % invalid actions "
+        "(commands to inactive aircraft), "
         "~150 steps per episode; no controller ~38 % (0.383), 72 s.",
         "",
     ]

@@ -117,7 +117,9 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
             o, r, term, _, _ = env.step(a)
             ret[b] += r
             if term:
-                records.append(episode_record(env.sim, episode[b], ret[b], env.n_actions, env.n_invalid, logs[b]))
+                records.append(
+                    episode_record(env.sim, episode[b], ret[b], env.n_actions, env.n_invalid, logs[b], env.n_inactive)
+                )
                 if bar is not None:
                     bar.update(1)
                 load(b)

@@ -61,7 +61,9 @@ class CentralizedController(gymnasium.Env):
     Every step: ``active`` (bool per slot), ``reward_components``, ``commanded``
     (slot or None), ``valid_action``. At the end also ``success``, ``collision``,
     ``crossing_times`` (s per aircraft, NaN if it did not exit), ``n_commands``
-    (per aircraft), ``n_actions`` and ``n_invalid`` (commands in the episode).
+    (per aircraft), ``n_actions``, ``n_invalid`` (commands that changed nothing:
+    aircraft not in the sector or at the speed limit) and ``n_inactive`` (commands
+    to aircraft not in the sector: the paper's "invalid actions").
 
     ## Arguments
     ``n_aircraft``; ``sector``, ``traffic``, ``reward`` dataclasses; any field of
@@ -111,6 +113,7 @@ class CentralizedController(gymnasium.Env):
         self._obs = np.zeros(3 * n, dtype=np.float32)
         self.n_actions = 0
         self.n_invalid = 0
+        self.n_inactive = 0
         self.last_commanded: int | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -119,7 +122,7 @@ class CentralizedController(gymnasium.Env):
         if seed is not None or self.parallel._rng is None:
             self.parallel._rng = self.np_random
         self.parallel.begin(None, options)
-        self.n_actions = self.n_invalid = 0
+        self.n_actions = self.n_invalid = self.n_inactive = 0
         self.last_commanded = None
         obs = global_observation(self.sim, self._obs).copy()
         info = {"active": self.sim.status == ACTIVE}
@@ -160,6 +163,7 @@ class CentralizedController(gymnasium.Env):
             valid = self._valid(i, delta)
             self.n_actions += 1
             self.n_invalid += not valid
+            self.n_inactive += sim.status[i] != ACTIVE
             self.sim.command_one(i, delta)
         ev = self.parallel.advance()
         self.last_commanded = i
@@ -180,6 +184,7 @@ class CentralizedController(gymnasium.Env):
                 n_commands=sim.n_commands.copy(),
                 n_actions=self.n_actions,
                 n_invalid=self.n_invalid,
+                n_inactive=self.n_inactive,
             )
         if self.render_mode == "human":
             self.render()

@@ -5,7 +5,9 @@ return, crossing times, commands and invalid commands, and where along the
 route speed-ups and slow-downs were given. Over a set of episodes
 (:func:`summarize`): success with a 95 % Wilson interval, mean crossing time
 per aircraft (aircraft of successful episodes, as the paper), invalid share of
-all commands, mean episode length, commands per aircraft.
+all commands (commands that changed nothing) and the share sent to aircraft
+not in the sector (the paper's "invalid actions"), mean episode length,
+commands per aircraft.
 """
 
 from __future__ import annotations
@@ -113,6 +115,7 @@ def episode_record(
     n_actions: int,
     n_invalid: int,
     log: ActionLog,
+    n_inactive: int = 0,
 ) -> dict:
     """One finished episode as a flat record."""
     ct = sim.crossing_times
@@ -128,6 +131,7 @@ def episode_record(
         "n_aircraft": int(sim.n),
         "n_actions": int(n_actions),
         "n_invalid": int(n_invalid),
+        "n_inactive": int(n_inactive),
         "commands_per_aircraft": n_actions / sim.n,
         "speed_up_by_distance": log.up.tolist(),
         "slow_down_by_distance": log.down.tolist(),
@@ -147,6 +151,7 @@ def summarize(records: Iterable[dict]) -> dict:
     ct = np.concatenate(won) if won else np.array([])
     n_act = sum(r["n_actions"] for r in recs)
     n_inv = sum(r["n_invalid"] for r in recs)
+    n_ina = sum(r.get("n_inactive", 0) for r in recs)
     return {
         "episodes": n,
         "successes": k,
@@ -156,6 +161,7 @@ def summarize(records: Iterable[dict]) -> dict:
         "mean_crossing_time": float(ct.mean()) if ct.size else math.nan,
         "std_crossing_time": float(ct.std()) if ct.size else math.nan,
         "invalid_share": n_inv / n_act if n_act else 0.0,
+        "inactive_share": n_ina / n_act if n_act else 0.0,
         "n_commands": int(n_act),
         "n_invalid": int(n_inv),
         "mean_length": float(np.mean([r["length"] for r in recs])),
