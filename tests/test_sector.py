@@ -148,3 +148,18 @@ def test_action_masks_convention():
         assert info["valid_action"]
         if term:
             break
+
+
+def test_invalid_and_inactive_command_counts():
+    sc = uam.Scenario(entry_angles=(90.0,), routes=(90.0, 90.0), arrival_times=(0.0, 50.0), entry_speeds=(90.0, 50.0))
+    env = uam.CentralizedController(n_aircraft=2)
+    env.reset(options={"scenario": sc})
+    env.step(4)  # speed up aircraft 1: not arrived yet
+    env.step(2)  # speed up aircraft 0: already at 90 m/s
+    env.step(1)  # slow aircraft 0: valid
+    assert (env.n_actions, env.n_invalid, env.n_inactive) == (3, 2, 1)
+    while True:
+        *_, term, _, info = env.step(0)
+        if term:
+            break
+    assert (info["n_actions"], info["n_invalid"], info["n_inactive"]) == (3, 2, 1)
