@@ -44,7 +44,7 @@ def plot_comparison(summaries: dict, path: Path, paper: dict, label: Callable[[s
     lo = rate - np.array([x["success_ci_low"] for x in s]) * 100
     hi = np.array([x["success_ci_high"] for x in s]) * 100 - rate
     cols = [color(n, i) for i, n in enumerate(names)]
-    axes[0].barh(y, rate, xerr=[lo, hi], color=cols, capsize=3)
+    axes[0].barh(y, rate, xerr=[np.maximum(lo, 0), np.maximum(hi, 0)], color=cols, capsize=3)
     axes[0].set_xlabel("success rate [%] (95 % Wilson CI)")
     axes[0].set_xlim(0, 105)
     ct = [x["mean_crossing_time"] for x in s]
