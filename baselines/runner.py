@@ -9,6 +9,7 @@ the number of workers.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -152,7 +153,10 @@ def run_conditions(
             for i, t in enumerate(tasks):
                 collect(i, run_task(t))
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as ex:
+            # forkserver: workers start from a clean process, never a fork of one whose
+            # torch/OpenMP thread pools are already running (a fork of those can hang)
+            ctx = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, mp_context=ctx) as ex:
                 futs = {ex.submit(run_task, t): i for i, t in enumerate(tasks)}
                 from concurrent.futures import as_completed
 
