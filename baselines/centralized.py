@@ -54,6 +54,7 @@ class SB3Centralized:
         self.model = model
         self.masked = masked
         self.name = name
+        self.n_aircraft = (model.observation_space.shape[0]) // 3
 
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
         if self.masked:

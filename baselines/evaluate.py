@@ -68,6 +68,13 @@ def evaluate(
         f"scenarios of one aircraft count ({n})",
         sorted({s.n_aircraft for s in scenarios}),
     )
+    want = getattr(controller, "n_aircraft", None)
+    check(
+        want is None or want == n,
+        "scenarios",
+        f"scenarios of {want} aircraft (the policy {getattr(controller, 'name', '')!r} was trained for N = {want})",
+        f"{n} aircraft",
+    )
     bar = _progress(len(scenarios), desc, progress)
     run = _run_centralized if kind == "centralized" else _run_decentralized
     try:

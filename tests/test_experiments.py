@@ -2,14 +2,30 @@
 
 from baselines.experiments import ExperimentPlan, run_experiments
 
-FIGS = ["training_curves.png", "cv_curves.png", "exp1_lambda.png", "exp1_actions_lambda20.png",
-        "exp1_actions_lambda10.png", "exp1_entry_speed.png", "exp2_routes.png", "exp2_actions_routes2.png",
-        "exp2_actions_routes3.png"]
+FIGS = [
+    "training_curves.png",
+    "cv_curves.png",
+    "exp1_lambda.png",
+    "exp1_actions_lambda20.png",
+    "exp1_actions_lambda10.png",
+    "exp1_entry_speed.png",
+    "exp2_routes.png",
+    "exp2_actions_routes2.png",
+    "exp2_actions_routes3.png",
+]
 
 
 def test_experiments_report(tmp_path):
-    plan = ExperimentPlan(lambdas=(10, 20), lambda_episodes=20, speeds=(50.0, 90.0), speed_episodes=20,
-                          routes=(2, 3), route_episodes=20, blocked_episodes=40, baseline_episodes=100)
+    plan = ExperimentPlan(
+        lambdas=(10, 20),
+        lambda_episodes=20,
+        speeds=(50.0, 90.0),
+        speed_episodes=20,
+        routes=(2, 3),
+        route_episodes=20,
+        blocked_episodes=40,
+        baseline_episodes=100,
+    )
     res = run_experiments(tmp_path, ["none", "fcfs", "masked"], plan, workers=2, progress=False)
     for f in FIGS + ["report.md", "results.csv", "results.json"]:
         assert (tmp_path / f).exists() and (tmp_path / f).stat().st_size > 0, f

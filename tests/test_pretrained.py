@@ -51,6 +51,12 @@ def test_loading_into_another_aircraft_count_fails_clearly():
         load_centralized(PRETRAINED / "ppo_masked.zip", n_aircraft=5)
 
 
+def test_flying_a_policy_on_another_aircraft_count_fails_clearly():
+    ctl = make_controller("ppo")
+    with pytest.raises(ValueError, match=r"^scenarios must be scenarios of 10 aircraft .* got '5 aircraft'"):
+        evaluate(ctl, uam.sample_scenarios(1, 2, uam.TrafficParams(n_aircraft=5)))
+
+
 def test_missing_card_fails_clearly(tmp_path):
     import shutil
 
