@@ -97,11 +97,14 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
     assert r.returncode != 0 and "no checkpoint under" in r.stderr
 
 
-@pytest.mark.parametrize("variant", ["d2ma", "d2mav-a"])
-def test_decentralized_cli_writes_loadable_model(tmp_path, variant):
+@pytest.mark.parametrize(
+    "variant, extra", [("d2ma", []), ("d2mav-a", []), ("d2ma", ["--team-reward"])], ids=["d2ma", "d2mav-a", "d2ma-team"]
+)
+def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
     out = tmp_path / "run"
     run(
         "scripts.train_decentralized",
+        *extra,
         "--out",
         str(out),
         "--variant",
@@ -122,6 +125,7 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant):
     )
     card = json.loads((out / "card.json").read_text())
     assert card["status"] == "done" and card["variant"] == variant
+    assert card["team_reward"] == bool(extra)
     assert card["empty_slot_share"] < 0.3
     ctl = load_decentralized(_card_for(out))
     assert len(evaluate(ctl, uam.sample_scenarios(5, 4))) == 4
