@@ -72,6 +72,7 @@ def summary_table(summaries: dict[str, dict]) -> list[list[str]]:
             "crossing time [s]",
             "commands / aircraft",
             "invalid share",
+            "to inactive aircraft",
             "episode length [s]",
         ]
     ]
@@ -84,6 +85,7 @@ def summary_table(summaries: dict[str, dict]) -> list[list[str]]:
                 _fmt(s["mean_crossing_time"]),
                 _fmt(s["commands_per_aircraft"], nd=2),
                 _fmt(s["invalid_share"], True),
+                _fmt(s.get("inactive_share", 0.0), True),
                 _fmt(s["mean_length"]),
             ]
         )
