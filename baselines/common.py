@@ -332,6 +332,9 @@ def run_training(
         kw = cfg.ppo_kwargs()
         kw["policy_kwargs"].update(policy_kwargs)
         model = algo("MlpPolicy", vec, verbose=verbose, **kw)
+    if ckpt is not None and (out / "progress.csv").exists():
+        # SB3's CSV logger starts a fresh file: keep the interrupted run's log beside it
+        (out / "progress.csv").rename(out / f"progress_until_{model.num_timesteps}.csv")
     model.set_logger(configure(str(out), ["csv", "tensorboard"]))
     cb = TrainEvalCallback(
         make_controller,
