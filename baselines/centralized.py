@@ -129,7 +129,7 @@ def load_centralized(path: str | Path, n_aircraft: int | None = None) -> SB3Cent
     check(
         got == want and model.action_space.n == 2 * n + 1,
         f"policy {zip_path.name}",
-        f"trained for N = {n} aircraft (observation {want}, {2 * n + 1} actions)",
-        f"observation {got}, {model.action_space.n} actions (N = {got[0] // 3})",
+        f"a policy for N = {n} aircraft (observation {want}, {2 * n + 1} actions) to fly this env",
+        f"a policy for N = {got[0] // 3} (observation {got}, {model.action_space.n} actions)",
     )
     return SB3Centralized(model, masked, name=zip_path.stem)

@@ -47,7 +47,9 @@ def test_decentralized_policies_fly_through_pettingzoo(name):
 
 
 def test_loading_into_another_aircraft_count_fails_clearly():
-    with pytest.raises(ValueError, match=r"trained for N = 5 aircraft .* got observation \(30,\), 21 actions"):
+    with pytest.raises(
+        ValueError, match=r"^policy ppo_masked.zip must be a policy for N = 5 aircraft .* got 'a policy for N = 10"
+    ):
         load_centralized(PRETRAINED / "ppo_masked.zip", n_aircraft=5)
 
 
