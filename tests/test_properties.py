@@ -34,6 +34,7 @@ def test_centralized_invariants(traffic, seed):
         obs, r, term, trunc, info = env.step(a)
         assert np.isfinite(obs).all() and env.observation_space.contains(obs)
         act = sim.status == ACTIVE
+        np.testing.assert_array_equal(sim.active, act)  # the maintained mask agrees with the status
         # speeds inside the envelope
         assert ((sim.speed[act] >= sec.v_min) & (sim.speed[act] <= sec.v_max)).all()
         # every aircraft accounted for, and inactive slots are zero

@@ -125,7 +125,7 @@ class CentralizedController(gymnasium.Env):
         self.n_actions = self.n_invalid = self.n_inactive = 0
         self.last_commanded = None
         obs = global_observation(self.sim, self._obs).copy()
-        info = {"active": self.sim.status == ACTIVE}
+        info = {"active": self.sim.active.copy()}
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -171,7 +171,7 @@ class CentralizedController(gymnasium.Env):
         reward = comps["episode"] + comps["separation"] + comps["speed"] + comps["action"]
         obs = global_observation(sim, self._obs).copy()
         info: dict[str, Any] = {
-            "active": sim.status == ACTIVE,
+            "active": sim.active.copy(),
             "reward_components": comps,
             "commanded": i,
             "valid_action": bool(valid),

@@ -89,6 +89,10 @@ class MergeSim:
         else:
             self.start_progress = np.asarray(scenario.start_progress, dtype=float)
         self.status = np.full(n, WAITING, dtype=np.int8)
+        self.active = np.zeros(n, dtype=bool)  # status == ACTIVE, kept in step with status
+        self._L = float(s.route_length)
+        self._L2 = float(s.crossing_distance)
+        self._dt = float(s.dt)
         self.progress = np.zeros(n)
         self.speed = np.zeros(n)
         self.entered_at = np.full(n, np.nan)
@@ -120,7 +124,7 @@ class MergeSim:
         if self.terminated:
             raise RuntimeError("MergeSim.step called after the episode ended; call reset")
         s = self.sector
-        active = self.status == ACTIVE
+        active = self.active
         if deltas is not None:
             cmd = deltas != 0
             if cmd.any():
@@ -129,15 +133,16 @@ class MergeSim:
                 if eff.any():
                     v = self.speed[eff] + deltas[eff] * s.v_step
                     self.speed[eff] = np.clip(v, s.v_min, s.v_max)
-        self.time += s.dt
+        self.time += self._dt
         self.steps += 1
-        # move (np.where keeps waiting and departed aircraft where they are)
-        self.progress += np.where(active, self.speed * s.dt, 0.0)
+        # move (waiting and departed aircraft stay where they are)
+        self.progress += self.speed * active * self._dt
         # leave
-        gone = active & (self.progress >= s.crossing_distance)
+        gone = active & (self.progress >= self._L2)
         if gone.any():
             left = gone.nonzero()[0]
             self.status[left] = LEFT
+            self.active[left] = False
             self.exited_at[left] = self.time
         else:
             left = _EMPTY
@@ -150,7 +155,7 @@ class MergeSim:
         """Apply one command (the paper's action) before :meth:`step` with no deltas."""
         s = self.sector
         self.n_commands[index] += 1
-        if self.status[index] == ACTIVE and not self.blocked[index]:
+        if self.active[index] and not self.blocked[index]:
             v = self.speed[index] + delta * s.v_step
             self.speed[index] = min(max(v, s.v_min), s.v_max)
 
@@ -166,21 +171,21 @@ class MergeSim:
         self._next_arrival = k
         idx = np.arange(k0, k)
         self.status[idx] = ACTIVE
+        self.active[idx] = True
         self.progress[idx] = self.start_progress[idx]
         self.speed[idx] = self.entry_speeds[idx]
         self.entered_at[idx] = self.time
         return idx
 
     def _positions(self) -> None:
-        L = self.sector.route_length
-        before = self.before_merge = L - self.progress
+        before = self.before_merge = self._L - self.progress
         entry = self.on_entry = before > 0
         self.x = np.where(entry, before * self.ux, -before)
         self.y = np.where(entry, before * self.uy, 0.0)
 
     def _separation(self) -> np.ndarray:
         """Pairwise distances of active aircraft; returns aircraft in collision."""
-        idx = self.active_idx = (self.status == ACTIVE).nonzero()[0]
+        idx = self.active_idx = self.active.nonzero()[0]
         m = idx.size
         if m < 2:
             self.pair_a = self.pair_b = idx[:0]
@@ -198,16 +203,13 @@ class MergeSim:
     def _finish(self, arrived: np.ndarray, left: np.ndarray, collided: np.ndarray) -> StepEvents:
         if collided.size:
             self.status[collided] = COLLIDED
+            self.active[collided] = False
             self.terminated = self.collision = True
-        elif self._next_arrival == self.n and not (self.status == ACTIVE).any():
+        elif self._next_arrival == self.n and not self.active.any():
             self.terminated = self.success = True
         return StepEvents(arrived, left, collided, self.terminated, self.success)
 
     # -- views -----------------------------------------------------------
-    @property
-    def active(self) -> np.ndarray:
-        return self.status == ACTIVE
-
     @property
     def distance_to_merge(self) -> np.ndarray:
         """Unsigned distance to the merge point along the route [m]."""
@@ -245,11 +247,8 @@ def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> dict[st
         }
     sp = sim.sector
     d = sim.pair_d
-    if d.size:
-        conflict = (d >= sp.inner_boundary) & (d < sp.outer_boundary)
-        r_s = float(params.beta_s * np.sum((sp.outer_boundary - d)[conflict]) / d.size)
-    else:
-        r_s = 0.0
+    # not terminal, so every pair is beyond the inner boundary: only d < outer contributes
+    r_s = float(params.beta_s * np.maximum(sp.outer_boundary - d, 0.0).sum() / d.size) if d.size else 0.0
     idx = sim.active_idx
     r_v = float(params.beta_v * sim.speed[idx].sum() / idx.size) if idx.size else 0.0
     return {"episode": 0.0, "separation": r_s, "speed": r_v, "action": params.beta_u if commanded else 0.0}

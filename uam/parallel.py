@@ -23,11 +23,10 @@ def global_observation(sim: MergeSim, out: np.ndarray | None = None) -> np.ndarr
     s = sim.sector
     obs = np.empty(3 * sim.n, dtype=np.float32) if out is None else out
     o = obs.reshape(sim.n, 3)
-    act = sim.status == ACTIVE
     o[:, 0] = np.where(sim.on_entry, sim.angle_norm, -1.0)
     o[:, 1] = sim.speed * (2.0 / (s.v_max - s.v_min)) - (2.0 * s.v_min / (s.v_max - s.v_min) + 1.0)
     o[:, 2] = np.abs(sim.before_merge) * (2.0 / s.route_length) - 1.0
-    o *= act[:, None]
+    o *= sim.active[:, None]
     return obs
 
 
