@@ -163,3 +163,18 @@ def test_invalid_and_inactive_command_counts():
         if term:
             break
     assert (info["n_actions"], info["n_invalid"], info["n_inactive"]) == (3, 2, 1)
+
+
+def test_reward_components_are_read_only_and_copy_cheaply():
+    import copy
+    import pickle
+
+    env = uam.CentralizedController()
+    env.reset(seed=0)
+    *_, info = env.step(0)
+    c = info["reward_components"]
+    with pytest.raises(TypeError, match="read-only"):
+        c["speed"] = 1.0
+    assert copy.deepcopy(c) is c
+    back = pickle.loads(pickle.dumps(c))
+    assert back == c and isinstance(back, type(c))

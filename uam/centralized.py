@@ -147,24 +147,34 @@ class CentralizedController(gymnasium.Env):
         m[2::2] = act & (sim.speed < s.v_max)
         return m
 
-    def step(self, action):
-        sim = self.sim
-        if sim.scenario is None:
-            raise RuntimeError("CentralizedController.step called before reset")
+    def _parse_action(self, action) -> int:
         try:
             a = int(action)
             ok = a == action and not isinstance(action, bool)
         except (TypeError, ValueError):
             ok = False
         check(ok and 0 <= a < 2 * self.n_aircraft + 1, "action", f"an integer in [0, {2 * self.n_aircraft}]", action)
+        return a
+
+    def step(self, action):
+        sim = self.sim
+        if sim.scenario is None:
+            raise RuntimeError("CentralizedController.step called before reset")
+        # fast path for the ints SB3 and users pass; anything else is validated in full
+        if (type(action) is int or isinstance(action, np.integer)) and 0 <= action <= 2 * self.n_aircraft:
+            a = int(action)
+        else:
+            a = self._parse_action(action)
         i, delta = decode_action(a)
         valid = True
         if i is not None:
-            valid = self._valid(i, delta)
+            active = bool(sim.active[i])
+            v = float(sim.speed[i])
+            valid = active and (v > self.sector.v_min if delta < 0 else v < self.sector.v_max)
             self.n_actions += 1
             self.n_invalid += not valid
-            self.n_inactive += sim.status[i] != ACTIVE
-            self.sim.command_one(i, delta)
+            self.n_inactive += not active
+            sim.command_one(i, delta)
         ev = self.parallel.advance()
         self.last_commanded = i
         comps = team_reward(sim, i is not None, self.reward_params)

@@ -28,7 +28,7 @@ import numpy as np
 from uam.params import RewardParams, SectorParams, check
 from uam.scenario import EXIT, Scenario
 
-__all__ = ["MergeSim", "StepEvents", "WAITING", "ACTIVE", "LEFT", "COLLIDED", "team_reward"]
+__all__ = ["MergeSim", "RewardComponents", "StepEvents", "WAITING", "ACTIVE", "LEFT", "COLLIDED", "team_reward"]
 
 WAITING, ACTIVE, LEFT, COLLIDED = 0, 1, 2, 3
 
@@ -230,7 +230,31 @@ class MergeSim:
         return self.exited_at - self.entered_at
 
 
-def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> dict[str, float]:
+class RewardComponents(dict):
+    """The named terms of one step's reward (read-only); their sum is the reward.
+
+    Read-only, so copying it (SB3's DummyVecEnv deep-copies every info dict every
+    step) can hand out the same object.
+    """
+
+    __slots__ = ()
+
+    def _read_only(self, *args, **kwargs):
+        raise TypeError("reward components are read-only")
+
+    __setitem__ = __delitem__ = update = setdefault = pop = popitem = clear = _read_only
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __reduce__(self):
+        return (RewardComponents, (dict(self),))
+
+
+def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> RewardComponents:
     """The paper's reward (Eqs. 22-26) after a step, as named components.
 
     On the terminal step only the episode term ``+-L``; otherwise the separation
@@ -239,19 +263,23 @@ def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> dict[st
     aircraft) and the action term (``beta_u`` for any command).
     """
     if sim.terminated:
-        return {
-            "episode": params.terminal if sim.success else -params.terminal,
-            "separation": 0.0,
-            "speed": 0.0,
-            "action": 0.0,
-        }
+        return RewardComponents(
+            {
+                "episode": params.terminal if sim.success else -params.terminal,
+                "separation": 0.0,
+                "speed": 0.0,
+                "action": 0.0,
+            }
+        )
     sp = sim.sector
     d = sim.pair_d
     # not terminal, so every pair is beyond the inner boundary: only d < outer contributes
     r_s = float(params.beta_s * np.maximum(sp.outer_boundary - d, 0.0).sum() / d.size) if d.size else 0.0
     idx = sim.active_idx
     r_v = float(params.beta_v * sim.speed[idx].sum() / idx.size) if idx.size else 0.0
-    return {"episode": 0.0, "separation": r_s, "speed": r_v, "action": params.beta_u if commanded else 0.0}
+    return RewardComponents(
+        {"episode": 0.0, "separation": r_s, "speed": r_v, "action": params.beta_u if commanded else 0.0}
+    )
 
 
 def check_deltas(deltas: np.ndarray, n: int) -> None:
