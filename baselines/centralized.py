@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines.common import PPOConfig, read_card, run_training, set_torch_threads
+from baselines.common import PPOConfig, policy_card, run_training
 from uam.centralized import CentralizedController
 from uam.params import check
 from uam.scenario import sample_scenarios
@@ -115,12 +115,7 @@ def load_centralized(path: str | Path, n_aircraft: int | None = None) -> SB3Cent
     Raises ``ValueError`` if the policy was trained for another aircraft count
     or observation layout than ``n_aircraft`` (default: the card's).
     """
-    set_torch_threads(1)
-    p = Path(path)
-    zip_path = p if p.suffix == ".zip" else p.with_suffix(".zip")
-    card_path = zip_path.with_suffix(".json")
-    card = read_card(card_path) if card_path.exists() else read_card(zip_path.parent / "card.json")
-    check(card.get("kind") == "centralized", f"policy card {card_path}", "kind 'centralized'", card.get("kind"))
+    zip_path, card = policy_card(path, "centralized")
     masked = card["algorithm"] == "MaskablePPO"
     model = _algo(masked).load(zip_path, device="cpu")
     n = n_aircraft if n_aircraft is not None else card["n_aircraft"]

@@ -40,7 +40,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
 
-from baselines.common import PPOConfig, read_card, run_training, set_torch_threads, write_card
+from baselines.common import PPOConfig, policy_card, run_training, write_card
 from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
 from uam.params import LocalRewardParams, TrafficParams, check
 from uam.scenario import sample_scenarios
@@ -385,12 +385,7 @@ def load_decentralized(path: str | Path) -> SB3Decentralized:
     The policy sees K intruders whatever the sector's N, so it flies any N."""
     from stable_baselines3 import PPO
 
-    set_torch_threads(1)
-    p = Path(path)
-    zip_path = p if p.suffix == ".zip" else p.with_suffix(".zip")
-    card_path = zip_path.with_suffix(".json")
-    card = read_card(card_path) if card_path.exists() else read_card(zip_path.parent / "card.json")
-    check(card.get("kind") == "decentralized", f"policy card {card_path}", "kind 'decentralized'", card.get("kind"))
+    zip_path, card = policy_card(path, "decentralized")
     model = PPO.load(zip_path, device="cpu")
     k = int(card["k_intruders"])
     want = (N_OWN + N_INT * k,)
