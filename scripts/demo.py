@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 from baselines.zoo import CONTROLLERS, make_controller
 from uam.centralized import CentralizedController
 from uam.render import write_animation
@@ -38,7 +40,7 @@ def main(argv=None) -> None:
             break
     write_animation(frames, a.out, fps=a.fps)
     ct = info["crossing_times"]
-    done = ct[~(ct != ct)]
+    done = ct[~np.isnan(ct)]
     outcome = "success" if info["success"] else "collision"
     print(
         f"{ctl.name}: {outcome} after {env.sim.steps} s; {done.size}/{env.n_aircraft} aircraft crossed, "
