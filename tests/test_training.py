@@ -29,6 +29,20 @@ SHORT = [
     "--no-progress",
 ]
 
+DEC_SHORT = [
+    "--n-steps",
+    "64",
+    "--batch-size",
+    "256",
+    "--eval-freq",
+    "2048",
+    "--eval-episodes",
+    "4",
+    "--checkpoint-freq",
+    "2048",
+    "--no-progress",
+]
+
 
 def run(module, *args):
     r = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=300)
@@ -102,27 +116,7 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
 )
 def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
     out = tmp_path / "run"
-    run(
-        "scripts.train_decentralized",
-        *extra,
-        "--out",
-        str(out),
-        "--variant",
-        variant,
-        "--steps",
-        "4096",
-        "--n-steps",
-        "64",
-        "--batch-size",
-        "256",
-        "--eval-freq",
-        "2048",
-        "--eval-episodes",
-        "4",
-        "--checkpoint-freq",
-        "2048",
-        "--no-progress",
-    )
+    run("scripts.train_decentralized", *extra, "--out", str(out), "--variant", variant, "--steps", "4096", *DEC_SHORT)
     card = json.loads((out / "card.json").read_text())
     assert card["status"] == "done" and card["variant"] == variant
     assert card["team_reward"] == bool(extra)
@@ -133,22 +127,7 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
 
 def test_decentralized_resume(tmp_path):
     out = tmp_path / "run"
-    base = [
-        "--out",
-        str(out),
-        "--n-steps",
-        "64",
-        "--batch-size",
-        "256",
-        "--eval-freq",
-        "2048",
-        "--eval-episodes",
-        "4",
-        "--checkpoint-freq",
-        "2048",
-        "--no-progress",
-    ]
-    run("scripts.train_decentralized", *base, "--steps", "4096")
-    run("scripts.train_decentralized", *base, "--steps", "8192", "--resume")
+    run("scripts.train_decentralized", "--out", str(out), "--steps", "4096", *DEC_SHORT)
+    run("scripts.train_decentralized", "--out", str(out), "--steps", "8192", "--resume", *DEC_SHORT)
     card = json.loads((out / "card.json").read_text())
     assert card["timesteps"] >= 8192 and card["resumed_from"]
