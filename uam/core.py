@@ -280,8 +280,3 @@ def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> RewardC
     return RewardComponents(
         {"episode": 0.0, "separation": r_s, "speed": r_v, "action": params.beta_u if commanded else 0.0}
     )
-
-
-def check_deltas(deltas: np.ndarray, n: int) -> None:
-    check(deltas.shape == (n,), "deltas", f"an array of shape ({n},)", deltas.shape)
-    check(bool(np.isin(deltas, (-1, 0, 1)).all()), "deltas", "values in {-1, 0, +1}", deltas)
