@@ -69,8 +69,8 @@ def bench_parallel(steps: int = 20_000, seed: int = 0) -> tuple[float, float]:
 
 def bench_no_controller(episodes: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Episodes/s of the no-controller evaluation: (bare core, through the batched evaluator)."""
-    from baselines.evaluate import evaluate
-    from baselines.rules import NoAction
+    from uam_baselines.evaluate import evaluate
+    from uam_baselines.rules import NoAction
 
     scen = sample_scenarios(seed, episodes)
     sim = MergeSim()

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from uam_baselines.common import PPOConfig, policy_card, run_training
 
-from baselines.common import PPOConfig, policy_card, run_training
 from uam.centralized import CentralizedController
 from uam.params import check
 from uam.scenario import sample_scenarios
@@ -46,7 +46,7 @@ def make_vec_env(cfg: CentralizedConfig):
 
 
 class SB3Centralized:
-    """An SB3 (Maskable)PPO model as a controller for :func:`baselines.evaluate.evaluate`."""
+    """An SB3 (Maskable)PPO model as a controller for :func:`uam_baselines.evaluate.evaluate`."""
 
     kind = "centralized"
 
@@ -81,7 +81,7 @@ def train_centralized(
     progress_bar: bool = True,
     verbose: int = 0,
 ) -> dict:
-    """Train (see :func:`baselines.common.run_training` for the files written); returns the card."""
+    """Train (see :func:`uam_baselines.common.run_training` for the files written); returns the card."""
     vec = make_vec_env(cfg)
     card = {
         "kind": "centralized",

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from uam_baselines.evaluate import evaluate
 
-from baselines.evaluate import evaluate
 from uam.metrics import summarize
 from uam.params import check
 from uam.scenario import Scenario

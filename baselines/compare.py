@@ -9,9 +9,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from uam_baselines.runner import Condition, run_conditions
+from uam_baselines.zoo import CONTROLLERS
 
-from baselines.runner import Condition, run_conditions
-from baselines.zoo import CONTROLLERS
 from uam.metrics import mcnemar_test, summarize
 from uam.params import check
 
@@ -200,7 +200,7 @@ def compare(
             default=float,
         )
     )
-    from baselines.plots import plot_action_distribution, plot_comparison
+    from uam_baselines.plots import plot_action_distribution, plot_comparison
 
     plot_comparison(summaries, out / "comparison.png", PAPER, display_name)
     plot_action_distribution(

@@ -39,8 +39,8 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
+from uam_baselines.common import PPOConfig, policy_card, run_training, write_card
 
-from baselines.common import PPOConfig, policy_card, run_training, write_card
 from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
 from uam.params import LocalRewardParams, TrafficParams, check
 from uam.scenario import sample_scenarios
@@ -330,7 +330,7 @@ def make_pool_vec_env(cfg: DecentralizedConfig) -> SeedableVecEnv:
 
 
 class SB3Decentralized:
-    """A shared-parameter SB3 policy as a controller for :func:`baselines.evaluate.evaluate`."""
+    """A shared-parameter SB3 policy as a controller for :func:`uam_baselines.evaluate.evaluate`."""
 
     kind = "decentralized"
 
@@ -347,7 +347,7 @@ class SB3Decentralized:
 def train_decentralized(
     cfg: DecentralizedConfig, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, verbose: int = 0
 ) -> dict:
-    """Train (see :func:`baselines.common.run_training` for the files written); returns the card."""
+    """Train (see :func:`uam_baselines.common.run_training` for the files written); returns the card."""
     from stable_baselines3 import PPO
 
     vec = make_pool_vec_env(cfg)

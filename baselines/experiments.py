@@ -21,11 +21,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from uam_baselines.compare import PAPER, _md_table, display_name, summary_table
+from uam_baselines.plots import _plt, color, plot_action_distribution
+from uam_baselines.runner import Condition, run_conditions
+from uam_baselines.zoo import CONTROLLERS, PRETRAINED
 
-from baselines.compare import PAPER, _md_table, display_name, summary_table
-from baselines.plots import _plt, color, plot_action_distribution
-from baselines.runner import Condition, run_conditions
-from baselines.zoo import CONTROLLERS, PRETRAINED
 from uam.metrics import cv_curve, mcnemar_test, summarize, z_test_proportion
 from uam.scenario import traffic_preset
 

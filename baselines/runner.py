@@ -16,8 +16,8 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from uam_baselines.evaluate import evaluate
 
-from baselines.evaluate import evaluate
 from uam.params import TrafficParams, check
 from uam.scenario import Scenario, sample_scenario
 
@@ -73,7 +73,7 @@ _CACHE: dict[str, object] = {}
 def _controller(name: str):
     ctl = _CACHE.get(name)
     if ctl is None:
-        from baselines.zoo import make_controller
+        from uam_baselines.zoo import make_controller
 
         ctl = _CACHE[name] = make_controller(name)
     return ctl
@@ -174,7 +174,7 @@ def _run_ray(tasks, collect: Callable[[int, list], None], workers: int, address:
     try:
         import ray
     except ImportError as e:  # pragma: no cover - depends on the extra
-        raise ImportError("--backend ray needs the ray extra: pip install 'uam[ray]'") from e
+        raise ImportError("--backend ray needs the ray extra: pip install 'uam-merge[ray]'") from e
     started = False
     if not ray.is_initialized():
         if address:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from baselines.rules import FCFS, MVP, NoAction
+from uam_baselines.rules import FCFS, MVP, NoAction
+
 from uam.params import check
 
 __all__ = ["PRETRAINED", "CONTROLLERS", "DEFAULT_COMPARISON", "make_controller", "pretrained_path"]
@@ -31,16 +32,16 @@ def pretrained_path(stem: str) -> Path:
 
 def load_policy(path: str | Path):
     """Load a centralized or decentralized policy; the card beside it says which."""
-    from baselines.common import read_card
+    from uam_baselines.common import read_card
 
     p = Path(path)
     check(p.suffix == ".zip" and p.exists(), "policy", "an existing .zip with a .json card beside it", str(p))
     card = read_card(p.with_suffix(".json"))
     if card.get("kind") == "decentralized":
-        from baselines.decentralized import load_decentralized
+        from uam_baselines.decentralized import load_decentralized
 
         return load_decentralized(p)
-    from baselines.centralized import load_centralized
+    from uam_baselines.centralized import load_centralized
 
     return load_centralized(p)
 

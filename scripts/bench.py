@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from baselines.bench import bench_centralized, bench_core, bench_no_controller, bench_parallel, bench_ppo
+from uam_baselines.bench import bench_centralized, bench_core, bench_no_controller, bench_parallel, bench_ppo
 
 
 def main(argv=None) -> None:
@@ -24,7 +24,7 @@ def main(argv=None) -> None:
     rows.append(("MergeParallelEnv, random actions", f"{ps:,.0f} steps/s ({pd:,.0f} aircraft decisions/s)"))
     core, full = bench_no_controller(int(2000 * f))
     rows.append(("no-controller evaluation, bare core", f"{core:,.0f} episodes/s"))
-    rows.append(("no-controller evaluation, baselines.evaluate", f"{full:,.0f} episodes/s"))
+    rows.append(("no-controller evaluation, uam_baselines.evaluate", f"{full:,.0f} episodes/s"))
     rows.append(("BlueSky-Gym MergeEnv-v0 (DESIGN.md, for scale)", "~109 steps/s"))
     if a.ppo:
         r = bench_ppo(a.ppo_steps)

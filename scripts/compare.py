@@ -3,16 +3,17 @@
 uam-compare                              # all controllers, shipped policies, 2000 episodes -> out/compare
 uam-compare --quick                      # 200 episodes
 uam-compare --policy runs/ppo/best_model.zip --controllers fcfs masked
-uam-compare --backend ray                # same results, on Ray (pip install 'uam[ray]')
+uam-compare --backend ray                # same results, on Ray (pip install 'uam-merge[ray]')
 """
 
 from __future__ import annotations
 
 import argparse
 
-from baselines.compare import compare
-from baselines.runner import Condition
-from baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON
+from uam_baselines.compare import compare
+from uam_baselines.runner import Condition
+from uam_baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON
+
 from uam.scenario import TRAFFIC_PRESETS, traffic_preset
 
 

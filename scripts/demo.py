@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from uam_baselines.zoo import CONTROLLERS, make_controller
 
-from baselines.zoo import CONTROLLERS, make_controller
 from uam.centralized import CentralizedController
 from uam.render import write_animation
 from uam.scenario import TRAFFIC_PRESETS, sample_scenarios, traffic_preset

@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from baselines.experiments import ExperimentPlan, run_experiments
-from baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON
+from uam_baselines.experiments import ExperimentPlan, run_experiments
+from uam_baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON
 
 
 def main(argv=None) -> None:

@@ -14,9 +14,10 @@ import argparse
 import shutil
 from pathlib import Path
 
-from baselines.common import read_card, write_card
-from baselines.runner import Condition, run_conditions
-from baselines.zoo import PRETRAINED
+from uam_baselines.common import read_card, write_card
+from uam_baselines.runner import Condition, run_conditions
+from uam_baselines.zoo import PRETRAINED
+
 from uam.metrics import summarize
 
 

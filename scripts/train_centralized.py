@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from baselines.centralized import CentralizedConfig, train_centralized
-from baselines.common import add_ppo_args, ppo_args
+from uam_baselines.centralized import CentralizedConfig, train_centralized
+from uam_baselines.common import add_ppo_args, ppo_args
 
 
 def main(argv=None) -> None:

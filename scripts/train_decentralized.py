@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from baselines.common import add_ppo_args, ppo_args
-from baselines.decentralized import VARIANTS, DecentralizedConfig, train_decentralized
+from uam_baselines.common import add_ppo_args, ppo_args
+from uam_baselines.decentralized import VARIANTS, DecentralizedConfig, train_decentralized
 
 
 def main(argv=None) -> None:

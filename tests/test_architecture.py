@@ -29,7 +29,14 @@ def test_core_modules_know_no_rl_api(module):
 
 def test_env_package_knows_no_torch():
     for path in (ROOT / "uam").glob("*.py"):
-        assert not imports(path) & {"torch", "stable_baselines3", "sb3_contrib", "supersuit", "baselines"}, path
+        assert not imports(path) & {
+            "torch",
+            "stable_baselines3",
+            "sb3_contrib",
+            "supersuit",
+            "baselines",
+            "uam_baselines",
+        }, path
 
 
 def test_import_uam_loads_no_learning_stack():

@@ -5,9 +5,8 @@ import subprocess
 import sys
 
 import pytest
-
-from baselines.compare import compare
-from baselines.zoo import DEFAULT_COMPARISON
+from uam_baselines.compare import compare
+from uam_baselines.zoo import DEFAULT_COMPARISON
 
 FILES = [
     "summary.md",
@@ -23,7 +22,7 @@ FILES = [
 def test_compare_quick_cli_writes_every_file(tmp_path):
     out = tmp_path / "cmp"
     r = subprocess.run(
-        [sys.executable, "-m", "scripts.compare", "--quick", "--out", str(out), "--no-progress"],
+        [sys.executable, "-m", "uam_scripts.compare", "--quick", "--out", str(out), "--no-progress"],
         capture_output=True,
         text=True,
         timeout=600,

@@ -1,6 +1,6 @@
 """experiments writes one report with every figure it promises."""
 
-from baselines.experiments import ExperimentPlan, run_experiments
+from uam_baselines.experiments import ExperimentPlan, run_experiments
 
 FIGS = [
     "training_curves.png",

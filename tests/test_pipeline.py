@@ -1,8 +1,7 @@
 """The SuperSuit pipeline: copies differ, seeds reproduce, empty slots stay few."""
 
 import numpy as np
-
-from baselines.decentralized import AircraftPool, DecentralizedConfig, make_pool_vec_env
+from uam_baselines.decentralized import AircraftPool, DecentralizedConfig, make_pool_vec_env
 
 
 def _rollout(vec, steps, seed):

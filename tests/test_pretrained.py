@@ -4,12 +4,12 @@ import json
 
 import numpy as np
 import pytest
+from uam_baselines.centralized import load_centralized
+from uam_baselines.decentralized import load_decentralized
+from uam_baselines.evaluate import evaluate
+from uam_baselines.zoo import CONTROLLERS, PRETRAINED, make_controller
 
 import uam
-from baselines.centralized import load_centralized
-from baselines.decentralized import load_decentralized
-from baselines.evaluate import evaluate
-from baselines.zoo import CONTROLLERS, PRETRAINED, make_controller
 from uam.metrics import summarize
 
 SHIPPED = [v[2] for v in CONTROLLERS.values() if v[2]]

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from uam_baselines.evaluate import evaluate
+from uam_baselines.rules import FCFS, MVP, NoAction
 
 import uam
-from baselines.evaluate import evaluate
-from baselines.rules import FCFS, MVP, NoAction
 from uam.metrics import summarize
 
 

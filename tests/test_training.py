@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from uam_baselines.centralized import load_centralized
+from uam_baselines.decentralized import load_decentralized
+from uam_baselines.evaluate import evaluate
 
 import uam
-from baselines.centralized import load_centralized
-from baselines.decentralized import load_decentralized
-from baselines.evaluate import evaluate
 from uam.metrics import summarize
 
 SHORT = [
@@ -64,7 +64,7 @@ def _card_for(out, stem="final_model"):
 @pytest.mark.parametrize("masked", [False, True], ids=["ppo", "masked"])
 def test_centralized_cli_writes_loadable_model(tmp_path, masked):
     out = tmp_path / "run"
-    run("scripts.train_centralized", "--out", str(out), *SHORT, *(["--masked"] if masked else []))
+    run("uam_scripts.train_centralized", "--out", str(out), *SHORT, *(["--masked"] if masked else []))
     for f in ("final_model.zip", "best_model.zip", "card.json", "evaluations.csv", "progress.csv"):
         assert (out / f).exists(), f
     assert list(out.glob("events.out.tfevents.*")), "no TensorBoard log"
@@ -83,7 +83,7 @@ def test_centralized_cli_writes_loadable_model(tmp_path, masked):
 def test_centralized_same_seed_same_result(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for out in (a, b):
-        run("scripts.train_centralized", "--out", str(out), *SHORT, "--seed", "3")
+        run("uam_scripts.train_centralized", "--out", str(out), *SHORT, "--seed", "3")
     assert _evals(a) == _evals(b)
     pa = load_centralized(_card_for(a)).model.policy.state_dict()
     pb = load_centralized(_card_for(b)).model.policy.state_dict()
@@ -93,10 +93,10 @@ def test_centralized_same_seed_same_result(tmp_path):
 
 def test_centralized_resume_continues_step_count(tmp_path):
     out = tmp_path / "run"
-    run("scripts.train_centralized", "--out", str(out), *SHORT)
+    run("uam_scripts.train_centralized", "--out", str(out), *SHORT)
     assert (out / "checkpoints" / "ckpt_4096_steps.zip").exists()
     args = [a if a != "4096" else "8192" for a in SHORT]
-    run("scripts.train_centralized", "--out", str(out), *args, "--resume")
+    run("uam_scripts.train_centralized", "--out", str(out), *args, "--resume")
     card = json.loads((out / "card.json").read_text())
     assert card["timesteps"] == 8192 and card["resumed_from"].endswith("ckpt_4096_steps.zip")
     assert [int(r["timesteps"]) for r in _evals(out)] == [2048, 4096, 6144, 8192]
@@ -104,7 +104,7 @@ def test_centralized_resume_continues_step_count(tmp_path):
 
 def test_resume_without_checkpoint_fails_clearly(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "scripts.train_centralized", "--out", str(tmp_path), "--resume", *SHORT],
+        [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(tmp_path), "--resume", *SHORT],
         capture_output=True,
         text=True,
     )
@@ -116,7 +116,17 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
 )
 def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
     out = tmp_path / "run"
-    run("scripts.train_decentralized", *extra, "--out", str(out), "--variant", variant, "--steps", "4096", *DEC_SHORT)
+    run(
+        "uam_scripts.train_decentralized",
+        *extra,
+        "--out",
+        str(out),
+        "--variant",
+        variant,
+        "--steps",
+        "4096",
+        *DEC_SHORT,
+    )
     card = json.loads((out / "card.json").read_text())
     assert card["status"] == "done" and card["variant"] == variant
     assert card["team_reward"] == bool(extra)
@@ -127,7 +137,7 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
 
 def test_decentralized_resume(tmp_path):
     out = tmp_path / "run"
-    run("scripts.train_decentralized", "--out", str(out), "--steps", "4096", *DEC_SHORT)
-    run("scripts.train_decentralized", "--out", str(out), "--steps", "8192", "--resume", *DEC_SHORT)
+    run("uam_scripts.train_decentralized", "--out", str(out), "--steps", "4096", *DEC_SHORT)
+    run("uam_scripts.train_decentralized", "--out", str(out), "--steps", "8192", "--resume", *DEC_SHORT)
     card = json.loads((out / "card.json").read_text())
     assert card["timesteps"] >= 8192 and card["resumed_from"]
