@@ -3,11 +3,12 @@ and its invalid-action-masked variant (sb3-contrib MaskablePPO)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from uam_baselines.common import PPOConfig, policy_card, run_training
+from uam_baselines.cli import json_object
+from uam_baselines.common import PPOConfig, _opt, policy_card, run_training
 
 from uam.centralized import CentralizedController
 from uam.params import check
@@ -23,14 +24,33 @@ EVAL_SEED = 1_000_003
 class CentralizedConfig(PPOConfig):
     """Recipe of the centralized PPO run (defaults: the paper's Table 1, 3M steps, 4 envs, N = 10)."""
 
-    masked: bool = False
-    """Use sb3-contrib MaskablePPO with the env's ``action_masks()``."""
-    n_envs: int = 4
-    """Environments collected sequentially (DummyVecEnv), as in the paper."""
-    env_kwargs: dict = field(default_factory=dict)
-    """Extra keyword arguments of ``uam/Merge-v0`` (e.g. ``{"inter_arrival_mean": 15}``)."""
+    masked: bool = _opt(False, "sb3-contrib MaskablePPO with the env's action_masks() (no invalid actions)")
+    n_envs: int = _opt(4, "environments collected sequentially (DummyVecEnv), as in the paper")
+    env_kwargs: dict = _opt(
+        {},
+        'extra keywords of uam/Merge-v0 as JSON, e.g. \'{"beta_u": 0}\' (not n_aircraft: use --n-aircraft)',
+        type=json_object,
+    )
 
     INT_FIELDS = PPOConfig.INT_FIELDS + ("n_envs",)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check(
+            isinstance(self.env_kwargs, dict) and "n_aircraft" not in self.env_kwargs,
+            "CentralizedConfig.env_kwargs",
+            "a dict of uam/Merge-v0 keywords other than n_aircraft (set by n_aircraft)",
+            self.env_kwargs,
+        )
+        make_env(self).close()  # a bad keyword or value fails here, naming the field
+
+    def env_arguments(self) -> dict:
+        """Keywords of :class:`uam.CentralizedController` for this recipe."""
+        return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
+
+
+def make_env(cfg: CentralizedConfig) -> CentralizedController:
+    return CentralizedController(**cfg.env_arguments())
 
 
 def make_vec_env(cfg: CentralizedConfig):
@@ -38,7 +58,7 @@ def make_vec_env(cfg: CentralizedConfig):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     def factory():
-        return Monitor(CentralizedController(n_aircraft=cfg.n_aircraft, **cfg.env_kwargs))
+        return Monitor(make_env(cfg))
 
     vec = DummyVecEnv([factory for _ in range(cfg.n_envs)])
     vec.seed(cfg.seed)
@@ -80,8 +100,10 @@ def train_centralized(
     resume: bool = False,
     progress_bar: bool = True,
     verbose: int = 0,
+    say=None,
 ) -> dict:
-    """Train (see :func:`uam_baselines.common.run_training` for the files written); returns the card."""
+    """Train (see :func:`uam_baselines.common.run_training` for the files written, resuming
+    and interruption); returns the card (``status`` ``"done"`` or ``"interrupted"``)."""
     vec = make_vec_env(cfg)
     card = {
         "kind": "centralized",
@@ -105,6 +127,7 @@ def train_centralized(
         progress_bar,
         verbose,
         env_kwargs=cfg.env_kwargs,
+        say=say,
     )
     return card
 

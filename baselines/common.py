@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import csv
 import json
+import math
+import os
 import re
+import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +20,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from uam_baselines.evaluate import evaluate
 
 from uam.metrics import summarize
-from uam.params import check
+from uam.params import TrafficParams, check
 from uam.scenario import Scenario
 
 __all__ = [
@@ -28,8 +31,8 @@ __all__ = [
     "EVAL_COLUMNS",
     "set_torch_threads",
     "PPOConfig",
-    "add_ppo_args",
-    "ppo_args",
+    "checkpoints",
+    "save_atomic",
     "run_training",
 ]
 
@@ -80,6 +83,8 @@ class TrainEvalCallback(BaseCallback):
         self._next_eval = 0
         self._next_ckpt = 0
         self._t0 = time.time()
+        self.stop_signal: int | None = None
+        """Set by run_training's SIGINT/SIGTERM handler: stop at the next step."""
 
     def _on_training_start(self) -> None:
         self.csv_path = self.out_dir / "evaluations.csv"
@@ -103,6 +108,8 @@ class TrainEvalCallback(BaseCallback):
         self._next_ckpt = (self.num_timesteps // self.checkpoint_freq + 1) * self.checkpoint_freq
 
     def _on_step(self) -> bool:
+        if self.stop_signal is not None:
+            return False  # SB3 ends learn() cleanly; run_training saves and reports
         if self.num_timesteps >= self._next_eval:
             self._next_eval += self.eval_freq
             self.run_eval()
@@ -132,29 +139,61 @@ class TrainEvalCallback(BaseCallback):
             self.first_99 = self.num_timesteps
         if s["mean_return"] > self.best_return:
             self.best_return = s["mean_return"]
-            self.model.save(self.out_dir / "best_model")
+            save_atomic(self.model, self.out_dir / "best_model.zip")
         return row
 
-    def save_checkpoint(self) -> None:
-        d = self.out_dir / "checkpoints"
-        d.mkdir(parents=True, exist_ok=True)
-        self.model.save(d / f"ckpt_{self.num_timesteps}_steps")
+    def save_checkpoint(self) -> Path:
+        return save_atomic(self.model, self.out_dir / "checkpoints" / f"ckpt_{self.num_timesteps}_steps.zip")
+
+
+def save_atomic(model, path: Path) -> Path:
+    """``model.save`` into a temporary file beside ``path``, then rename: a reader
+    (or a crash) never sees a half-written zip."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        model.save(f)
+    os.replace(tmp, path)
+    return path
+
+
+def checkpoints(out_dir: Path) -> list[Path]:
+    """The run's checkpoints, newest first."""
+    d = Path(out_dir) / "checkpoints"
+    if not d.is_dir():
+        return []
+    found = []
+    for p in d.glob("ckpt_*_steps.zip"):
+        m = re.fullmatch(r"ckpt_(\d+)_steps\.zip", p.name)
+        if m:
+            found.append((int(m.group(1)), p))
+    return [p for _, p in sorted(found, reverse=True)]
 
 
 def latest_checkpoint(out_dir: Path) -> Path | None:
-    d = Path(out_dir) / "checkpoints"
-    if not d.is_dir():
+    found = checkpoints(out_dir)
+    return found[0] if found else None
+
+
+def _strict(o):
+    """JSON has no NaN or infinity: write them as null."""
+    if isinstance(o, float) and not math.isfinite(o):
         return None
-    found = []
-    for p in d.glob("ckpt_*_steps.zip"):
-        m = re.match(r"ckpt_(\d+)_steps\.zip", p.name)
-        if m:
-            found.append((int(m.group(1)), p))
-    return max(found)[1] if found else None
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    return o
 
 
 def write_card(path: Path, card: dict) -> None:
-    Path(path).write_text(json.dumps(card, indent=2, default=_json_default) + "\n")
+    """Write a card as strict JSON (non-finite numbers become null), atomically."""
+    path = Path(path)
+    text = json.dumps(_strict(json.loads(json.dumps(card, default=_json_default))), indent=2, allow_nan=False)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text + "\n")
+    os.replace(tmp, path)
 
 
 def read_card(path: Path) -> dict:
@@ -188,31 +227,39 @@ def _json_default(o):
     return str(o)
 
 
+def _opt(default, help: str, **meta):
+    """A config field that is also a command-line flag (see :func:`uam_baselines.cli.add_config_args`)."""
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata={"help": help, **meta})
+    return field(default=default, metadata={"help": help, **meta})
+
+
 @dataclass
 class PPOConfig:
     """What every PPO recipe here shares (defaults: the paper's Table 1)."""
 
-    total_timesteps: int = 3_000_000
-    """Transitions collected over all envs."""
-    seed: int = 0
-    """Seeds the network, the PPO sampling and the training traffic."""
-    n_aircraft: int = 10
-    learning_rate: float = 3e-4
-    n_steps: int = 2048
-    """Rollout length per env."""
-    batch_size: int = 64
-    n_epochs: int = 10
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    vf_coef: float = 0.5
-    ent_coef: float = 0.0
-    net_arch: list[int] = field(default_factory=lambda: [64, 64])
-    """Hidden layers of the separate actor and critic (tanh, orthogonal init)."""
-    eval_freq: int = 10_000
-    """Transitions between evaluations."""
-    eval_episodes: int = 100
-    checkpoint_freq: int = 50_000
+    total_timesteps: int = _opt(3_000_000, "total transitions collected over all envs", flag="--steps")
+    seed: int = _opt(0, "seeds the network, the PPO sampling and the training traffic (>= 0)")
+    n_aircraft: int = _opt(10, "aircraft per episode (N)")
+    learning_rate: float = _opt(3e-4, "Adam learning rate", flag="--lr")
+    n_steps: int = _opt(2048, "rollout length per env")
+    batch_size: int = _opt(64, "minibatch size")
+    n_epochs: int = _opt(10, "epochs per rollout")
+    gamma: float = _opt(0.99, "discount factor, in (0, 1]")
+    gae_lambda: float = _opt(0.95, "GAE lambda, in [0, 1]")
+    clip_range: float = _opt(0.2, "PPO clip range (> 0)", flag="--clip")
+    vf_coef: float = _opt(0.5, "value-loss weight")
+    ent_coef: float = _opt(0.0, "entropy bonus weight")
+    net_arch: list[int] = _opt([64, 64], "hidden layers of the separate actor and critic (tanh, orthogonal init)")
+    eval_freq: int = _opt(10_000, "transitions between evaluations (the best model is kept by mean return)")
+    eval_episodes: int = _opt(100, "fixed seeded episodes per evaluation")
+    checkpoint_freq: int = _opt(
+        50_000,
+        "transitions between checkpoints (50,000 is ~25 s of training here); "
+        "Ctrl-C also saves one, and --resume continues from the newest that loads",
+    )
+    traffic: TrafficParams = field(default_factory=TrafficParams)
+    """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
 
     INT_FIELDS = (
         "total_timesteps",
@@ -229,11 +276,28 @@ class PPOConfig:
         n = type(self).__name__
         for name in self.INT_FIELDS:
             v = getattr(self, name)
-            check(isinstance(v, int) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
+            check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
+        check(
+            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
+            f"{n}.seed",
+            "an integer >= 0",
+            self.seed,
+        )
         check(0 < self.gamma <= 1, f"{n}.gamma", "in (0, 1]", self.gamma)
         check(0 <= self.gae_lambda <= 1, f"{n}.gae_lambda", "in [0, 1]", self.gae_lambda)
         check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
         check(self.clip_range > 0, f"{n}.clip_range", "> 0", self.clip_range)
+        check(self.vf_coef >= 0, f"{n}.vf_coef", ">= 0", self.vf_coef)
+        check(self.ent_coef >= 0, f"{n}.ent_coef", ">= 0", self.ent_coef)
+        check(
+            len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
+            f"{n}.net_arch",
+            "one or more integers >= 1",
+            self.net_arch,
+        )
+        check(isinstance(self.traffic, TrafficParams), f"{n}.traffic", "a uam.TrafficParams", self.traffic)
+        if self.traffic.n_aircraft != self.n_aircraft:
+            self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
 
     def ppo_kwargs(self) -> dict[str, Any]:
         import torch
@@ -258,49 +322,6 @@ class PPOConfig:
         )
 
 
-def add_ppo_args(p, d: PPOConfig) -> None:
-    """Command-line flags for the shared PPO recipe, defaults from ``d``."""
-    p.add_argument("--out", required=True, help="output folder (models, logs, checkpoints, card)")
-    p.add_argument("--steps", type=int, default=d.total_timesteps, help="total transitions")
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--n-aircraft", type=int, default=d.n_aircraft)
-    p.add_argument("--lr", type=float, default=d.learning_rate)
-    p.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout length per env")
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--n-epochs", type=int, default=d.n_epochs)
-    p.add_argument("--gamma", type=float, default=d.gamma)
-    p.add_argument("--gae-lambda", type=float, default=d.gae_lambda)
-    p.add_argument("--clip", type=float, default=d.clip_range)
-    p.add_argument("--vf-coef", type=float, default=d.vf_coef)
-    p.add_argument("--ent-coef", type=float, default=d.ent_coef)
-    p.add_argument("--eval-freq", type=int, default=d.eval_freq, help="transitions between evaluations")
-    p.add_argument("--eval-episodes", type=int, default=d.eval_episodes)
-    p.add_argument("--checkpoint-freq", type=int, default=d.checkpoint_freq)
-    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def ppo_args(a) -> dict[str, Any]:
-    """The :class:`PPOConfig` fields from flags added by :func:`add_ppo_args`."""
-    return dict(
-        total_timesteps=a.steps,
-        seed=a.seed,
-        n_aircraft=a.n_aircraft,
-        learning_rate=a.lr,
-        n_steps=a.n_steps,
-        batch_size=a.batch_size,
-        n_epochs=a.n_epochs,
-        gamma=a.gamma,
-        gae_lambda=a.gae_lambda,
-        clip_range=a.clip,
-        vf_coef=a.vf_coef,
-        ent_coef=a.ent_coef,
-        eval_freq=a.eval_freq,
-        eval_episodes=a.eval_episodes,
-        checkpoint_freq=a.checkpoint_freq,
-    )
-
-
 def run_training(
     cfg: PPOConfig,
     out_dir: str | Path,
@@ -314,11 +335,21 @@ def run_training(
     progress_bar: bool,
     verbose: int = 0,
     env_kwargs: dict | None = None,
+    say: Callable[[str], None] | None = None,
 ) -> tuple[dict, Any]:
     """Create (or resume) a model, learn with evaluation and checkpoints, write the card.
 
     Writes ``final_model.zip``, ``best_model.zip``, ``card.json``, ``evaluations.csv``,
     ``progress.csv``, TensorBoard events and ``checkpoints/`` into ``out_dir``.
+
+    ``resume=True`` continues from the newest checkpoint that loads (a truncated
+    one is skipped), loading only data (weights, optimizer state, step count; see
+    :func:`uam_baselines.policy_io.load_model_for_resume`); without any checkpoint
+    it raises ``FileNotFoundError`` and creates nothing. SIGINT or SIGTERM during
+    learning stops at the next step, saves a checkpoint, ``final_model.zip`` and
+    the card with ``"status": "interrupted"``, and returns normally (a second
+    signal aborts at once). ``wall_time_s`` adds up over resumed segments.
+    ``say`` (e.g. ``print``) is told where the files go.
     """
     from dataclasses import asdict
 
@@ -326,19 +357,30 @@ def run_training(
 
     set_torch_threads(1)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt = latest_checkpoint(out) if resume else None
-    if resume and ckpt is None:
-        raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
-    wall_before = 0.0
-    if ckpt is not None:
-        model = algo.load(ckpt, env=vec, device="cpu")
-        if (out / "card.json").exists():
-            wall_before = float(read_card(out / "card.json").get("wall_time_s", 0.0))
+    kw = cfg.ppo_kwargs()
+    kw["policy_kwargs"].update(policy_kwargs)
+    model, ckpt = None, None
+    if resume:
+        from uam_baselines.policy_io import load_model_for_resume
+
+        found = checkpoints(out)
+        if not found:
+            raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'}")
+        old = read_card(out / "card.json") if (out / "card.json").exists() else {}
+        for ckpt in found:
+            try:
+                model = load_model_for_resume(algo, ckpt, old, vec, kw)
+                break
+            except ValueError as e:
+                if say:
+                    say(f"skipping checkpoint {ckpt}: {e}")
+        if model is None:
+            raise FileNotFoundError(f"--resume: no checkpoint under {out / 'checkpoints'} loads")
+        wall_before = float(old.get("wall_time_s") or 0.0)
     else:
-        kw = cfg.ppo_kwargs()
-        kw["policy_kwargs"].update(policy_kwargs)
+        out.mkdir(parents=True, exist_ok=True)
         model = algo("MlpPolicy", vec, verbose=verbose, **kw)
+        wall_before = 0.0
     if ckpt is not None and (out / "progress.csv").exists():
         # SB3's CSV logger starts a fresh file: keep the interrupted run's log beside it
         (out / "progress.csv").rename(out / f"progress_until_{model.num_timesteps}.csv")
@@ -352,18 +394,28 @@ def run_training(
         env_kwargs=env_kwargs,
     )
     card = {**card, "recipe": asdict(cfg), "status": "training"}
-    write_card(out / "card.json", {**card, "wall_time_s": wall_before})
+    write_card(out / "card.json", {**card, "timesteps": int(model.num_timesteps), "wall_time_s": wall_before})
+    if say:
+        say(
+            f"training into {out}/ from step {model.num_timesteps:,} to {cfg.total_timesteps:,}"
+            + (f" (resumed from {ckpt.name})" if ckpt is not None else "")
+            + f": card.json, evaluations.csv every {cfg.eval_freq:,} steps, best_model.zip, "
+            f"checkpoints/ every {cfg.checkpoint_freq:,} steps, final_model.zip; Ctrl-C saves and stops"
+        )
     t0 = time.time()
     start = model.num_timesteps
     remaining = cfg.total_timesteps - model.num_timesteps
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False, progress_bar=progress_bar)
+        with _stop_on_signals(cb, say):
+            model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=False, progress_bar=progress_bar)
     wall = time.time() - t0
-    model.save(out / "final_model")
+    interrupted = cb.stop_signal is not None
+    saved = cb.save_checkpoint() if interrupted else None
+    save_atomic(model, out / "final_model.zip")
     if not (out / "best_model.zip").exists():
-        model.save(out / "best_model")
+        save_atomic(model, out / "best_model.zip")
     card.update(
-        status="done",
+        status="interrupted" if interrupted else "done",
         timesteps=int(model.num_timesteps),
         wall_time_s=round(wall_before + wall, 1),
         steps_per_s=round((model.num_timesteps - start) / wall, 1) if wall > 0 else None,
@@ -372,4 +424,37 @@ def run_training(
         resumed_from=str(ckpt) if ckpt is not None else None,
     )
     write_card(out / "card.json", card)
+    if interrupted and say:
+        say(
+            f"interrupted at step {model.num_timesteps:,}: saved {saved}, {out / 'final_model.zip'} and "
+            f"{out / 'card.json'} (status 'interrupted'); continue with the same command and --resume"
+        )
     return card, model
+
+
+class _stop_on_signals:
+    """While learning, SIGINT/SIGTERM ask the callback to stop at the next step;
+    a second signal raises KeyboardInterrupt at once."""
+
+    def __init__(self, cb: TrainEvalCallback, say: Callable[[str], None] | None):
+        self.cb, self.say, self.old = cb, say, {}
+
+    def _handle(self, signum, frame):
+        if self.cb.stop_signal is not None:
+            raise KeyboardInterrupt(signum)
+        self.cb.stop_signal = signum
+        if self.say:
+            self.say(f"\n{signal.Signals(signum).name}: saving at the next step (again to abort without saving)")
+
+    def __enter__(self):
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self.old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+        return False

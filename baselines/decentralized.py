@@ -39,10 +39,10 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
-from uam_baselines.common import PPOConfig, policy_card, run_training, write_card
+from uam_baselines.common import PPOConfig, _opt, policy_card, run_training, write_card
 
 from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
-from uam.params import LocalRewardParams, TrafficParams, check
+from uam.params import LocalRewardParams, check
 from uam.scenario import sample_scenarios
 
 __all__ = [
@@ -272,30 +272,43 @@ VARIANTS = {
 class DecentralizedConfig(PPOConfig):
     """Recipe of a decentralized shared-parameter PPO run."""
 
-    variant: str = "d2ma"
-    """``"d2ma"`` (K closest intruders, MLP) or ``"d2mav-a"`` (all intruders, attention)."""
-    total_timesteps: int = 2_000_000
-    """Aircraft-slot transitions over all envs."""
-    team_reward: bool = False
-    """Train on the paper's team reward (Eq. 26) instead of Brittain's local reward."""
-    k_intruders: int | None = None
-    """Override the variant's K."""
-    command_penalty: float | None = None
-    """Override the variant's penalty per speed change."""
-    n_envs: int = 2
-    """SuperSuit copies of the pool (concat_vec_envs_v1)."""
-    n_slots: int = 16
-    n_sectors: int = 4
-    n_steps: int = 256
-    batch_size: int = 512
-    eval_freq: int = 50_000
-    checkpoint_freq: int = 100_000
+    variant: str = _opt(
+        "d2ma", "d2ma: K closest intruders, MLP; d2mav-a: all intruders, attention", choices=sorted(VARIANTS)
+    )
+    total_timesteps: int = _opt(2_000_000, "aircraft-slot transitions over all envs", flag="--steps")
+    team_reward: bool = _opt(False, "train on the paper's team reward (Eq. 26) instead of Brittain's local reward")
+    k_intruders: int | None = _opt(None, "override the variant's K (intruders each aircraft sees)", type=int)
+    command_penalty: float | None = _opt(None, "override the variant's penalty per speed change (<= 0)", type=float)
+    n_envs: int = _opt(2, "SuperSuit copies of the aircraft pool (concat_vec_envs_v1)")
+    n_slots: int = _opt(16, "agent slots per pool")
+    n_sectors: int = _opt(4, "sectors flown together in one pool")
+    n_steps: int = _opt(256, "rollout length per env")
+    batch_size: int = _opt(512, "minibatch size")
+    eval_freq: int = _opt(50_000, "transitions between evaluations (the best model is kept by mean return)")
+    checkpoint_freq: int = _opt(
+        100_000,
+        "transitions between checkpoints (100,000 is ~1 min of training here); "
+        "Ctrl-C also saves one, and --resume continues from the newest that loads",
+    )
 
     INT_FIELDS = PPOConfig.INT_FIELDS + ("n_envs", "n_slots", "n_sectors")
 
     def __post_init__(self) -> None:
-        check(self.variant in VARIANTS, "DecentralizedConfig.variant", f"one of {sorted(VARIANTS)}", self.variant)
+        n = "DecentralizedConfig"
+        check(self.variant in VARIANTS, f"{n}.variant", f"one of {sorted(VARIANTS)}", self.variant)
         super().__post_init__()
+        check(
+            self.k_intruders is None or (isinstance(self.k_intruders, int) and self.k_intruders >= 1),
+            f"{n}.k_intruders",
+            "None or an integer >= 1",
+            self.k_intruders,
+        )
+        check(
+            self.command_penalty is None or self.command_penalty <= 0,
+            f"{n}.command_penalty",
+            "None or a number <= 0",
+            self.command_penalty,
+        )
 
     @property
     def k(self) -> int:
@@ -316,7 +329,7 @@ class DecentralizedConfig(PPOConfig):
             "k_intruders": self.k,
             "team_reward": self.team_reward,
             "local_reward": LocalRewardParams(command=self.penalty),
-            "traffic": TrafficParams(n_aircraft=self.n_aircraft),
+            "traffic": self.traffic,
         }
 
 
@@ -345,9 +358,15 @@ class SB3Decentralized:
 
 
 def train_decentralized(
-    cfg: DecentralizedConfig, out_dir: str | Path, resume: bool = False, progress_bar: bool = True, verbose: int = 0
+    cfg: DecentralizedConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress_bar: bool = True,
+    verbose: int = 0,
+    say=None,
 ) -> dict:
-    """Train (see :func:`uam_baselines.common.run_training` for the files written); returns the card."""
+    """Train (see :func:`uam_baselines.common.run_training` for the files written, resuming
+    and interruption); returns the card (``status`` ``"done"`` or ``"interrupted"``)."""
     from stable_baselines3 import PPO
 
     vec = make_pool_vec_env(cfg)
@@ -365,9 +384,20 @@ def train_decentralized(
         "command_penalty": cfg.penalty,
         "team_reward": cfg.team_reward,
     }
-    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, TrafficParams(n_aircraft=cfg.n_aircraft))
+    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
     card, _ = run_training(
-        cfg, out_dir, PPO, vec, extra, lambda m: SB3Decentralized(m, cfg.k), scen, card, resume, progress_bar, verbose
+        cfg,
+        out_dir,
+        PPO,
+        vec,
+        extra,
+        lambda m: SB3Decentralized(m, cfg.k),
+        scen,
+        card,
+        resume,
+        progress_bar,
+        verbose,
+        say=say,
     )
     stats = [e.par_env.stats for e in vec.venv.vec_envs]
     slot_steps = sum(s["slot_steps"] for s in stats)

@@ -1,0 +1,246 @@
+"""What the command-line tools share: flags derived from config dataclasses,
+traffic options, output-folder checks, and a clean exit on Ctrl-C.
+
+Every bad value exits with status 2 and one line naming the flag, before any
+work starts (argparse's own convention for bad flags).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import MISSING, fields
+from pathlib import Path
+from typing import Any
+
+from uam.params import TrafficParams
+from uam.scenario import TRAFFIC_PRESETS, traffic_preset
+
+__all__ = [
+    "HelpFormatter",
+    "add_config_args",
+    "config_from_args",
+    "add_traffic_args",
+    "traffic_from_args",
+    "check_out_dir",
+    "non_negative_int",
+    "positive_int",
+    "json_object",
+    "cli_main",
+    "training_parser",
+]
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Keeps the module docstring's layout and shows every flag's default."""
+
+
+def _int_type(lo: int, what: str) -> Callable[[str], int]:
+    def parse(s: str) -> int:
+        try:
+            v = int(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}; got {s!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"must be {what}; got {v}")
+        return v
+
+    parse.__name__ = what
+    return parse
+
+
+def json_object(s: str) -> dict:
+    """A flag value that is a JSON object."""
+    import json
+
+    try:
+        v = json.loads(s)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"must be a JSON object; {e.msg} in {s!r}") from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object ({{...}}); got {s!r}")
+    return v
+
+
+positive_int = _int_type(1, "an integer >= 1")
+non_negative_int = _int_type(0, "an integer >= 0")
+
+
+def _flag(f) -> str:
+    return f.metadata.get("flag", "--" + f.name.replace("_", "-"))
+
+
+def _default(f) -> Any:
+    if f.default is not MISSING:
+        return f.default
+    if f.default_factory is not MISSING:  # type: ignore[misc]
+        return f.default_factory()  # type: ignore[misc]
+    return None
+
+
+def add_config_args(p: argparse.ArgumentParser, cls: type, skip: Sequence[str] = ()) -> None:
+    """One flag per field of the dataclass ``cls`` that carries ``metadata["help"]``.
+
+    The flag is ``--field-name`` (or ``metadata["flag"]``), its default the
+    field's default, its help the field's help; lists take several values,
+    booleans are switches. The values are checked by the dataclass itself in
+    :func:`config_from_args`.
+    """
+    for f in fields(cls):
+        if f.name in skip or "help" not in f.metadata:
+            continue
+        d = _default(f)
+        flag = _flag(f)
+        kw: dict[str, Any] = {"dest": f.name, "help": f.metadata["help"], "default": d}
+        if not isinstance(d, bool):
+            kw["metavar"] = flag[2:].upper().replace("-", "_")
+        if isinstance(d, bool):
+            kw["action"] = argparse.BooleanOptionalAction
+        elif isinstance(d, list):
+            kw.update(nargs="+", type=type(d[0]) if d else str)
+        elif isinstance(d, (int, float, str)):
+            kw["type"] = type(d)
+        elif "type" in f.metadata:
+            kw["type"] = f.metadata["type"]
+        if "choices" in f.metadata:
+            kw["choices"] = f.metadata["choices"]
+        p.add_argument(flag, **kw)
+
+
+def config_from_args(p: argparse.ArgumentParser, cls: type, a: argparse.Namespace, **extra: Any):
+    """Build ``cls`` from the flags of :func:`add_config_args` (and ``extra``); a
+    value the dataclass rejects exits 2 with its message, naming the flag."""
+    kw = {f.name: getattr(a, f.name) for f in fields(cls) if "help" in f.metadata and hasattr(a, f.name)}
+    kw.update(extra)
+    try:
+        return cls(**kw)
+    except ValueError as e:
+        msg = str(e)
+        for f in fields(cls):
+            msg = re.sub(rf"\b\w*Config\.{f.name}\b", _flag(f), msg)
+        p.error(msg)
+
+
+def training_parser(doc: str, cls: type, argv=None):
+    """The trainers' command line: ``--out``, ``--resume``, ``--no-progress``, the
+    traffic flags and one flag per field of the config dataclass ``cls``.
+    Returns ``(parser, args, config)``; every bad value has exited 2 by then,
+    and nothing has been written."""
+    p = argparse.ArgumentParser(description=doc, formatter_class=HelpFormatter)
+    p.add_argument("--out", required=True, help="run folder: card.json, models, checkpoints/, logs")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its newest checkpoint that loads"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_traffic_args(p)
+    add_config_args(p, cls)
+    a = p.parse_args(argv)
+    out = Path(a.out)
+    if a.resume:
+        from uam_baselines.common import checkpoints
+
+        if not checkpoints(out):
+            p.error(f"--resume: no checkpoint under {out / 'checkpoints'} (nothing to resume)")
+    check_out_dir(p, out, create=False)
+    n_aircraft = getattr(a, "n_aircraft", None)
+    traffic, _ = traffic_from_args(p, a, **({} if n_aircraft is None else {"n_aircraft": n_aircraft}))
+    cfg = config_from_args(p, cls, a, traffic=traffic)
+    return p, a, cfg
+
+
+# -- traffic ---------------------------------------------------------------
+
+
+def add_traffic_args(p: argparse.ArgumentParser) -> None:
+    """The traffic options every command shares (evaluation and training)."""
+    g = p.add_argument_group("traffic")
+    g.add_argument("--preset", default="training", choices=sorted(TRAFFIC_PRESETS), help="traffic distribution")
+    g.add_argument("--inter-arrival-mean", type=float, default=None, help="override lambda [s] of the preset")
+    g.add_argument(
+        "--n-routes", type=int, nargs="+", default=None, help="override the preset's entry-route counts (1..13)"
+    )
+
+
+def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed: Any) -> tuple[TrafficParams, str]:
+    """The :class:`TrafficParams` of the traffic flags (plus ``fixed`` fields) and a label."""
+    from uam.params import SectorParams
+
+    overrides: dict[str, Any] = dict(fixed)
+    label = f"{a.preset} distribution"
+    if a.inter_arrival_mean is not None:
+        overrides["inter_arrival_mean"] = a.inter_arrival_mean
+        label += f", lambda = {a.inter_arrival_mean:g} s"
+    if a.n_routes is not None:
+        n_angles = len(SectorParams().entry_angles)
+        bad = [n for n in a.n_routes if not 1 <= n <= n_angles]
+        if bad:
+            p.error(f"--n-routes must be integers in 1..{n_angles} (the sector's entry routes); got {bad}")
+        overrides["n_routes_choices"] = tuple(a.n_routes)
+        label += f", {'/'.join(map(str, a.n_routes))} entry routes"
+    try:
+        traffic = traffic_preset(a.preset, **overrides)
+    except ValueError as e:
+        msg = str(e).replace("TrafficParams.inter_arrival_mean", "--inter-arrival-mean")
+        p.error(msg.replace("TrafficParams.n_routes_choices", "--n-routes"))
+    return traffic, label
+
+
+def traffic_options(a: argparse.Namespace) -> dict[str, Any]:
+    """The traffic flags as a JSON-able dict (what a policy card records)."""
+    return {"preset": a.preset, "inter_arrival_mean": a.inter_arrival_mean, "n_routes": a.n_routes}
+
+
+# -- files -----------------------------------------------------------------
+
+
+def check_out_dir(p: argparse.ArgumentParser, path: str | Path, flag: str = "--out", create: bool = True) -> Path:
+    """Exit 2 unless ``path`` is (or can be made) a writable folder.
+
+    With ``create=False`` nothing is created: the nearest existing parent must be
+    a writable folder."""
+    import os
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        p.error(f"{flag} must be a folder; {out} is a file")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        p.error(f"{flag} must be a writable folder; cannot write in {probe}")
+    if create:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            p.error(f"{flag} must be a writable folder; {e.strerror}: {out}")
+    return out
+
+
+# -- Ctrl-C ----------------------------------------------------------------
+
+
+def cli_main(main: Callable[[], Any]) -> Callable[..., Any]:
+    """Wrap a CLI's ``main`` so that Ctrl-C (or SIGTERM) ends it with one line and
+    the shell's status for that signal (130, 143), never a traceback."""
+
+    def wrapped(*args, **kwargs):
+        previous = signal.getsignal(signal.SIGTERM)
+        if previous in (signal.SIG_DFL, None):
+            signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            return main(*args, **kwargs)
+        except KeyboardInterrupt as e:
+            sig = e.args[0] if e.args and isinstance(e.args[0], int) else signal.SIGINT
+            print(f"\ninterrupted ({signal.Signals(sig).name}); stopped", file=sys.stderr)
+            raise SystemExit(128 + int(sig)) from None
+
+    wrapped.__name__ = main.__name__
+    wrapped.__doc__ = main.__doc__
+    return wrapped
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(signum)
