@@ -42,7 +42,10 @@ class CentralizedConfig(PPOConfig):
             "a dict of uam/Merge-v0 keywords other than n_aircraft (set by n_aircraft)",
             self.env_kwargs,
         )
-        make_env(self).close()  # a bad keyword or value fails here, naming the field
+        try:
+            make_env(self).close()
+        except ValueError as e:  # a bad keyword or value fails here, before any work
+            raise ValueError(f"CentralizedConfig.env_kwargs: {e}") from None
 
     def env_arguments(self) -> dict:
         """Keywords of :class:`uam.CentralizedController` for this recipe."""

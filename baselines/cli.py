@@ -21,6 +21,7 @@ from uam.scenario import TRAFFIC_PRESETS, traffic_preset
 
 __all__ = [
     "HelpFormatter",
+    "Parser",
     "add_config_args",
     "config_from_args",
     "add_traffic_args",
@@ -31,11 +32,23 @@ __all__ = [
     "json_object",
     "cli_main",
     "training_parser",
+    "preload_policies",
 ]
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Keeps the module docstring's layout and shows every flag's default."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line (status 2), without the usage block."""
+
+    def __init__(self, description: str | None = None, **kw: Any):
+        kw.setdefault("formatter_class", HelpFormatter)
+        super().__init__(description=description, **kw)
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _int_type(lo: int, what: str) -> Callable[[str], int]:
@@ -129,7 +142,7 @@ def training_parser(doc: str, cls: type, argv=None):
     traffic flags and one flag per field of the config dataclass ``cls``.
     Returns ``(parser, args, config)``; every bad value has exited 2 by then,
     and nothing has been written."""
-    p = argparse.ArgumentParser(description=doc, formatter_class=HelpFormatter)
+    p = Parser(doc)
     p.add_argument("--out", required=True, help="run folder: card.json, models, checkpoints/, logs")
     p.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its newest checkpoint that loads"
@@ -216,6 +229,24 @@ def check_out_dir(p: argparse.ArgumentParser, path: str | Path, flag: str = "--o
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             p.error(f"{flag} must be a writable folder; {e.strerror}: {out}")
+    return out
+
+
+def preload_policies(p: argparse.ArgumentParser, policies: Sequence[str], labels: Sequence[str]) -> dict[str, str]:
+    """Load every ``--policy`` file once here, so a missing, truncated or tampered
+    file exits 2 naming it before any work; returns ``{path: label}`` (``--label``
+    in order, else the run's name from :func:`uam_baselines.zoo.policy_label`)."""
+    from uam_baselines.zoo import make_controller, policy_label
+
+    if labels and len(labels) != len(policies):
+        p.error(f"--label takes one name per --policy ({len(policies)}); got {len(labels)}")
+    out = {}
+    for i, path in enumerate(policies):
+        try:
+            make_controller(path)
+        except (ValueError, FileNotFoundError, OSError) as e:
+            p.error(f"--policy {path}: {e}")
+        out[path] = labels[i] if labels else policy_label(path)
     return out
 
 

@@ -38,8 +38,16 @@ COLUMNS = [
 ]
 
 
-def display_name(name: str) -> str:
-    return CONTROLLERS[name][0] if name in CONTROLLERS else Path(name).stem
+def display_name(name: str, labels: dict[str, str] | None = None) -> str:
+    """A controller's display name: ``labels[name]``, the registry's name, or for a
+    policy file its run's name (:func:`uam_baselines.zoo.policy_label`)."""
+    if labels and name in labels:
+        return labels[name]
+    if name in CONTROLLERS:
+        return CONTROLLERS[name][0]
+    from uam_baselines.zoo import policy_label
+
+    return policy_label(name)
 
 
 def paired_crossing_difference(a: Sequence[dict], b: Sequence[dict]) -> dict:
@@ -64,7 +72,7 @@ def _fmt(x: float, pct: bool = False, nd: int = 1) -> str:
     return f"{100 * x:.{nd}f} %" if pct else f"{x:.{nd}f}"
 
 
-def summary_table(summaries: dict[str, dict]) -> list[list[str]]:
+def summary_table(summaries: dict[str, dict], name=display_name) -> list[list[str]]:
     rows = [
         [
             "controller",
@@ -76,10 +84,10 @@ def summary_table(summaries: dict[str, dict]) -> list[list[str]]:
             "episode length [s]",
         ]
     ]
-    for name, s in summaries.items():
+    for c, s in summaries.items():
         rows.append(
             [
-                display_name(name),
+                name(c),
                 f"{_fmt(s['success_rate'], True)} "
                 f"[{_fmt(s['success_ci_low'], True)}, {_fmt(s['success_ci_high'], True)}]",
                 _fmt(s["mean_crossing_time"]),
@@ -116,10 +124,13 @@ def compare(
     reference: str | None = None,
     progress: bool = True,
     condition: Condition | None = None,
+    labels: dict[str, str] | None = None,
 ) -> dict:
     """Evaluate ``controllers`` on the same ``episodes`` seeded scenarios and write
     ``summary.csv``, ``episodes.csv``, ``paired.csv``, ``summary.md``, ``summary.json``
-    and PNG plots into ``out_dir``. Returns the summaries and paired tests."""
+    and PNG plots into ``out_dir``. Returns the summaries and paired tests.
+
+    ``labels`` maps a controller (a policy path) to its display name."""
     for c in controllers:
         check(
             c in CONTROLLERS or (str(c).endswith(".zip") and Path(c).exists()),
@@ -183,9 +194,13 @@ def compare(
     _write_csv(out / "episodes.csv", [{k: r[k] for k in ep_cols} for r in recs], ep_cols)
     if paired:
         _write_csv(out / "paired.csv", paired, list(paired[0]))
-    rows = summary_table(summaries)
+
+    def name(c: str) -> str:
+        return display_name(c, labels)
+
+    rows = summary_table(summaries, name)
     text = _text_table(rows)
-    md = _markdown(summaries, paired, rows, cond, ref)
+    md = _markdown(summaries, paired, rows, cond, ref, name)
     (out / "summary.md").write_text(md)
     (out / "summary.json").write_text(
         json.dumps(
@@ -193,6 +208,7 @@ def compare(
                 "condition": cond.label,
                 "seed": cond.seed,
                 "episodes": cond.episodes,
+                "labels": {c: name(c) for c in controllers},
                 "summaries": summaries,
                 "paired": paired,
             },
@@ -202,14 +218,14 @@ def compare(
     )
     from uam_baselines.plots import plot_action_distribution, plot_comparison
 
-    plot_comparison(summaries, out / "comparison.png", PAPER, display_name)
+    plot_comparison(summaries, out / "comparison.png", PAPER, name)
     plot_action_distribution(
-        {c: by[c] for c in controllers if summaries[c]["n_commands"]}, out / "actions_by_distance.png", display_name
+        {c: by[c] for c in controllers if summaries[c]["n_commands"]}, out / "actions_by_distance.png", name
     )
     return {"summaries": summaries, "paired": paired, "table": text, "reference": ref}
 
 
-def _markdown(summaries, paired, rows, cond, ref) -> str:
+def _markdown(summaries, paired, rows, cond, ref, name=display_name) -> str:
     lines = [
         f"# Controllers side by side: {cond.label}",
         "",
@@ -227,7 +243,7 @@ def _markdown(summaries, paired, rows, cond, ref) -> str:
     ]
     if paired:
         lines += [
-            f"## Paired against {display_name(ref)}",
+            f"## Paired against {name(ref)}",
             "",
             "McNemar's exact test on success (same scenarios), and the mean per-episode crossing-time "
             "difference over episodes both controllers won (95 % CI).",
@@ -238,7 +254,7 @@ def _markdown(summaries, paired, rows, cond, ref) -> str:
         ]
         for p in paired:
             lines.append(
-                f"| {display_name(p['controller'])} | {100 * p['success_diff']:+.1f} pp | "
+                f"| {name(p['controller'])} | {100 * p['success_diff']:+.1f} pp | "
                 f"{p['wins_only_controller']} | {p['wins_only_reference']} | {p['mcnemar_p']:.3g} | "
                 f"{_fmt(p['crossing_diff'], nd=2)} ({_fmt(p['crossing_diff_ci_low'], nd=2)}, "
                 f"{_fmt(p['crossing_diff_ci_high'], nd=2)}) |"

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -95,6 +95,12 @@ def run_task(task: tuple[str, dict, int, int]) -> list[dict]:
     return recs
 
 
+def _init_pool_worker() -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the pool, workers stay quiet
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker()
+
+
 def _init_worker() -> None:
     try:
         import torch
@@ -153,21 +159,36 @@ def run_conditions(
             for i, t in enumerate(tasks):
                 collect(i, run_task(t))
         else:
-            # forkserver: workers start from a clean process, never a fork of one whose
-            # torch/OpenMP thread pools are already running (a fork of those can hang)
-            ctx = multiprocessing.get_context("forkserver")
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, mp_context=ctx) as ex:
-                futs = {ex.submit(run_task, t): i for i, t in enumerate(tasks)}
-                from concurrent.futures import as_completed
-
-                for f in as_completed(futs):
-                    collect(futs[f], f.result())
+            _run_pool(tasks, collect, workers)
     finally:
         if bar is not None:
             bar.close()
     for recs in results:
         recs.sort(key=lambda r: (controllers.index(r["controller"]), r["episode"]))
     return results
+
+
+def _indexed_task(item: tuple[int, tuple]) -> tuple[int, list[dict]]:
+    return item[0], run_task(item[1])
+
+
+def _run_pool(tasks, collect: Callable[[int, list], None], workers: int) -> None:
+    """Tasks over a process pool; on Ctrl-C (KeyboardInterrupt in the parent) the
+    workers are terminated and joined before the interrupt goes on, so no process
+    outlives the command."""
+    # forkserver: workers start from a clean process, never a fork of one whose
+    # torch/OpenMP thread pools are already running (a fork of those can hang)
+    ctx = multiprocessing.get_context("forkserver")
+    pool = ctx.Pool(processes=min(workers, len(tasks)), initializer=_init_pool_worker)
+    try:
+        for i, recs in pool.imap_unordered(_indexed_task, list(enumerate(tasks))):
+            collect(i, recs)
+    except BaseException:
+        pool.terminate()
+        pool.join()
+        raise
+    pool.close()
+    pool.join()
 
 
 def _run_ray(tasks, collect: Callable[[int, list], None], workers: int, address: str | None) -> None:

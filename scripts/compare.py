@@ -1,70 +1,110 @@
 """Put every controller side by side on identical seeded traffic (the project's main job).
 
 uam-compare                              # all controllers, shipped policies, 2000 episodes -> out/compare
-uam-compare --quick                      # 200 episodes
-uam-compare --policy runs/ppo/best_model.zip --controllers fcfs masked
+uam-compare --quick                      # 200 episodes -> out/compare_quick
+uam-compare --controllers fcfs masked --policy runs/ppo/best_model.zip --label my-ppo
 uam-compare --backend ray                # same results, on Ray (pip install 'uam-merge[ray]')
+
+Every value is checked (and every --policy loaded) before any episode is flown;
+Ctrl-C stops the workers and exits with status 130.
 """
 
 from __future__ import annotations
 
-import argparse
-
-from uam_baselines.compare import compare
+from uam_baselines.cli import (
+    Parser,
+    add_traffic_args,
+    check_out_dir,
+    cli_main,
+    non_negative_int,
+    positive_int,
+    preload_policies,
+    traffic_from_args,
+)
+from uam_baselines.compare import compare, display_name
 from uam_baselines.runner import Condition
 from uam_baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON
 
-from uam.scenario import TRAFFIC_PRESETS, traffic_preset
+QUICK_EPISODES = 200
 
 
+@cli_main
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(__doc__)
     p.add_argument(
         "--controllers",
-        nargs="+",
+        nargs="*",
         default=DEFAULT_COMPARISON,
         choices=sorted(CONTROLLERS),
-        help="registry names (default: all)",
+        metavar="NAME",
+        help=f"registry names, from {sorted(CONTROLLERS)}",
     )
-    p.add_argument("--policy", nargs="*", default=[], help="extra policy .zip files (card .json beside each)")
-    p.add_argument("--episodes", type=int, default=2000)
-    p.add_argument("--quick", action="store_true", help="200 episodes")
-    p.add_argument("--seed", type=int, default=2023)
-    p.add_argument("--preset", default="training", choices=sorted(TRAFFIC_PRESETS), help="traffic distribution")
-    p.add_argument("--inter-arrival-mean", type=float, default=None, help="override lambda [s]")
-    p.add_argument("--n-routes", type=int, nargs="+", default=None, help="override the entry-route counts")
-    p.add_argument("--out", default="out/compare", help="output folder")
-    p.add_argument("--workers", type=int, default=None, help="parallel workers (default: all cores)")
+    p.add_argument(
+        "--policy",
+        nargs="*",
+        default=[],
+        metavar="ZIP",
+        help="extra policy .zip files: a shipped one, or a run's best_model.zip / final_model.zip / checkpoint",
+    )
+    p.add_argument(
+        "--label",
+        nargs="*",
+        default=[],
+        help="display names of the --policy files, one each (default: the run's folder name)",
+    )
+    p.add_argument("--episodes", type=positive_int, default=2000, help="paired scenarios")
+    p.add_argument("--quick", action="store_true", help=f"{QUICK_EPISODES} episodes, written to out/compare_quick")
+    p.add_argument("--seed", type=non_negative_int, default=2023, help="scenario k is drawn from [seed, k]")
+    add_traffic_args(p)
+    p.add_argument("--out", default=None, help="output folder (default: out/compare, or out/compare_quick)")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: start one here)")
-    p.add_argument("--reference", default=None, help="controller the paired tests compare against")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument(
+        "--reference",
+        default=None,
+        help="controller the paired tests compare against: a name, a --policy path or its label "
+        "(default: ppo, else masked, else fcfs, else the first)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
-    if a.episodes < 1:
-        p.error(f"--episodes must be >= 1; got {a.episodes}")
-    n = 200 if a.quick else a.episodes
-    ctls = list(a.controllers) + list(a.policy)
-    overrides, label = {}, f"{a.preset} distribution"
-    if a.inter_arrival_mean is not None:
-        overrides["inter_arrival_mean"] = a.inter_arrival_mean
-        label += f", lambda = {a.inter_arrival_mean:g} s"
-    if a.n_routes is not None:
-        overrides["n_routes_choices"] = tuple(a.n_routes)
-        label += f", {'/'.join(map(str, a.n_routes))} entry routes"
-    cond = Condition(traffic=traffic_preset(a.preset, **overrides), seed=a.seed, episodes=n, label=label)
+    n = QUICK_EPISODES if a.quick else a.episodes
+    out = check_out_dir(p, a.out or ("out/compare_quick" if a.quick else "out/compare"))
+    ctls = list(dict.fromkeys(list(a.controllers) + list(a.policy)))
+    if not ctls:
+        p.error("--controllers/--policy: nothing to compare")
+    labels = preload_policies(p, a.policy, a.label)
+    names = {c: labels.get(c) or display_name(c) for c in ctls}
+    dup = sorted({v for v in names.values() if list(names.values()).count(v) > 1})
+    if dup:
+        p.error(f"--label: display names must be unique; {dup} names more than one controller")
+    reference = None
+    if a.reference is not None:
+        by_name = {**{c: c for c in ctls}, **{v: c for c, v in names.items()}}
+        if a.reference not in by_name:
+            p.error(f"--reference must be one of the compared controllers {sorted(by_name)}; got {a.reference!r}")
+        reference = by_name[a.reference]
+    if a.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
+    traffic, label = traffic_from_args(p, a)
+    cond = Condition(traffic=traffic, seed=a.seed, episodes=n, label=label)
     res = compare(
         ctls,
-        a.out,
+        out,
         workers=a.workers,
         backend=a.backend,
         ray_address=a.ray_address,
-        reference=a.reference,
+        reference=reference,
         progress=not a.no_progress,
         condition=cond,
+        labels=labels,
     )
     print(res["table"])
     print(
-        f"\n{n} paired episodes (seed {a.seed}); files written to {a.out}/: summary.md, summary.csv, "
+        f"\n{n} paired episodes (seed {a.seed}); files written to {out}/: summary.md, summary.csv, "
         "episodes.csv, paired.csv, summary.json, comparison.png, actions_by_distance.png"
     )
 

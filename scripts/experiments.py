@@ -1,25 +1,35 @@
 """Reproduce the paper's results section for every controller, as one Markdown report.
 
-uam-experiments --out out/report            # full report (~tens of minutes on 2 cores)
+uam-experiments --out out/report            # full report (~11 min on 2 cores)
 uam-experiments --out out/report --quick    # small samples, for a smoke test
+
+Ctrl-C stops the workers and exits with status 130.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
+from uam_baselines.cli import Parser, check_out_dir, cli_main, non_negative_int, positive_int
 from uam_baselines.experiments import ExperimentPlan, run_experiments
 from uam_baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON
 
 
+@cli_main
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(__doc__)
     p.add_argument("--out", default="out/report", help="folder for report.md and its PNGs")
-    p.add_argument("--controllers", nargs="+", default=DEFAULT_COMPARISON, choices=sorted(CONTROLLERS))
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=DEFAULT_COMPARISON,
+        choices=sorted(CONTROLLERS),
+        metavar="NAME",
+        help=f"registry names, from {sorted(CONTROLLERS)}",
+    )
     p.add_argument("--quick", action="store_true", help="small samples and few sweep points")
-    p.add_argument("--seed", type=int, default=2023)
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--seed", type=non_negative_int, default=2023, help="base seed of every condition's scenarios")
+    p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument(
         "--training-log",
@@ -27,14 +37,26 @@ def main(argv=None) -> None:
         action="append",
         metavar=("CONTROLLER", "CSV"),
         default=[],
-        help="extra evaluations.csv to plot as a training curve",
+        help="extra evaluations.csv (a run's) to plot as a training curve",
     )
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
+    for name, csv in a.training_log:
+        if not Path(csv).is_file():
+            p.error(f"--training-log {name}: {csv} is not a file")
+        head = Path(csv).read_text().split("\n", 1)[0]
+        if "timesteps" not in head or "success_rate" not in head:
+            p.error(f"--training-log {name}: {csv} is not a trainer's evaluations.csv (no timesteps/success_rate)")
+    if a.backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
+    out = check_out_dir(p, a.out)
     plan = ExperimentPlan.quick() if a.quick else ExperimentPlan()
     plan = ExperimentPlan(**{**plan.__dict__, "seed": a.seed})
     res = run_experiments(
-        a.out,
+        out,
         a.controllers,
         plan,
         workers=a.workers,
@@ -42,7 +64,7 @@ def main(argv=None) -> None:
         progress=not a.no_progress,
         training_logs={c: Path(f) for c, f in a.training_log},
     )
-    print(f"report written to {Path(a.out) / 'report.md'} in {res['seconds']:.0f} s")
+    print(f"report written to {out / 'report.md'} in {res['seconds']:.0f} s")
 
 
 if __name__ == "__main__":
