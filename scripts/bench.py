@@ -25,7 +25,7 @@ def main(argv=None) -> None:
     core, full = bench_no_controller(int(2000 * f))
     rows.append(("no-controller evaluation, bare core", f"{core:,.0f} episodes/s"))
     rows.append(("no-controller evaluation, uam_baselines.evaluate", f"{full:,.0f} episodes/s"))
-    rows.append(("BlueSky-Gym MergeEnv-v0 (DESIGN.md, for scale)", "~109 steps/s"))
+    rows.append(("BlueSky-Gym MergeEnv-v0 (measured once on this kind of machine, for scale)", "~109 steps/s"))
     if a.ppo:
         r = bench_ppo(a.ppo_steps)
         rows.append(("SB3 PPO on CartPole-v1", f"{r['CartPole-v1']:,.0f} steps/s"))

@@ -1,0 +1,231 @@
+"""The command-line tools as a user meets them: bad values, Ctrl-C, resuming, help."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from uam_baselines.centralized import CentralizedConfig
+from uam_baselines.cli import Parser, add_config_args, add_traffic_args
+from uam_baselines.decentralized import DecentralizedConfig
+
+SHORT = [
+    "--n-steps",
+    "512",
+    "--eval-freq",
+    "2048",
+    "--eval-episodes",
+    "4",
+    "--checkpoint-freq",
+    "2048",
+    "--no-progress",
+]
+
+
+def cli(module, *args, timeout=120, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", f"uam_scripts.{module}", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd,
+    )
+
+
+def strict_json(path: Path) -> dict:
+    def refuse(c):
+        raise ValueError(f"{path} holds {c}, which is not JSON")
+
+    return json.loads(Path(path).read_text(), parse_constant=refuse)
+
+
+BAD = [
+    ("compare", ["--reference", "nonexistent"], "--reference"),
+    ("compare", ["--workers", "-3"], "--workers"),
+    ("compare", ["--workers", "0"], "--workers"),
+    ("compare", ["--seed", "-1"], "--seed"),
+    ("compare", ["--episodes", "0"], "--episodes"),
+    ("compare", ["--n-routes", "20"], "--n-routes"),
+    ("compare", ["--inter-arrival-mean", "-5"], "--inter-arrival-mean"),
+    ("compare", ["--out", "/proc/version/x"], "--out"),
+    ("compare", ["--policy", "nowhere.zip"], "--policy"),
+    ("compare", ["--policy", "a.zip", "--label", "x", "y"], "--label"),
+    ("compare", ["--preset", "moon"], "--preset"),
+    ("experiments", ["--workers", "-3"], "--workers"),
+    ("experiments", ["--seed", "-1"], "--seed"),
+    ("experiments", ["--out", "/proc/version/x"], "--out"),
+    ("experiments", ["--training-log", "ppo", "nowhere.csv"], "--training-log"),
+    ("train_centralized", ["--out", "{tmp}/r", "--seed", "-1"], "--seed"),
+    ("train_centralized", ["--out", "{tmp}/r", "--steps", "0"], "--steps"),
+    ("train_centralized", ["--out", "{tmp}/r", "--gamma", "1.5"], "--gamma"),
+    ("train_centralized", ["--out", "{tmp}/r", "--n-routes", "20"], "--n-routes"),
+    ("train_centralized", ["--out", "{tmp}/r", "--env-kwargs", '{"n_aircraft": 5}'], "--env-kwargs"),
+    ("train_centralized", ["--out", "{tmp}/r", "--env-kwargs", '{"warp": 1}'], "--env-kwargs"),
+    ("train_centralized", ["--out", "{tmp}/r", "--env-kwargs", "{not json"], "--env-kwargs"),
+    ("train_centralized", ["--out", "/proc/version/x"], "--out"),
+    ("train_centralized", ["--out", "{tmp}/r", "--resume"], "--resume"),
+    ("train_decentralized", ["--out", "{tmp}/r", "--command-penalty", "1"], "--command-penalty"),
+    ("train_decentralized", ["--out", "{tmp}/r", "--k-intruders", "0"], "--k-intruders"),
+    ("train_decentralized", ["--out", "{tmp}/r", "--n-routes", "0"], "--n-routes"),
+    ("train_decentralized", ["--out", "{tmp}/r", "--variant", "d3"], "--variant"),
+]
+
+
+@pytest.mark.parametrize("module, args, flag", BAD, ids=[f"{m}:{' '.join(a)}" for m, a, _ in BAD])
+def test_bad_value_exits_2_with_one_line_before_any_work(tmp_path, module, args, flag):
+    args = [a.replace("{tmp}", str(tmp_path)) for a in args]
+    t0 = time.time()
+    r = cli(module, *args, "--no-progress", cwd=tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert len(lines) == 1 and flag in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "r").exists() and not (tmp_path / "out").exists(), "created files before failing"
+    assert time.time() - t0 < 60
+
+
+def _parser(cls):
+    p = Parser("x")
+    add_traffic_args(p)
+    add_config_args(p, cls)
+    return p
+
+
+@pytest.mark.parametrize("cls", [CentralizedConfig, DecentralizedConfig])
+def test_every_config_field_is_a_flag_with_help_and_default(cls):
+    from dataclasses import fields
+
+    p = _parser(cls)
+    dests = {a.dest: a for a in p._actions}
+    for f in fields(cls):
+        if f.name == "traffic":  # the traffic flags build it
+            continue
+        assert f.name in dests, f"{cls.__name__}.{f.name} has no flag"
+        assert dests[f.name].help, f.name
+    text = p.format_help()
+    assert "(default: 50000)" in text or "(default: 100000)" in text  # checkpoint interval is stated
+    defaults = p.parse_args([])
+    ref = cls()
+    for f in fields(cls):
+        if f.name != "traffic":
+            assert getattr(defaults, f.name) == getattr(ref, f.name), f.name
+
+
+def test_decentralized_trainer_takes_traffic_options(tmp_path):
+    out = tmp_path / "run"
+    r = cli(
+        "train_decentralized",
+        "--out",
+        str(out),
+        "--steps",
+        "2048",
+        "--inter-arrival-mean",
+        "12",
+        "--n-routes",
+        "4",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "256",
+        "--eval-freq",
+        "2048",
+        "--eval-episodes",
+        "2",
+        "--no-progress",
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"training into {out}" in r.stdout
+    traffic = strict_json(out / "card.json")["recipe"]["traffic"]
+    assert traffic["inter_arrival_mean"] == 12 and traffic["n_routes_choices"] == [4]
+
+
+def _wait_for(path: Path, timeout: float, proc) -> None:
+    t0 = time.time()
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() - t0 < timeout, f"{path} never appeared"
+        time.sleep(0.2)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_saves_then_resume_runs_to_the_end(tmp_path, sig):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(out), "--steps", "12288", *SHORT]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(out / "checkpoints" / "ckpt_2048_steps.zip", 120, proc)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, stderr[-3000:]
+    assert "Traceback" not in stderr
+    card = strict_json(out / "card.json")
+    assert card["status"] == "interrupted"
+    n = card["timesteps"]
+    assert 2048 <= n < 12288
+    saved = out / "checkpoints" / f"ckpt_{n}_steps.zip"
+    assert saved.exists() and (out / "final_model.zip").exists()
+    assert str(saved) in stdout
+    wall1 = card["wall_time_s"]
+    assert wall1 > 0
+    r = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    card = strict_json(out / "card.json")
+    assert card["status"] == "done" and card["timesteps"] >= 12288
+    assert card["resumed_from"] == str(saved)
+    assert card["wall_time_s"] > wall1  # adds up over segments
+    assert not list(out.rglob(".*.tmp")), "temporary files left behind"
+
+
+def test_resume_skips_a_truncated_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    base = [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(out), *SHORT]
+    r = subprocess.run([*base, "--steps", "4096"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    last = out / "checkpoints" / "ckpt_4096_steps.zip"
+    last.write_bytes(last.read_bytes()[:1000])  # a crash mid-write, before atomic saves
+    r = subprocess.run([*base, "--steps", "6144", "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "skipping checkpoint" in r.stdout and "ckpt_4096_steps.zip" in r.stdout
+    card = strict_json(out / "card.json")
+    assert card["resumed_from"].endswith("ckpt_2048_steps.zip") and card["timesteps"] >= 6144
+
+
+def _alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("module", ["compare", "experiments"])
+def test_ctrl_c_stops_the_pool_without_traceback_or_orphans(tmp_path, module):
+    args = ["--out", str(tmp_path / "o"), "--workers", "2"]
+    args += ["--episodes", "20000"] if module == "compare" else []
+    proc = subprocess.Popen(
+        [sys.executable, "-m", f"uam_scripts.{module}", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, as a terminal's job
+    )
+    pgid = os.getpgid(proc.pid)
+    buf = ""
+    t0 = time.time()
+    while "ep/s" not in buf and " 0/" not in buf:  # the progress bar has started: workers are busy
+        buf += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+        assert time.time() - t0 < 120 and proc.poll() is None, buf
+    time.sleep(2)
+    os.killpg(pgid, signal.SIGINT)  # what Ctrl-C does: the whole foreground group
+    _, stderr = proc.communicate(timeout=60)
+    stderr = buf + stderr
+    assert proc.returncode == 130, stderr[-3000:]
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr[-3000:]
+    t0 = time.time()
+    while _alive(pgid) and time.time() - t0 < 20:
+        time.sleep(0.2)
+    assert not _alive(pgid), "worker processes outlived the command"
