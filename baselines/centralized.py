@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from uam_baselines.cli import json_object
-from uam_baselines.common import PPOConfig, _opt, policy_card, run_training
+from uam_baselines.common import PPOConfig, _opt, run_training
 
 from uam.centralized import CentralizedController
 from uam.params import check
@@ -69,15 +69,20 @@ def make_vec_env(cfg: CentralizedConfig):
 
 
 class SB3Centralized:
-    """An SB3 (Maskable)PPO model as a controller for :func:`uam_baselines.evaluate.evaluate`."""
+    """An SB3 (Maskable)PPO model as a controller for :func:`uam_baselines.evaluate.evaluate`.
+
+    ``model`` is anything with SB3's ``predict`` and ``observation_space``: a training
+    model, or the :class:`uam_baselines.policy_io.LoadedPolicy` that :func:`load_centralized`
+    builds. ``env_kwargs`` are the ``uam/Merge-v0`` options the policy was trained with."""
 
     kind = "centralized"
 
-    def __init__(self, model, masked: bool, name: str = "ppo"):
+    def __init__(self, model, masked: bool, name: str = "ppo", env_kwargs: dict | None = None):
         self.model = model
         self.masked = masked
         self.name = name
         self.n_aircraft = (model.observation_space.shape[0]) // 3
+        self.env_kwargs = dict(env_kwargs or {})
 
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
         if self.masked:
@@ -115,6 +120,12 @@ def train_centralized(
         "n_aircraft": cfg.n_aircraft,
         "observation_shape": [3 * cfg.n_aircraft],
         "n_actions": 2 * cfg.n_aircraft + 1,
+        "policy": {  # what a loader rebuilds the network from (uam_baselines.policy_io)
+            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+            "activation": "tanh",
+            "ortho_init": True,
+            "features_extractor": None,
+        },
     }
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, vec.envs[0].unwrapped.traffic)
     card, _ = run_training(
@@ -136,15 +147,19 @@ def train_centralized(
 
 
 def load_centralized(path: str | Path, n_aircraft: int | None = None) -> SB3Centralized:
-    """Load a shipped or trained centralized policy (``.zip`` with ``.json`` card beside it).
+    """Load a shipped or trained centralized policy (``.zip`` with its card: ``<name>.json``
+    beside it, else the run's ``card.json``).
 
-    Raises ``ValueError`` if the policy was trained for another aircraft count
-    or observation layout than ``n_aircraft`` (default: the card's).
+    The policy is rebuilt from the card and only its weights are read from the zip
+    (:mod:`uam_baselines.policy_io`): no code in the file runs. Raises ``ValueError``
+    naming the file if the card and the weights disagree, or if the policy was trained
+    for another aircraft count or observation layout than ``n_aircraft`` (default: the card's).
     """
-    zip_path, card = policy_card(path, "centralized")
-    masked = card["algorithm"] == "MaskablePPO"
-    model = _algo(masked).load(zip_path, device="cpu")
-    n = n_aircraft if n_aircraft is not None else card["n_aircraft"]
+    from uam_baselines.policy_io import load_policy_file
+
+    model = load_policy_file(path, "centralized")
+    zip_path, spec = model.path, model.spec
+    n = n_aircraft if n_aircraft is not None else spec.n_aircraft
     want = (3 * n,)
     got = tuple(model.observation_space.shape)
     check(
@@ -153,4 +168,4 @@ def load_centralized(path: str | Path, n_aircraft: int | None = None) -> SB3Cent
         f"a policy for N = {n} aircraft (observation {want}, {2 * n + 1} actions) to fly this env",
         f"a policy for N = {got[0] // 3} (observation {got}, {model.action_space.n} actions)",
     )
-    return SB3Centralized(model, masked, name=zip_path.stem)
+    return SB3Centralized(model, spec.masked, name=zip_path.stem, env_kwargs=spec.env_kwargs)

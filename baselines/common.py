@@ -203,16 +203,8 @@ def read_card(path: Path) -> dict:
     return json.loads(p.read_text())
 
 
-def policy_card(path: str | Path, kind: str) -> tuple[Path, dict]:
-    """The ``.zip`` of a policy and its card (``<name>.json`` beside it, else the
-    run's ``card.json``), checked to be of ``kind``."""
-    set_torch_threads(1)
-    p = Path(path)
-    zip_path = p if p.suffix == ".zip" else p.with_suffix(".zip")
-    card_path = zip_path.with_suffix(".json")
-    card = read_card(card_path) if card_path.exists() else read_card(zip_path.parent / "card.json")
-    check(card.get("kind") == kind, f"policy card {card_path}", f"kind {kind!r}", card.get("kind"))
-    return zip_path, card
+# moved to policy_io (policy files are loaded as data there); re-exported for old imports
+from uam_baselines.policy_io import policy_card  # noqa: E402, F401
 
 
 def _json_default(o):

@@ -39,7 +39,7 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
-from uam_baselines.common import PPOConfig, _opt, policy_card, run_training, write_card
+from uam_baselines.common import PPOConfig, _opt, run_training, write_card
 
 from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
 from uam.params import LocalRewardParams, check
@@ -343,7 +343,10 @@ def make_pool_vec_env(cfg: DecentralizedConfig) -> SeedableVecEnv:
 
 
 class SB3Decentralized:
-    """A shared-parameter SB3 policy as a controller for :func:`uam_baselines.evaluate.evaluate`."""
+    """A shared-parameter SB3 policy as a controller for :func:`uam_baselines.evaluate.evaluate`.
+
+    ``model`` is anything with SB3's ``predict``: a training model, or the
+    :class:`uam_baselines.policy_io.LoadedPolicy` that :func:`load_decentralized` builds."""
 
     kind = "decentralized"
 
@@ -383,6 +386,14 @@ def train_decentralized(
         "attention": cfg.attention,
         "command_penalty": cfg.penalty,
         "team_reward": cfg.team_reward,
+        "policy": {  # what a loader rebuilds the network from (uam_baselines.policy_io)
+            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+            "activation": "tanh",
+            "ortho_init": True,
+            "features_extractor": (
+                {"class": "IntruderAttention", **extra["features_extractor_kwargs"]} if cfg.attention else None
+            ),
+        },
     }
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
     card, _ = run_training(
@@ -410,20 +421,22 @@ def train_decentralized(
 
 
 def load_decentralized(path: str | Path) -> SB3Decentralized:
-    """Load a decentralized policy (``.zip`` with its ``.json`` card beside it).
+    """Load a decentralized policy (``.zip`` with its card: ``<name>.json`` beside it, else
+    the run's ``card.json``).
 
-    The policy sees K intruders whatever the sector's N, so it flies any N."""
-    from stable_baselines3 import PPO
+    The policy is rebuilt from the card (K intruders, attention or MLP) and only its
+    weights are read from the zip (:mod:`uam_baselines.policy_io`): no code in the
+    file runs. The policy sees K intruders whatever the sector's N, so it flies any N."""
+    from uam_baselines.policy_io import load_policy_file
 
-    zip_path, card = policy_card(path, "decentralized")
-    model = PPO.load(zip_path, device="cpu")
-    k = int(card["k_intruders"])
+    model = load_policy_file(path, "decentralized")
+    k = model.spec.k_intruders
     want = (N_OWN + N_INT * k,)
     got = tuple(model.observation_space.shape)
     check(
         got == want,
-        f"policy {zip_path.name}",
+        f"policy {model.path.name}",
         f"an observation of shape {want} (K = {k} intruders)",
         f"observation {got}",
     )
-    return SB3Decentralized(model, k, name=zip_path.stem)
+    return SB3Decentralized(model, k, name=model.path.stem)

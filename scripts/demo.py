@@ -1,52 +1,157 @@
 """Fly one episode and write it as an animated GIF (the picture of the paper's Figure 2).
 
-uam-demo                                   # FCFS scheduler, seed 0, replay.gif
-uam-demo --controller masked --seed 3      # the shipped masked PPO
+uam-demo                                          # FCFS scheduler, seed 0, replay.gif
+uam-demo --controller masked --seed 3             # the shipped masked PPO
+uam-demo --controller d2mav-a --out d2mav-a.gif   # a decentralized policy: one agent per aircraft
+uam-demo --controller runs/ppo/best_model.zip     # your own run (its card.json is found)
 uam-demo --controller none --preset figure2 --out none.gif
+
+Every value is checked, and the controller loaded, before the episode is flown;
+a bad one exits with status 2 and one line naming the flag.
 """
 
 from __future__ import annotations
 
-import argparse
+import tempfile
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
+from uam_baselines.cli import Parser, add_traffic_args, cli_main, non_negative_int, traffic_from_args
 from uam_baselines.zoo import CONTROLLERS, make_controller
 
 from uam.centralized import CentralizedController
-from uam.render import write_animation
-from uam.scenario import TRAFFIC_PRESETS, sample_scenarios, traffic_preset
+from uam.parallel import MergeParallelEnv
+from uam.scenario import sample_scenarios
+
+MAX_FPS = 100
+"""GIF frame times are whole centiseconds; faster is not shown faster."""
 
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controller", default="fcfs", help=f"one of {sorted(CONTROLLERS)} or a policy .zip")
-    p.add_argument("--seed", type=int, default=0, help="scenario seed")
-    p.add_argument("--preset", default="training", choices=sorted(TRAFFIC_PRESETS))
-    p.add_argument("--out", default="replay.gif", help="GIF to write")
-    p.add_argument("--fps", type=int, default=10)
-    a = p.parse_args(argv)
-    ctl = make_controller(a.controller)
-    if ctl.kind != "centralized":
-        raise SystemExit(f"--controller must be a centralized controller for the demo; got {a.controller!r}")
-    scenario = sample_scenarios(a.seed, 1, traffic_preset(a.preset))[0]
-    env = CentralizedController(render_mode="rgb_array", traffic=traffic_preset(a.preset))
+def _fps(s: str) -> int:
+    import argparse
+
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer in 1..{MAX_FPS}; got {s!r}") from None
+    if not 1 <= v <= MAX_FPS:
+        raise argparse.ArgumentTypeError(f"must be an integer in 1..{MAX_FPS}; got {v}")
+    return v
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def check_gif_path(p: Parser, value: str) -> Path:
+    """Exit 2 unless ``value`` is a ``.gif`` path in an existing, writable folder."""
+    out = Path(value)
+    if out.suffix.lower() != ".gif":
+        p.error(f"--out must be a .gif file; got {value!r}")
+    if out.is_dir():
+        p.error(f"--out must be a file; {out} is a folder")
+    folder = out.parent
+    if not folder.exists():
+        p.error(f"--out must be in an existing folder; {folder} does not exist")
+    if not folder.is_dir():
+        p.error(f"--out must be in a folder; {folder} is not a folder")
+    try:  # os.access is not enough (root, read-only mounts, /proc): try it
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".uam-demo-", suffix=".gif"):
+            pass
+    except OSError as e:
+        p.error(f"--out must be in a writable folder; cannot write in {folder} ({e.strerror})")
+    return out
+
+
+def demo_env(ctl, traffic):
+    """The env ``ctl`` flies, drawing frames: ``uam/Merge-v0`` for a centralized controller,
+    :class:`uam.MergeParallelEnv` (a frame every second, idle ones included) for a
+    decentralized one; with the options of the controller's card."""
+    kw = dict(getattr(ctl, "env_kwargs", {}))
+    if ctl.kind == "decentralized":
+        return MergeParallelEnv(render_mode="rgb_array", traffic=traffic, skip_idle=False, **kw)
+    return CentralizedController(render_mode="rgb_array", traffic=traffic, **kw)
+
+
+def fly(ctl, env, scenario) -> tuple[list[np.ndarray], int, int]:
+    """One episode: (frames, commands, commands that changed nothing)."""
     obs, _ = env.reset(options={"scenario": scenario})
     frames = [env.render()]
-    while True:
-        action = int(ctl.act(obs[None], env.action_masks()[None])[0])
-        obs, reward, term, _, info = env.step(action)
+    sim = env.sim
+    if ctl.kind == "centralized":
+        while not sim.terminated:
+            action = int(np.asarray(ctl.act(obs[None], env.action_masks()[None])).reshape(-1)[0])
+            obs, _, _, _, _ = env.step(action)
+            frames.append(env.render())
+        return frames, env.n_actions, env.n_invalid
+    s = env.sector
+    index = {a: i for i, a in enumerate(env.possible_agents)}
+    n_commands = n_invalid = 0
+    while not sim.terminated:
+        names = list(env.agents)
+        acts = np.asarray(ctl.act(np.stack([obs[a] for a in names]))).reshape(-1) if names else []
+        actions = {a: int(u) for a, u in zip(names, acts)}
+        for a, u in actions.items():
+            if u != 1:
+                n_commands += 1
+                v = sim.speed[index[a]]
+                n_invalid += not (v > s.v_min if u == 0 else v < s.v_max)
+        obs, _, _, _, _ = env.step(actions)
         frames.append(env.render())
-        if term:
-            break
-    write_animation(frames, a.out, fps=a.fps)
-    ct = info["crossing_times"]
+    return frames, n_commands, n_invalid
+
+
+def outcome_line(name: str, sim, n_commands: int, n_invalid: int, out: Path) -> str:
+    """What happened, in one line (no mean over nobody: an episode may end before anyone crossed)."""
+    ct = np.asarray(sim.crossing_times, dtype=float)
     done = ct[~np.isnan(ct)]
-    outcome = "success" if info["success"] else "collision"
-    print(
-        f"{ctl.name}: {outcome} after {env.sim.steps} s; {done.size}/{env.n_aircraft} aircraft crossed, "
-        f"mean crossing time {done.mean():.1f} s; {info['n_actions']} commands "
-        f"({info['n_invalid']} invalid); replay written to {a.out}"
+    crossed = f"{done.size}/{ct.size} aircraft crossed"
+    if done.size:
+        crossed += f", mean crossing time {float(done.mean()):.1f} s"
+    outcome = "success" if sim.success else "collision"
+    return (
+        f"{name}: {outcome} after {sim.steps} s; {crossed}; {n_commands} commands ({n_invalid} invalid); "
+        f"replay written to {out}"
     )
+
+
+@cli_main
+def main(argv=None) -> None:
+    p = Parser(__doc__)
+    p.add_argument(
+        "--controller",
+        default="fcfs",
+        help=f"one of {sorted(CONTROLLERS)}, or a policy .zip (shipped, or a run's best_model.zip / "
+        "final_model.zip / checkpoints/ckpt_<N>_steps.zip)",
+    )
+    p.add_argument("--seed", type=non_negative_int, default=0, help="scenario seed (>= 0)")
+    add_traffic_args(p)
+    p.add_argument("--out", default="replay.gif", help="GIF to write (in an existing folder)")
+    p.add_argument("--fps", type=_fps, default=10, help=f"frames (simulated seconds) per second, 1..{MAX_FPS}")
+    a = p.parse_args(argv)
+    out = check_gif_path(p, a.out)
+    traffic, _ = traffic_from_args(p, a)
+    try:
+        ctl = make_controller(a.controller)
+    except (ValueError, OSError) as e:
+        p.error(f"--controller {a.controller}: {_one_line(e)}")
+    n = getattr(ctl, "n_aircraft", None)
+    if n is not None and n != traffic.n_aircraft:  # a centralized policy flies the N it was trained for
+        traffic = replace(traffic, n_aircraft=n)
+    try:  # the env the controller's card asks for is built (and checked) before the first step
+        env = demo_env(ctl, traffic)
+        scenario = sample_scenarios(a.seed, 1, traffic, env.sector)[0]
+    except (ValueError, TypeError) as e:
+        p.error(f"--controller {a.controller}: cannot build the env it flies: {_one_line(e)}")
+    frames, n_commands, n_invalid = fly(ctl, env, scenario)
+    from uam.render import write_animation
+
+    try:
+        write_animation(frames, str(out), fps=a.fps)
+    except OSError as e:
+        p.error(f"--out {out}: {e.strerror or _one_line(e)}")
+    print(outcome_line(ctl.name, env.sim, n_commands, n_invalid, out))
 
 
 if __name__ == "__main__":
