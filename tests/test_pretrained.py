@@ -63,7 +63,84 @@ def test_missing_card_fails_clearly(tmp_path):
     import shutil
 
     shutil.copy(PRETRAINED / "ppo.zip", tmp_path / "x.zip")
-    with pytest.raises(FileNotFoundError, match="policy card"):
-        load_centralized(tmp_path / "x.zip")
-    with pytest.raises(FileNotFoundError, match="policy card"):
-        load_decentralized(tmp_path / "x.zip")
+    for load in (load_centralized, load_decentralized, make_controller):
+        with pytest.raises(ValueError, match=rf"^policy {tmp_path / 'x.zip'} has no policy card: looked for"):
+            load(str(tmp_path / "x.zip"))
+
+
+def _sb3_reference(stem: str):
+    """The shipped file loaded by SB3 itself (our own file, so its pickles may run): the reference."""
+    import torch
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3 import PPO
+    from uam_baselines.decentralized import IntruderAttention
+
+    card = json.loads((PRETRAINED / f"{stem}.json").read_text())
+    algo = MaskablePPO if card["algorithm"] == "MaskablePPO" else PPO
+    custom = None
+    if card.get("attention"):  # pickled as baselines.decentralized.IntruderAttention, a pre-packaging name
+        arch = card["recipe"]["net_arch"]
+        custom = {
+            "policy_kwargs": dict(
+                net_arch=dict(pi=arch, vf=arch),
+                activation_fn=torch.nn.Tanh,
+                ortho_init=True,
+                features_extractor_class=IntruderAttention,
+                features_extractor_kwargs=dict(embed=32, heads=2),
+            )
+        }
+    return algo.load(PRETRAINED / f"{stem}.zip", device="cpu", custom_objects=custom)
+
+
+def _observations(ctl, n: int = 400):
+    """Observations (and masks) met in flight, topped up with samples from the space."""
+    rng = np.random.default_rng(7)
+    obs, masks = [], []
+    if ctl.kind == "centralized":
+        env = uam.CentralizedController()
+        for seed in range(50):
+            o, _ = env.reset(seed=seed)
+            term = False
+            while not term and len(obs) < n // 2:
+                m = env.action_masks()
+                obs.append(o)
+                masks.append(m)
+                o, _, term, _, _ = env.step(int(ctl.act(o[None], m[None])[0]))
+        space = env.observation_space
+    else:
+        env = uam.MergeParallelEnv(**ctl.env_kwargs)
+        for seed in range(50):
+            o, _ = env.reset(seed=seed)
+            while env.agents and len(obs) < n // 2:
+                names = list(env.agents)
+                x = np.stack([o[a] for a in names])
+                obs.extend(x)
+                o, *_ = env.step({a: int(u) for a, u in zip(names, ctl.act(x))})
+        space = env.observation_space(env.possible_agents[0])
+    lo, hi = np.maximum(space.low, -1), np.minimum(space.high, 1)
+    extra = rng.uniform(lo, hi, (n - len(obs), space.shape[0])).astype(np.float32)
+    obs = np.concatenate([np.stack(obs), extra])
+    if ctl.kind == "centralized":
+        extra_masks = rng.random((len(extra), masks[0].size)) < 0.6
+        extra_masks[:, 0] = True
+        masks = np.concatenate([np.stack(masks), extra_masks])
+    return obs, (masks if ctl.kind == "centralized" else None)
+
+
+@pytest.mark.parametrize("stem", [*SHIPPED, "ppo_3m"])
+def test_loaded_as_data_acts_exactly_as_sb3_load(stem):
+    ctl = make_controller(str(PRETRAINED / f"{stem}.zip"))
+    ref = _sb3_reference(stem)
+    for k, v in ref.policy.state_dict().items():
+        assert np.array_equal(ctl.model.policy.state_dict()[k].numpy(), v.numpy()), k
+    obs, masks = _observations(ctl)
+    if ctl.kind == "centralized" and ctl.masked:
+        want = ref.predict(obs, deterministic=True, action_masks=masks)[0]
+        assert np.array_equal(ctl.act(obs, masks), want)
+        want = ref.predict(obs, deterministic=True, action_masks=np.ones_like(masks))[0]
+        assert np.array_equal(ctl.act(obs, np.ones_like(masks)), want)
+    elif ctl.kind == "centralized":
+        assert np.array_equal(ctl.act(obs, masks), ref.predict(obs, deterministic=True)[0])
+    else:
+        assert np.array_equal(ctl.act(obs), ref.predict(obs, deterministic=True)[0])
+    assert len(obs) == 400
