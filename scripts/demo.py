@@ -118,7 +118,7 @@ def outcome_line(name: str, sim, n_commands: int, n_invalid: int, out: Path) -> 
 
 @cli_main
 def main(argv=None) -> None:
-    p = Parser(__doc__)
+    p = Parser(__doc__, prog="uam-demo")
     p.add_argument(
         "--controller",
         default="fcfs",
