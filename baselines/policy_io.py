@@ -57,6 +57,7 @@ __all__ = [
     "read_tensors",
     "read_counters",
     "check_state_dict",
+    "spaces_for",
     "build_policy",
     "load_policy_file",
     "load_model_for_resume",
@@ -68,6 +69,8 @@ DATA_MEMBER = "data"
 RUN_CARD = "card.json"
 MAX_MEMBER_BYTES = 512 * 2**20
 """Larger members are refused (the policies here are well under 1 MB)."""
+MAX_LAYERS, MAX_WIDTH, MAX_COUNT = 16, 4096, 1000
+"""Bounds on what a card may ask to build (a card is checked before any tensor is allocated)."""
 
 ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU"}
 """Card name -> ``torch.nn`` class name."""
@@ -254,14 +257,14 @@ def _is_int(v) -> bool:
 
 
 def _layers(card_path, name: str, v) -> list[int]:
-    if not (isinstance(v, list) and all(_is_int(x) and 1 <= x <= 65536 for x in v)):
-        raise _bad(card_path, name, "a list of layer widths (integers >= 1)", v)
+    if not (isinstance(v, list) and len(v) <= MAX_LAYERS and all(_is_int(x) and 1 <= x <= MAX_WIDTH for x in v)):
+        raise _bad(card_path, name, f"a list of at most {MAX_LAYERS} layer widths in 1..{MAX_WIDTH}", v)
     return list(v)
 
 
-def _pos_int(card_path, name: str, v) -> int:
-    if not (_is_int(v) and v >= 1):
-        raise _bad(card_path, name, "an integer >= 1", v)
+def _pos_int(card_path, name: str, v, hi: int = MAX_COUNT) -> int:
+    if not (_is_int(v) and 1 <= v <= hi):
+        raise _bad(card_path, name, f"an integer in 1..{hi}", v)
     return v
 
 
@@ -271,8 +274,8 @@ def _features_extractor(card_path, name: str, v) -> dict | None:
     if not isinstance(v, dict) or v.get("class") not in FEATURES_EXTRACTORS:
         raise _bad(card_path, name, f"null or an object with 'class' one of {sorted(FEATURES_EXTRACTORS)}", v)
     if v["class"] == "IntruderAttention":
-        embed = _pos_int(card_path, f"{name}.embed", v.get("embed"))
-        heads = _pos_int(card_path, f"{name}.heads", v.get("heads"))
+        embed = _pos_int(card_path, f"{name}.embed", v.get("embed"), MAX_WIDTH)
+        heads = _pos_int(card_path, f"{name}.heads", v.get("heads"), 64)
         if embed % heads:
             raise _bad(card_path, f"{name}.embed", f"a multiple of heads ({heads})", embed)
         extra = sorted(set(v) - {"class", "embed", "heads"})
