@@ -414,6 +414,7 @@ def run_training(
         best_eval_mean_return=float(cb.best_return),
         first_step_eval_success_99=cb.first_99,
         resumed_from=str(ckpt) if ckpt is not None else None,
+        interrupted_by=signal.Signals(cb.stop_signal).name if interrupted else None,
     )
     write_card(out / "card.json", card)
     if interrupted and say:

@@ -89,7 +89,8 @@ def evaluate(
 
 def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
     n = scenarios[0].n_aircraft
-    envs = [CentralizedController(n_aircraft=n, **env_kwargs) for _ in range(batch)]
+    kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}  # the env the policy was trained on
+    envs = [CentralizedController(n_aircraft=n, **kw) for _ in range(batch)]
     obs = np.zeros((batch, 3 * n), dtype=np.float32)
     episode = [-1] * batch
     ret = [0.0] * batch

@@ -69,7 +69,7 @@ def main(argv=None) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     n = QUICK_EPISODES if a.quick else a.episodes
-    out = check_out_dir(p, a.out or ("out/compare_quick" if a.quick else "out/compare"))
+    out = check_out_dir(p, a.out or ("out/compare_quick" if a.quick else "out/compare"), create=False)
     ctls = list(dict.fromkeys(list(a.controllers) + list(a.policy)))
     if not ctls:
         p.error("--controllers/--policy: nothing to compare")
@@ -90,6 +90,7 @@ def main(argv=None) -> None:
         except ImportError:
             p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
     traffic, label = traffic_from_args(p, a)
+    check_out_dir(p, out)  # every check passed: now create it
     cond = Condition(traffic=traffic, seed=a.seed, episodes=n, label=label)
     res = compare(
         ctls,

@@ -12,6 +12,7 @@ Ctrl-C (or SIGTERM) saves a checkpoint, final_model.zip and card.json (status
 from __future__ import annotations
 
 import json
+import signal
 
 from uam_baselines.centralized import CentralizedConfig, train_centralized
 from uam_baselines.cli import cli_main, training_parser
@@ -24,7 +25,7 @@ def main(argv=None) -> None:
     keys = ("status", "algorithm", "timesteps", "wall_time_s", "steps_per_s", "best_eval_mean_return")
     print(json.dumps({k: card.get(k) for k in keys}))
     if card["status"] == "interrupted":
-        raise SystemExit(130)
+        raise SystemExit(128 + signal.Signals[card["interrupted_by"]])
 
 
 if __name__ == "__main__":
