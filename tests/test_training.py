@@ -55,12 +55,6 @@ def _evals(out):
         return [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
 
 
-def _card_for(out, stem="final_model"):
-    card = json.loads((Path(out) / "card.json").read_text())
-    (Path(out) / f"{stem}.json").write_text(json.dumps(card))
-    return Path(out) / f"{stem}.zip"
-
-
 @pytest.mark.parametrize("masked", [False, True], ids=["ppo", "masked"])
 def test_centralized_cli_writes_loadable_model(tmp_path, masked):
     out = tmp_path / "run"
@@ -71,7 +65,7 @@ def test_centralized_cli_writes_loadable_model(tmp_path, masked):
     card = json.loads((out / "card.json").read_text())
     assert card["status"] == "done" and card["timesteps"] >= 4096
     assert card["algorithm"] == ("MaskablePPO" if masked else "PPO")
-    ctl = load_centralized(_card_for(out))
+    ctl = load_centralized(out / "final_model.zip")
     recs = evaluate(ctl, uam.sample_scenarios(5, 8))
     assert len(recs) == 8
     if masked:
@@ -85,8 +79,8 @@ def test_centralized_same_seed_same_result(tmp_path):
     for out in (a, b):
         run("uam_scripts.train_centralized", "--out", str(out), *SHORT, "--seed", "3")
     assert _evals(a) == _evals(b)
-    pa = load_centralized(_card_for(a)).model.policy.state_dict()
-    pb = load_centralized(_card_for(b)).model.policy.state_dict()
+    pa = load_centralized(a / "final_model.zip").model.policy.state_dict()
+    pb = load_centralized(b / "final_model.zip").model.policy.state_dict()
     for k in pa:
         assert np.array_equal(pa[k].numpy(), pb[k].numpy()), k
 
@@ -108,7 +102,7 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert r.returncode != 0 and "no checkpoint under" in r.stderr
+    assert r.returncode == 2 and "no checkpoint under" in r.stderr and "Traceback" not in r.stderr
 
 
 @pytest.mark.parametrize(
@@ -131,7 +125,7 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
     assert card["status"] == "done" and card["variant"] == variant
     assert card["team_reward"] == bool(extra)
     assert card["empty_slot_share"] < 0.3
-    ctl = load_decentralized(_card_for(out))
+    ctl = load_decentralized(out / "final_model.zip")
     assert len(evaluate(ctl, uam.sample_scenarios(5, 4))) == 4
 
 
