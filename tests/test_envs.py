@@ -8,6 +8,7 @@ import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import uam
+from uam.core import WAITING
 
 
 def test_gymnasium_make_and_check_env():
@@ -152,3 +153,183 @@ def test_render_rgb_array_headless(tmp_path):
     from PIL import Image
 
     assert Image.open(p).n_frames == 40
+
+
+# -- PettingZoo API in both modes ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("skip_idle", [True, False])
+def test_parallel_api_both_skip_idle_modes(skip_idle):
+    parallel_api_test(uam.MergeParallelEnv(n_aircraft=4, skip_idle=skip_idle), num_cycles=1000)
+
+
+@pytest.mark.parametrize("skip_idle", [True, False])
+def test_aec_api_after_parallel_to_aec(skip_idle):
+    """skip_idle=False used to leave ``agents`` empty at reset (nobody has arrived at t = 0):
+    parallel_to_aec then divided by zero picking the first agent."""
+    import warnings
+
+    from pettingzoo.test import api_test
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Observation numpy array is all zeros")  # not yet arrived
+        api_test(parallel_to_aec(uam.MergeParallelEnv(n_aircraft=4, skip_idle=skip_idle)), num_cycles=1000)
+
+
+def test_skip_idle_false_agents_from_reset_to_the_end():
+    env = uam.MergeParallelEnv(skip_idle=False)
+    obs, infos = env.reset(seed=3)
+    assert env.sim.time == 0 and not env.sim.active.any()  # nobody in the sky yet
+    assert env.agents == env.possible_agents  # ... but every aircraft is an agent
+    assert all(not infos[a]["in_sector"] for a in env.agents)
+    assert all((o == 0).all() for o in obs.values())
+    steps = 0
+    while env.agents:
+        before = list(env.agents)
+        waiting = [a for a in before if env.sim.status[env._index[a]] == WAITING]
+        obs, rew, term, trunc, info = env.step({a: 2 for a in before})  # everybody asks to speed up
+        steps += 1
+        assert set(obs) == set(before)  # nobody joins: everybody is there from reset
+        for a in waiting:
+            if not info[a]["in_sector"] and not term[a]:  # still waiting: ignored, zero, unpaid
+                assert not info[a]["commanded"] and rew[a] == 0.0 and (obs[a] == 0).all()
+                assert env.sim.n_commands[env._index[a]] == 0
+    assert env.sim.terminated and steps == env.sim.steps  # one PettingZoo step per second
+
+
+def test_skip_idle_false_matches_skip_idle_true_in_the_sky():
+    """Same scenario, everybody holding: identical observations once both fly the same second."""
+    sc = uam.sample_scenarios(5, 1)[0]
+    a, b = uam.MergeParallelEnv(), uam.MergeParallelEnv(skip_idle=False)
+    oa, _ = a.reset(options={"scenario": sc})
+    ob, _ = b.reset(options={"scenario": sc})
+    while b.sim.time < a.sim.time:
+        ob, *_ = b.step({x: 1 for x in b.agents})
+    while a.agents:
+        for x in a.agents:
+            np.testing.assert_array_equal(oa[x], ob[x])
+        oa, ra, *_ = a.step({x: 1 for x in a.agents})
+        while b.sim.time < a.sim.time:
+            ob, rb, *_ = b.step({x: 1 for x in b.agents})
+        for x in ra:
+            assert ra[x] == rb[x]
+    assert b.sim.terminated and a.sim.success == b.sim.success
+
+
+# -- type-stable infos -------------------------------------------------------------------------------
+
+
+def _types(info):
+    return {k: (type(v), v.dtype if isinstance(v, np.ndarray) else None) for k, v in info.items()}
+
+
+def test_centralized_infos_type_stable():
+    env = uam.CentralizedController()
+    rng = np.random.default_rng(0)
+    ends = 0
+    _, info = env.reset(seed=0)
+    assert info["commanded"] == -1 and info["valid_action"] is True
+    assert sum(info["reward_components"].values()) == 0.0
+    step_types = _types(info)
+    terminal_types = None
+    for _ in range(1500):
+        a = int(rng.integers(21)) if rng.random() < 0.5 else 0
+        _, r, term, _, info = env.step(a)
+        assert type(info["commanded"]) is int and info["commanded"] == (-1 if a == 0 else (a - 1) // 2)
+        assert all(type(v) is float for v in info["reward_components"].values())
+        per_step = {k: t for k, t in _types(info).items() if k in step_types}
+        assert per_step == step_types
+        if term:
+            ends += 1
+            extra = {k: t for k, t in _types(info).items() if k not in step_types}
+            assert terminal_types is None or extra == terminal_types
+            terminal_types = extra
+            _, info = env.reset()
+            assert _types(info) == step_types
+        else:
+            assert set(info) == set(step_types)
+    assert ends >= 3 and set(terminal_types) == {
+        "success",
+        "collision",
+        "crossing_times",
+        "n_commands",
+        "n_actions",
+        "n_invalid",
+        "n_inactive",
+    }
+    assert terminal_types["n_actions"] == (int, None) and terminal_types["success"] == (bool, None)
+
+
+@pytest.mark.parametrize("skip_idle", [True, False])
+def test_parallel_infos_same_keys_every_step(skip_idle):
+    env = uam.MergeParallelEnv(skip_idle=skip_idle)
+    rng = np.random.default_rng(1)
+    keys = {"in_sector": bool, "commanded": bool, "success": bool, "collision": bool}
+    for seed in range(4):
+        _, infos = env.reset(seed=seed)
+        assert set(infos) == set(env.agents)
+        steps = [infos]
+        while env.agents:
+            acts = {a: int(rng.integers(3)) for a in env.agents}
+            flying = {a for a in env.agents if env.sim.status[env._index[a]] != WAITING}
+            _, _, term, _, infos = env.step(acts)
+            assert set(infos) == set(term)
+            for a, i in infos.items():
+                assert i["commanded"] == (acts.get(a, 1) != 1 and a in flying)
+            steps.append(infos)
+        for infos in steps:
+            for i in infos.values():
+                assert {k: type(v) for k, v in i.items()} == keys
+        last = steps[-1]
+        assert all(i["success"] == env.sim.success and i["collision"] == env.sim.collision for i in last.values())
+        assert not any(i["success"] or i["collision"] for s in steps[:-1] for i in s.values())
+
+
+# -- pickling after render, the legend -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("make", [uam.CentralizedController, uam.MergeParallelEnv])
+def test_pickle_and_deepcopy_after_render(make):
+    import copy
+
+    env = make(render_mode="rgb_array")
+    env.reset(seed=2)
+    for _ in range(30):
+        if isinstance(env, uam.MergeParallelEnv):
+            env.step({a: 2 for a in env.agents})
+        else:
+            env.step(1)
+    frame = env.render()
+    for clone in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
+        again = clone.render()
+        assert again.shape == frame.shape and again.dtype == np.uint8
+        np.testing.assert_array_equal(again, frame)  # same state, same picture
+    np.testing.assert_array_equal(env.render(), frame)  # the original still draws
+
+
+def test_frames_carry_a_legend_and_a_scale_bar():
+    from uam.render import _BG
+
+    env = uam.CentralizedController(render_mode="rgb_array")
+    env.reset(seed=0)  # t = 0: nobody in the sky, so nothing else is drawn in the corners
+    frame = env.render()
+    assert frame.shape == (640, 640, 3) and frame.dtype == np.uint8
+    r = env.parallel._renderer
+    for box, share in ((r.legend_box, 0.9), (r.scale_box, 0.1)):  # a filled legend box; a bar and its label
+        left, top, right, bottom = box
+        assert 0 <= left < right <= 640 and 0 <= top < bottom <= 640
+        region = frame[top:bottom, left:right].reshape(-1, 3)
+        assert (region != _BG).any(axis=1).mean() > share  # drawn over, not background
+    # the legend is in the empty top-right corner and shows the aircraft colours
+    left, top, right, bottom = r.legend_box
+    assert left > 320 and bottom < 200
+    colours = {tuple(c) for c in frame[top:bottom, left:right].reshape(-1, 3)}
+    from uam.render import _AC, _CMD, _HIT
+
+    assert {_AC, _CMD, _HIT} <= colours
+    # and it is on every frame, mid-flight too
+    for _ in range(50):
+        env.step(2)
+    f2 = env.render()
+    np.testing.assert_array_equal(f2[top:bottom, left:right], frame[top:bottom, left:right])

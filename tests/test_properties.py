@@ -7,6 +7,26 @@ from hypothesis import strategies as st
 import uam
 from uam.core import ACTIVE, COLLIDED, LEFT, WAITING
 
+TERMINAL_TYPES = {
+    "success": (bool, None),
+    "collision": (bool, None),
+    "crossing_times": (np.ndarray, np.dtype(np.float64)),
+    "n_commands": (np.ndarray, np.dtype(np.int64)),
+    "n_actions": (int, None),
+    "n_invalid": (int, None),
+    "n_inactive": (int, None),
+}
+INFO_KEYS = {"in_sector": bool, "commanded": bool, "success": bool, "collision": bool}
+
+
+def _types(info):
+    """Key -> (type, dtype) of an info; the reward components' types too."""
+    out = {k: (type(v), v.dtype if isinstance(v, np.ndarray) else None) for k, v in info.items()}
+    for k, v in info.get("reward_components", {}).items():
+        out[f"reward_components.{k}"] = (type(v), None)
+    return out
+
+
 traffic = st.builds(
     uam.TrafficParams,
     n_aircraft=st.integers(1, 12),
@@ -27,6 +47,7 @@ def test_centralized_invariants(traffic, seed):
     n = traffic.n_aircraft
     rng = np.random.default_rng(seed)
     assert env.observation_space.contains(obs)
+    step_types = _types(info)  # reset's info has every per-step key, with the per-step types
     while True:
         prev_progress = sim.progress.copy()
         prev_status = sim.status.copy()
@@ -42,6 +63,8 @@ def test_centralized_invariants(traffic, seed):
         assert sum(counts) == n
         assert (obs.reshape(n, 3)[~act] == 0).all()
         np.testing.assert_array_equal(info["active"], act)
+        assert {k: t for k, t in _types(info).items() if k in step_types} == step_types
+        assert info["commanded"] == (-1 if a == 0 else (a - 1) // 2)
         # reward equals the sum of its components
         assert abs(r - sum(info["reward_components"].values())) < 1e-12
         assert not trunc
@@ -61,16 +84,25 @@ def test_centralized_invariants(traffic, seed):
         if not sim.collision and sim.pair_d.size:
             assert (sim.pair_d > sec.inner_boundary).all()
         if term:
+            assert _types(info).items() - step_types.items() == TERMINAL_TYPES.items()
             assert sim.success != sim.collision
             assert sim.success == (counts[2] == n)
             break
 
 
 @settings(max_examples=40, deadline=None)
-@given(traffic=traffic, seed=st.integers(0, 2**31 - 1), k=st.integers(1, 12), team=st.booleans())
-def test_parallel_invariants(traffic, seed, k, team):
-    env = uam.MergeParallelEnv(traffic=traffic, k_intruders=k, team_reward=team)
-    obs, _ = env.reset(seed=seed)
+@given(
+    traffic=traffic,
+    seed=st.integers(0, 2**31 - 1),
+    k=st.integers(1, 12),
+    team=st.booleans(),
+    skip_idle=st.booleans(),
+)
+def test_parallel_invariants(traffic, seed, k, team, skip_idle):
+    env = uam.MergeParallelEnv(traffic=traffic, k_intruders=k, team_reward=team, skip_idle=skip_idle)
+    obs, info = env.reset(seed=seed)
+    assert set(info) == set(obs) == set(env.agents)
+    assert all({k: type(v) for k, v in i.items()} == INFO_KEYS for i in info.values())
     rng = np.random.default_rng(seed)
     space = env.observation_space(env.possible_agents[0])
     while env.agents:
@@ -78,6 +110,7 @@ def test_parallel_invariants(traffic, seed, k, team):
             assert np.isfinite(o).all() and space.contains(o)
         obs, rew, term, trunc, info = env.step({a: int(rng.integers(3)) for a in env.agents})
         assert set(obs) == set(rew) == set(term) == set(trunc) == set(info)
+        assert all({k: type(v) for k, v in i.items()} == INFO_KEYS for i in info.values())
         assert all(np.isfinite(v) for v in rew.values())
         for a, o in obs.items():
             assert space.contains(o), (a, o)

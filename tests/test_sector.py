@@ -178,3 +178,32 @@ def test_reward_components_are_read_only_and_copy_cheaply():
     assert copy.deepcopy(c) is c
     back = pickle.loads(pickle.dumps(c))
     assert back == c and isinstance(back, type(c))
+
+
+def test_centralized_env_flies_the_core_exactly():
+    """The env (through the ParallelEnv's skip_idle=False view) is the core plus the paper's
+    observation and reward: random commands give the same states as driving MergeSim directly."""
+    from uam.core import team_reward
+
+    rng = np.random.default_rng(8)
+    for sc in uam.sample_scenarios(21, 5):
+        env = uam.CentralizedController()
+        obs, info = env.reset(options={"scenario": sc})
+        sim = MergeSim()
+        sim.reset(sc)
+        assert info["commanded"] == -1
+        while True:
+            a = int(rng.integers(21)) if rng.random() < 0.3 else 0
+            obs, r, term, _, info = env.step(a)
+            i, d = uam.decode_action(a)
+            if i is not None:
+                sim.command_one(i, d)
+            sim.step()
+            for k in ("time", "terminated", "success"):
+                assert getattr(env.sim, k) == getattr(sim, k)
+            for k in ("speed", "progress", "status", "n_commands"):
+                np.testing.assert_array_equal(getattr(env.sim, k), getattr(sim, k))
+            assert r == pytest.approx(sum(team_reward(sim, i is not None, env.reward_params).values()), abs=1e-12)
+            assert info["commanded"] == (-1 if i is None else i)
+            if term:
+                break

@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
 import numpy as np
 
-from uam.core import ACTIVE, team_reward
+from uam.core import ACTIVE, RewardComponents, team_reward
 from uam.parallel import MergeParallelEnv, global_observation
-from uam.params import RewardParams, SectorParams, TrafficParams, check, with_overrides
+from uam.params import RewardParams, SectorParams, TrafficParams, as_action, check, with_overrides
 
-__all__ = ["CentralizedController", "decode_action", "decode_observation"]
+__all__ = ["CentralizedController", "NO_COMMAND", "decode_action", "decode_observation"]
+
+NO_COMMAND = -1
+"""``info["commanded"]`` of a step without a command (action 0), and after reset."""
 
 
 def decode_action(action: int) -> tuple[int | None, int]:
@@ -36,6 +40,13 @@ class CentralizedController(gymnasium.Env):
     (sb3-contrib convention). Blocked aircraft (communication loss) accept the
     command silently and ignore it, so the mask does not reveal them.
 
+    An action is a Python int, a numpy integer scalar or a 0-d integer array (what
+    SB3's ``predict`` returns for one observation), the same types
+    :class:`~uam.parallel.MergeParallelEnv` accepts per agent. Bools and
+    ``np.bool_``, floats (even integral ones, NaN, infinity), strings and ``None``
+    raise ``ValueError``, as does a value outside the space; a rejected step
+    changes nothing (no counter, no time, no speed).
+
     ## Observation Space
     ``Box(-1, 1, (3N,), float32)`` (Eq. 20). Slot i = aircraft i:
 
@@ -58,22 +69,48 @@ class CentralizedController(gymnasium.Env):
     have left (success). Never truncated: every aircraft flies at >= v_min.
 
     ## Info
-    Every step: ``active`` (bool per slot), ``reward_components``, ``commanded``
-    (slot or None), ``valid_action``. At the end also ``success``, ``collision``,
-    ``crossing_times`` (s per aircraft, NaN if it did not exit), ``n_commands``
-    (per aircraft), ``n_actions``, ``n_invalid`` (commands that changed nothing:
-    aircraft not in the sector or at the speed limit) and ``n_inactive`` (commands
-    to aircraft not in the sector: the paper's "invalid actions").
+    Type-stable, so that Gymnasium's vector envs (which batch an info key with the
+    type it first had) and SB3 work. After reset and after every step:
+
+    * ``active`` (bool array (N,)): aircraft in the sector;
+    * ``reward_components`` (dict of 4 floats: ``episode``, ``separation``,
+      ``speed``, ``action``): they sum to the reward (all 0.0 after reset);
+    * ``commanded`` (int): slot commanded this step; ``-1`` (``NO_COMMAND``)
+      for action 0 and after reset;
+    * ``valid_action`` (bool): the command changed a speed, or there was none
+      (True after reset).
+
+    On the terminal step only, also (always these types):
+
+    * ``success``, ``collision`` (bool): how the episode ended;
+    * ``crossing_times`` (float array (N,)): s per aircraft, NaN if it did not exit;
+    * ``n_commands`` (int array (N,)): commands per aircraft;
+    * ``n_actions`` (int): commands (actions != 0) in the episode;
+    * ``n_invalid`` (int): commands that changed nothing (aircraft not in the
+      sector or at the speed limit);
+    * ``n_inactive`` (int): commands to aircraft not in the sector (the paper's
+      "invalid actions").
 
     ## Arguments
     ``n_aircraft``; ``sector``, ``traffic``, ``reward`` dataclasses; any field of
     them as a keyword (``inter_arrival_mean=10``, ``n_routes_choices=(4,)``,
-    ``entry_angles=(165, 195)``, ``beta_u=0``, ...); ``render_mode``.
-    ``reset(options={"scenario": Scenario})`` flies an explicit scenario;
-    :meth:`uam.Scenario.placed` puts aircraft mid-route.
+    ``entry_angles=(165, 195)``, ``beta_u=0``, ...); ``render_mode``. Numbers may
+    be Python or numpy scalars (stored as Python int/float); bools are refused
+    where a number is expected. The traffic must fit the sector (``entry_speed``
+    in ``[v_min, v_max]``, ``dt <= min_inter_arrival``), else ``ValueError`` at
+    construction. ``reset(options={"scenario": Scenario})`` flies an explicit
+    scenario (``options``: ``None`` or a dict; other keys are ignored);
+    :meth:`uam.Scenario.placed` puts aircraft mid-route. The env pickles and
+    deep-copies at any time, also after rendering.
 
     ## Version History
     * v0: initial version.
+    * v0, info update (same id: dynamics, observations and rewards are
+      unchanged): ``info["commanded"]`` is ``-1`` after action 0 (was ``None``,
+      which crashed ``gymnasium.make_vec``); reset's info has every per-step key
+      (was ``active`` only); bad actions and ``options`` raise ``ValueError``
+      (``step(inf)`` was an ``OverflowError``, ``np.bool_`` and integral floats
+      were accepted).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -117,15 +154,19 @@ class CentralizedController(gymnasium.Env):
         self.last_commanded: int | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
         super().reset(seed=seed)
         # The env's own np_random seeds the traffic, so reset(seed=s) fixes the episode.
-        if seed is not None or self.parallel._rng is None:
-            self.parallel._rng = self.np_random
-        self.parallel.begin(None, options)
+        self.parallel.begin(options=options, rng=self.np_random)
         self.n_actions = self.n_invalid = self.n_inactive = 0
         self.last_commanded = None
         obs = global_observation(self.sim, self._obs).copy()
-        info = {"active": self.sim.active.copy()}
+        info = {
+            "active": self.sim.active.copy(),
+            "reward_components": RewardComponents({"episode": 0.0, "separation": 0.0, "speed": 0.0, "action": 0.0}),
+            "commanded": NO_COMMAND,
+            "valid_action": True,
+        }
         if self.render_mode == "human":
             self.render()
         return obs, info
@@ -148,23 +189,16 @@ class CentralizedController(gymnasium.Env):
         return m
 
     def _parse_action(self, action) -> int:
-        try:
-            a = int(action)
-            ok = a == action and not isinstance(action, bool)
-        except (TypeError, ValueError):
-            ok = False
-        check(ok and 0 <= a < 2 * self.n_aircraft + 1, "action", f"an integer in [0, {2 * self.n_aircraft}]", action)
-        return a
+        return as_action(action, 2 * self.n_aircraft + 1, "action", f"an integer in [0, {2 * self.n_aircraft}]")
 
     def step(self, action):
         sim = self.sim
         if sim.scenario is None:
             raise RuntimeError("CentralizedController.step called before reset")
-        # fast path for the ints SB3 and users pass; anything else is validated in full
-        if (type(action) is int or isinstance(action, np.integer)) and 0 <= action <= 2 * self.n_aircraft:
-            a = int(action)
-        else:
-            a = self._parse_action(action)
+        if sim.terminated:
+            raise RuntimeError("CentralizedController.step called after the episode ended; call reset")
+        # everything is checked before anything changes: a rejected step changes nothing
+        a = self._parse_action(action)
         i, delta = decode_action(a)
         valid = True
         if i is not None:
@@ -183,14 +217,14 @@ class CentralizedController(gymnasium.Env):
         info: dict[str, Any] = {
             "active": sim.active.copy(),
             "reward_components": comps,
-            "commanded": i,
+            "commanded": NO_COMMAND if i is None else i,
             "valid_action": bool(valid),
         }
         if ev.terminated:
             info.update(
-                success=sim.success,
-                collision=sim.collision,
-                crossing_times=sim.crossing_times,
+                success=bool(sim.success),
+                collision=bool(sim.collision),
+                crossing_times=sim.crossing_times.astype(np.float64, copy=True),
                 n_commands=sim.n_commands.copy(),
                 n_actions=self.n_actions,
                 n_invalid=self.n_invalid,

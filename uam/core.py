@@ -2,7 +2,7 @@
 
 This module knows nothing of Gymnasium or PettingZoo. :class:`MergeSim` holds
 the state of one episode as arrays indexed by aircraft (arrival order) and
-advances it one step at a time. One step, in this order (DESIGN.md):
+advances it one step at a time. One step, in this order (docs/design.md):
 
 1. command: each commanded aircraft's speed changes by ``delta * v_step``,
    clipped to the envelope; commands to inactive or blocked aircraft change

@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from uam.core import ACTIVE, COLLIDED, LEFT, MergeSim, StepEvents, team_reward
-from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficParams, check
+from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, MergeSim, StepEvents, team_reward
+from uam.params import (
+    LocalRewardParams,
+    RewardParams,
+    SectorParams,
+    TrafficParams,
+    as_action,
+    as_int,
+    check,
+    check_compatible,
+)
 from uam.scenario import EXIT, Scenario, sample_scenario
 
 __all__ = ["MergeParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_FEATURES"]
@@ -43,8 +53,23 @@ class MergeParallelEnv(ParallelEnv):
     ``skip_idle=True`` (default) reset and step fly through them, so ``agents``
     is empty only once the episode is over.
 
+    With ``skip_idle=False`` every ``dt`` is a step, empty sky included (the mode
+    :class:`~uam.centralized.CentralizedController` flies, and a frame every
+    second for replays). So that ``agents`` is still empty only once the episode
+    is over (PettingZoo's contract, and what ``parallel_to_aec`` needs), every
+    aircraft that has not finished is an agent from reset on: one that has not
+    arrived yet observes all zeros, earns 0, is never terminated before it has
+    flown, and its action is ignored (it is no command, is not counted and costs
+    nothing). ``info["in_sector"]`` tells them apart.
+
     ## Action Space
     ``Discrete(3)`` per aircraft: 0 = slow down by ``v_step``, 1 = hold, 2 = speed up.
+    An action is a Python int, a numpy integer scalar or a 0-d integer array
+    (the same types :class:`~uam.centralized.CentralizedController` accepts);
+    bools, floats (even integral ones), strings and ``None`` raise ``ValueError``,
+    as does an ``actions`` argument that is not a dict (mapping) keyed by agents
+    now in ``agents``. Agents left out of ``actions`` hold their speed. A rejected
+    step changes nothing.
 
     ## Observation Space
     ``Box`` of shape ``(4 + 5 K,)``, float32. Ownship (4 values):
@@ -69,7 +94,8 @@ class MergeParallelEnv(ParallelEnv):
     | 3 | intruder speed | [v_min, v_max] -> [-1, 1] |
     | 4 | same route segment | 1 or 0 |
 
-    ``state()`` is the paper's global observation (Eq. 20), float32 (3N,).
+    An aircraft not yet in the sector (``skip_idle=False`` only) observes all
+    zeros. ``state()`` is the paper's global observation (Eq. 20), float32 (3N,).
 
     ## Rewards
     Local (default, ``LocalRewardParams``): ``collision`` for an aircraft involved
@@ -77,7 +103,22 @@ class MergeParallelEnv(ParallelEnv):
     for the closest relevant intruder at distance ``d`` inside the outer boundary;
     plus ``speed * (v - v_min) / (v_max - v_min)``; plus ``command`` on any speed
     change request. With ``team_reward=True`` every aircraft in the sector gets the
-    paper's centralized reward (Eq. 26) instead.
+    paper's centralized reward (Eq. 26) instead. An aircraft not yet in the sector
+    earns 0.
+
+    ## Info
+    Every agent's info has the same four keys, with the same types, after reset
+    and after every step (chosen over terminal-only keys, so wrappers that batch
+    infos see a fixed layout):
+
+    * ``in_sector`` (bool): flying in the sector after this step (False before
+      it arrives, after it left, and when it was in the loss of separation);
+    * ``commanded`` (bool): its action this step asked for a speed change (False
+      at reset, and for an aircraft not yet arrived);
+    * ``success`` (bool): True on the last step of an episode in which every
+      aircraft left;
+    * ``collision`` (bool): True on the last step of an episode ended by a loss
+      of separation.
 
     ## Episode End
     Success when every aircraft has left; failure on the first loss of
@@ -87,11 +128,26 @@ class MergeParallelEnv(ParallelEnv):
     ## Arguments
     ``n_aircraft`` (N), ``k_intruders`` (K, default 4; ``N - 1`` gives all),
     ``sector``/``traffic``/``reward``/``local_reward`` parameter dataclasses,
-    ``team_reward``, ``skip_idle``, ``render_mode`` (``"rgb_array"`` or ``"human"``).
-    ``reset(options={"scenario": Scenario})`` flies an explicit scenario.
+    ``team_reward``, ``skip_idle`` (bools), ``render_mode`` (``"rgb_array"`` or
+    ``"human"``). Numbers may be Python or numpy scalars (stored as Python
+    int/float); bools are refused where a number is expected. ``traffic`` must fit
+    the sector: ``entry_speed`` in ``[v_min, v_max]`` and ``dt <= min_inter_arrival``
+    (``ValueError`` at construction otherwise).
+    ``reset(options={"scenario": Scenario})`` flies an explicit scenario; ``options``
+    must be ``None`` or a dict (other keys are ignored).
+
+    An env pickles and deep-copies at any time, also after rendering (the copy
+    draws again with a fresh font and window).
 
     ## Version History
     * v0: initial version.
+    * v0, info and input update (same name, since dynamics, observations and
+      rewards are unchanged): every agent's info has the keys of "Info" after
+      reset and every step (before: ``{}``, and ``success``/``collision`` only on
+      the last step); with ``skip_idle=False`` aircraft that have not arrived are
+      agents from reset on (before: ``agents`` was empty in idle seconds, which
+      broke ``parallel_to_aec``); bad actions, ``actions`` and ``options`` raise
+      ``ValueError``.
     """
 
     metadata = {"name": "uam_merge_parallel_v0", "render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -108,27 +164,29 @@ class MergeParallelEnv(ParallelEnv):
         skip_idle: bool = True,
         render_mode: str | None = None,
     ):
+        for name, value, cls in (
+            ("sector", sector, SectorParams),
+            ("traffic", traffic, TrafficParams),
+            ("reward", reward, RewardParams),
+            ("local_reward", local_reward, LocalRewardParams),
+        ):
+            check(value is None or isinstance(value, cls), name, f"None or a uam.{cls.__name__}", value)
         self.sector = sector or SectorParams()
         traffic = traffic or TrafficParams()
         if n_aircraft is not None:
-            check(
-                isinstance(n_aircraft, (int, np.integer)) and n_aircraft >= 1,
-                "n_aircraft",
-                "an integer >= 1",
-                n_aircraft,
-            )
-            traffic = TrafficParams(**{**traffic.__dict__, "n_aircraft": int(n_aircraft)})
+            n_aircraft = as_int(n_aircraft, "n_aircraft", "an integer >= 1")
+            check(n_aircraft >= 1, "n_aircraft", "an integer >= 1", n_aircraft)
+            traffic = TrafficParams(**{**traffic.__dict__, "n_aircraft": n_aircraft})
+        check_compatible(self.sector, traffic)
         self.traffic = traffic
         n = self.n_aircraft = traffic.n_aircraft
-        check(
-            isinstance(k_intruders, (int, np.integer)) and k_intruders >= 1,
-            "k_intruders",
-            "an integer >= 1",
-            k_intruders,
-        )
-        self.k = int(k_intruders)
+        k_intruders = as_int(k_intruders, "k_intruders", "an integer >= 1")
+        check(k_intruders >= 1, "k_intruders", "an integer >= 1", k_intruders)
+        self.k = k_intruders
         self.reward_params = reward or RewardParams()
         self.local_reward = local_reward or LocalRewardParams()
+        for name, value in (("team_reward", team_reward), ("skip_idle", skip_idle)):
+            check(isinstance(value, (bool, np.bool_)), name, "True or False", value)
         self.team_reward = bool(team_reward)
         self.skip_idle = bool(skip_idle)
         check(
@@ -141,6 +199,7 @@ class MergeParallelEnv(ParallelEnv):
         self.possible_agents = [f"aircraft_{i}" for i in range(n)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
+        self._agent_idx = np.empty(0, dtype=np.int64)  # indices of ``agents``
         self.sim = MergeSim(self.sector)
         self._rng: np.random.Generator | None = None
         self._renderer = None
@@ -162,33 +221,60 @@ class MergeParallelEnv(ParallelEnv):
         return self._act_space
 
     # -- episode -----------------------------------------------------------
-    def begin(self, seed: int | None = None, options: dict[str, Any] | None = None) -> StepEvents:
-        """Start an episode in the simulator without building observations."""
-        if seed is not None:
+    def begin(
+        self,
+        seed: int | None = None,
+        options: dict[str, Any] | None = None,
+        *,
+        rng: np.random.Generator | None = None,
+    ) -> StepEvents:
+        """Start an episode in the simulator without building observations.
+
+        ``rng``, if given, is the generator the traffic is drawn from from now on
+        (the centralizer passes its own ``np_random``); otherwise ``seed`` reseeds
+        the env's generator.
+        """
+        check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
+        scenario = (options or {}).get("scenario")
+        if scenario is not None:
+            check(isinstance(scenario, Scenario), "options['scenario']", "a uam.Scenario", type(scenario).__name__)
+            check(
+                scenario.n_aircraft == self.n_aircraft,
+                "options['scenario']",
+                f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
+                f"{scenario.n_aircraft} aircraft",
+            )
+        if rng is not None:
+            self._rng = rng
+        elif seed is not None:
             self._rng = np.random.default_rng(seed)
         elif self._rng is None:
             self._rng = np.random.default_rng()
-        scenario = (options or {}).get("scenario")
         if scenario is None:
             scenario = sample_scenario(self._rng, self.traffic, self.sector)
-        check(isinstance(scenario, Scenario), "options['scenario']", "a uam.Scenario", type(scenario).__name__)
-        check(
-            scenario.n_aircraft == self.n_aircraft,
-            "options['scenario']",
-            f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
-            f"{scenario.n_aircraft} aircraft",
-        )
         self.commanded[:] = 0
         ev = self.sim.reset(scenario)
         if self.skip_idle:
             ev = self._skip_idle(ev)
-        self.agents = [] if ev.terminated else [self.possible_agents[i] for i in self.sim.active_idx]
+        self._set_agents()
         return ev
+
+    def _set_agents(self) -> None:
+        """``agents``: aircraft in the sector (``skip_idle``) or not yet finished; none at the end."""
+        sim = self.sim
+        if sim.terminated:
+            idx = sim.active_idx[:0]
+        elif self.skip_idle:
+            idx = sim.active_idx
+        else:
+            idx = np.flatnonzero(sim.status <= ACTIVE)  # WAITING or ACTIVE
+        self._agent_idx = idx
+        self.agents = [self.possible_agents[i] for i in idx]
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         self.begin(seed, options)
-        obs = self._observations(self.sim.active_idx)
-        return obs, {a: {} for a in self.agents}
+        idx = self._agent_idx
+        return self._observations(idx), self._infos(idx)
 
     def advance(self, deltas: np.ndarray | None = None) -> StepEvents:
         """One simulator step with per-aircraft commands, without building dicts."""
@@ -197,10 +283,8 @@ class MergeParallelEnv(ParallelEnv):
         if self.skip_idle and not ev.terminated and sim.active_idx.size == 0:
             more = self._skip_idle(ev)
             ev = StepEvents(more.arrived, ev.left, ev.collided, more.terminated, more.success)
-        if ev.terminated:
-            self.agents = []
-        elif ev.arrived.size or ev.left.size:
-            self.agents = [self.possible_agents[i] for i in sim.active_idx]
+        if ev.terminated or ev.arrived.size or ev.left.size:
+            self._set_agents()
         return ev
 
     def _skip_idle(self, ev: StepEvents) -> StepEvents:
@@ -209,29 +293,39 @@ class MergeParallelEnv(ParallelEnv):
             ev = sim.step(None)
         return ev
 
+    def _parse_actions(self, actions: Any) -> list[tuple[int, int]]:
+        """Validate the whole actions dict before anything changes: [(aircraft index, action)]."""
+        check(
+            isinstance(actions, Mapping),
+            "actions",
+            "a dict mapping agents in the sector to actions 0 (slow), 1 (hold) or 2 (speed up)",
+            actions,
+        )
+        status = self.sim.status
+        out = []
+        for agent, a in actions.items():
+            i = self._index.get(agent) if isinstance(agent, str) else None
+            ok = i is not None and (status[i] == ACTIVE or (not self.skip_idle and status[i] == WAITING))
+            check(ok, "actions", f"keyed by agents in the sector now ({self.agents})", agent)
+            out.append((i, as_action(a, 3, f"actions[{agent!r}]", "0 (slow), 1 (hold) or 2 (speed up)")))
+        return out
+
     def step(self, actions: dict[str, int]):
         sim = self.sim
         if sim.scenario is None:
             raise RuntimeError("MergeParallelEnv.step called before reset")
+        if sim.terminated:
+            raise RuntimeError("MergeParallelEnv.step called after the episode ended; call reset")
+        parsed = self._parse_actions(actions)
+        # valid: from here on the step happens
         deltas = self._deltas
         deltas[:] = 0
-        for agent, a in actions.items():
-            i = self._index.get(agent)
-            check(
-                i is not None and sim.status[i] == ACTIVE,
-                "actions",
-                f"keyed by agents in the sector now ({self.agents})",
-                agent,
-            )
-            check(
-                isinstance(a, (int, np.integer)) and 0 <= a <= 2 and not isinstance(a, bool),
-                f"actions[{agent!r}]",
-                "0 (slow), 1 (hold) or 2 (speed up)",
-                a,
-            )
-            deltas[i] = int(a) - 1
+        status = sim.status
+        for i, a in parsed:
+            if status[i] == ACTIVE:  # an aircraft that has not arrived has no say yet
+                deltas[i] = a - 1
         self.commanded = deltas != 0
-        before = sim.active_idx
+        before = self._agent_idx
         ev = self.advance(deltas)
         report = np.union1d(before, ev.arrived) if ev.arrived.size else before
         obs = self._observations(report)
@@ -239,16 +333,28 @@ class MergeParallelEnv(ParallelEnv):
         names = [self.possible_agents[i] for i in report]
         done = sim.terminated
         status = sim.status
-        terminations = {a: bool(done or status[i] != ACTIVE) for a, i in zip(names, report)}
+        terminations = {a: bool(done or status[i] >= LEFT) for a, i in zip(names, report)}
         truncations = {a: False for a in names}
-        infos: dict[str, dict] = {a: {} for a in names}
-        if done:
-            for a in names:
-                infos[a] = {"success": sim.success, "collision": sim.collision}
-            self.agents = []
+        infos = self._infos(report)
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
+
+    def _infos(self, idx: np.ndarray) -> dict[str, dict[str, bool]]:
+        """The per-agent infos of ``idx``: the same keys and types every step (see "Info")."""
+        sim = self.sim
+        success, collision = bool(sim.success), bool(sim.collision)
+        flying = sim.status[idx] == ACTIVE
+        cmd = self.commanded[idx]
+        return {
+            self.possible_agents[i]: {
+                "in_sector": bool(f),
+                "commanded": bool(c),
+                "success": success,
+                "collision": collision,
+            }
+            for i, f, c in zip(idx, flying, cmd)
+        }
 
     # -- observations ------------------------------------------------------
     def _relevance(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -269,11 +375,15 @@ class MergeParallelEnv(ParallelEnv):
         return d, rel, same
 
     def local_observations(self, idx: np.ndarray) -> np.ndarray:
-        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``."""
+        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``; zeros for one not yet arrived."""
         sim, s, k = self.sim, self.sector, self.k
         m = idx.size
         out = np.zeros((m, 4 + 5 * k), dtype=np.float32)
         if m == 0:
+            return out
+        waiting = sim.status[idx] == WAITING
+        if waiting.any():  # skip_idle=False: they observe zeros and are nobody's intruder
+            out[~waiting] = self.local_observations(idx[~waiting])
             return out
         L = s.route_length
         p = sim.progress[idx]
@@ -328,8 +438,9 @@ class MergeParallelEnv(ParallelEnv):
 
     def _rewards(self, idx: np.ndarray, ev: StepEvents) -> dict[str, float]:
         if self.team_reward:
-            team = sum(team_reward(self.sim, bool(self.commanded.any()), self.reward_params).values())
-            return {self.possible_agents[i]: float(team) for i in idx}
+            team = float(sum(team_reward(self.sim, bool(self.commanded.any()), self.reward_params).values()))
+            waiting = self.sim.status[idx] == WAITING
+            return {self.possible_agents[i]: 0.0 if w else team for i, w in zip(idx, waiting)}
         r = self.local_rewards(idx, ev)
         return {self.possible_agents[i]: float(x) for i, x in zip(idx, r)}
 

@@ -9,9 +9,23 @@ Derived quantities are properties, never defaults.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, fields
 
-__all__ = ["SectorParams", "TrafficParams", "RewardParams", "LocalRewardParams", "check"]
+import numpy as np
+
+__all__ = [
+    "SectorParams",
+    "TrafficParams",
+    "RewardParams",
+    "LocalRewardParams",
+    "ACTION_TYPES",
+    "as_action",
+    "as_float",
+    "as_int",
+    "check",
+    "check_compatible",
+]
 
 
 def check(ok: bool, name: str, allowed: str, value: object) -> None:
@@ -20,22 +34,72 @@ def check(ok: bool, name: str, allowed: str, value: object) -> None:
         raise ValueError(f"{name} must be {allowed}; got {value!r}")
 
 
+def _is_bool(x: object) -> bool:
+    return isinstance(x, (bool, np.bool_))
+
+
 def _finite(x: object) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    """A finite real number: Python or numpy int/float, not a bool."""
+    return isinstance(x, numbers.Real) and not _is_bool(x) and math.isfinite(x)
 
 
-def _check_numbers(obj: object) -> None:
+def _integer(x: object) -> bool:
+    """A Python or numpy integer, not a bool."""
+    return isinstance(x, numbers.Integral) and not _is_bool(x)
+
+
+def as_float(value: object, name: str, allowed: str = "a finite number") -> float:
+    """``value`` as a plain Python float; ``ValueError`` naming ``name`` unless it is a
+    finite real number (Python or numpy int or float; never a bool)."""
+    check(_finite(value), name, allowed, value)
+    return float(value)  # type: ignore[arg-type]
+
+
+def as_int(value: object, name: str, allowed: str = "an integer") -> int:
+    """``value`` as a plain Python int; ``ValueError`` naming ``name`` unless it is a
+    Python or numpy integer (never a bool, never a float)."""
+    check(_integer(value), name, allowed, value)
+    return int(value)  # type: ignore[call-overload]
+
+
+ACTION_TYPES = "a Python int, a numpy integer or a 0-d integer array; not a bool, a float or a string"
+"""The action types both envs accept, for error messages and docstrings."""
+
+
+def as_action(value: object, n: int, name: str, allowed: str) -> int:
+    """A ``Discrete(n)`` action as a plain Python int.
+
+    Accepted: a Python int, a numpy integer scalar, or a 0-d numpy array of an
+    integer dtype (what SB3's ``predict`` returns for one observation), with a
+    value in ``[0, n)``. Anything else (bools and ``np.bool_``, floats even when
+    integral, NaN or infinity, strings, ``None``, arrays of other shapes) raises
+    ``ValueError`` naming ``name`` and ``allowed``.
+    """
+    if type(value) is int:
+        a = value
+    elif isinstance(value, np.integer):
+        a = int(value)
+    elif isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "iu":
+        a = int(value)
+    elif isinstance(value, int) and not isinstance(value, bool):  # int subclasses such as IntEnum
+        a = int(value)
+    else:
+        a = -1
+    if not 0 <= a < n:
+        raise ValueError(f"{name} must be {allowed} ({ACTION_TYPES}); got {value!r}")
+    return a
+
+
+def _normalize_numbers(obj: object) -> None:
+    """Check every ``int``/``float`` field and store it as a plain Python int/float
+    (so numpy scalars are accepted and never leak into infos, cards or reprs)."""
     for f in fields(obj):  # type: ignore[arg-type]
         v = getattr(obj, f.name)
+        name = f"{type(obj).__name__}.{f.name}"
         if f.type in ("float", float):
-            check(_finite(v), f"{type(obj).__name__}.{f.name}", "a finite number", v)
-        if f.type in ("int", int):
-            check(
-                isinstance(v, int) and not isinstance(v, bool),
-                f"{type(obj).__name__}.{f.name}",
-                "an integer",
-                v,
-            )
+            object.__setattr__(obj, f.name, as_float(v, name))
+        elif f.type in ("int", int):
+            object.__setattr__(obj, f.name, as_int(v, name))
 
 
 @dataclass(frozen=True)
@@ -68,7 +132,7 @@ class SectorParams:
     min_entry_angle: float = 90.0
 
     def __post_init__(self) -> None:
-        _check_numbers(self)
+        _normalize_numbers(self)
         n = "SectorParams"
         check(self.route_length > 0, f"{n}.route_length", "> 0 m", self.route_length)
         check(self.v_min > 0, f"{n}.v_min", "> 0 m/s", self.v_min)
@@ -130,17 +194,17 @@ class SectorParams:
         """Inverse of :meth:`route_number` for entry routes."""
         angles = self.entry_angles
         check(
-            isinstance(number, int) and 2 <= number <= len(angles) + 1,
+            _integer(number) and 2 <= number <= len(angles) + 1,
             "route number",
             f"an integer in 2..{len(angles) + 1} (1 is the exit route)",
             number,
         )
-        return angles[number - 2]
+        return angles[int(number) - 2]
 
 
 @dataclass(frozen=True)
 class TrafficParams:
-    """The training distribution of scenarios (DESIGN.md, "Traffic").
+    """The training distribution of scenarios (docs/design.md, "The paper's sector").
 
     Attributes:
         n_aircraft: aircraft per episode (N).
@@ -167,28 +231,30 @@ class TrafficParams:
     entry_angles: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        _check_numbers(self)
+        _normalize_numbers(self)
         n = "TrafficParams"
-        if self.entry_angles is not None:
+        angles = self.entry_angles
+        if angles is not None:
+            seq = isinstance(angles, (tuple, list, np.ndarray)) and np.ndim(angles) == 1
             check(
-                isinstance(self.entry_angles, tuple)
-                and len(self.entry_angles) > 0
-                and all(_finite(a) for a in self.entry_angles)
-                and len(set(self.entry_angles)) == len(self.entry_angles),
+                seq and len(angles) > 0 and all(_finite(a) for a in angles) and len(set(angles)) == len(angles),
                 f"{n}.entry_angles",
                 "None or a non-empty tuple of distinct angles in degrees",
-                self.entry_angles,
+                angles,
             )
+            object.__setattr__(self, "entry_angles", tuple(float(a) for a in angles))
         check(self.n_aircraft >= 1, f"{n}.n_aircraft", "an integer >= 1", self.n_aircraft)
         choices = self.n_routes_choices
         check(
-            isinstance(choices, tuple)
+            isinstance(choices, (tuple, list, np.ndarray))
+            and np.ndim(choices) == 1
             and len(choices) > 0
-            and all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in choices),
+            and all(_integer(c) and c >= 1 for c in choices),
             f"{n}.n_routes_choices",
             "a non-empty tuple of integers >= 1",
             choices,
         )
+        object.__setattr__(self, "n_routes_choices", tuple(int(c) for c in choices))
         check(
             self.inter_arrival_mean > 0,
             f"{n}.inter_arrival_mean",
@@ -227,7 +293,7 @@ class RewardParams:
     beta_u: float = -0.1
 
     def __post_init__(self) -> None:
-        _check_numbers(self)
+        _normalize_numbers(self)
         check(self.terminal >= 0, "RewardParams.terminal", ">= 0", self.terminal)
 
 
@@ -251,10 +317,33 @@ class LocalRewardParams:
     command: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_numbers(self)
+        _normalize_numbers(self)
         check(self.collision <= 0, "LocalRewardParams.collision", "<= 0", self.collision)
         check(self.conflict <= 0, "LocalRewardParams.conflict", "<= 0", self.conflict)
         check(self.command <= 0, "LocalRewardParams.command", "<= 0", self.command)
+
+
+def check_compatible(sector: SectorParams, traffic: TrafficParams) -> None:
+    """Check a traffic distribution against the sector it is flown in.
+
+    ``entry_speed`` must lie in the speed envelope ``[v_min, v_max]`` (it need not
+    be on the ``v_step`` grid: commands step from it and are clipped to the
+    envelope); ``dt`` must not exceed ``min_inter_arrival``, or two aircraft of
+    one route could appear in the same step, on top of each other.
+    """
+    check(
+        sector.v_min <= traffic.entry_speed <= sector.v_max,
+        "TrafficParams.entry_speed",
+        f"in the speed envelope [SectorParams.v_min, SectorParams.v_max] = [{sector.v_min}, {sector.v_max}] m/s",
+        traffic.entry_speed,
+    )
+    check(
+        sector.dt <= traffic.min_inter_arrival,
+        "SectorParams.dt",
+        f"<= TrafficParams.min_inter_arrival = {traffic.min_inter_arrival} s (a larger step lets two aircraft "
+        "of one route appear in the same step, on top of each other)",
+        sector.dt,
+    )
 
 
 def with_overrides(
@@ -277,10 +366,7 @@ def with_overrides(
     for name in bases:
         mine = {k: v for k, v in overrides.items() if owners[k] == name}
         if mine:
-            if "n_routes_choices" in mine and isinstance(mine["n_routes_choices"], (list, int)):
-                c = mine["n_routes_choices"]
-                mine["n_routes_choices"] = (c,) if isinstance(c, int) else tuple(c)
-            if "entry_angles" in mine and isinstance(mine["entry_angles"], list):
-                mine["entry_angles"] = tuple(float(a) for a in mine["entry_angles"])
+            if "n_routes_choices" in mine and _integer(mine["n_routes_choices"]):
+                mine["n_routes_choices"] = (mine["n_routes_choices"],)  # one route count
             out[name] = replace(bases[name], **mine)  # type: ignore[type-var]
     return out

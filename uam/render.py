@@ -1,7 +1,12 @@
 """Drawing the sector (the picture of the paper's Figure 2), imported lazily.
 
 Frames are drawn with Pillow into RGB arrays, so ``rgb_array`` works headless.
-``human`` shows them in a matplotlib window where a display exists.
+``human`` shows them in a matplotlib window where a display exists. Every frame
+carries a legend (top right: what the circles, colours and lines mean) and a
+scale bar (bottom right).
+
+A :class:`Renderer` pickles and deep-copies: its font and matplotlib handles are
+dropped and made again when next needed.
 """
 
 from __future__ import annotations
@@ -20,6 +25,11 @@ _AC = (31, 119, 180)
 _CMD = (255, 127, 14)
 _HIT = (214, 39, 40)
 _OUTER = (200, 220, 240)
+_TEXT = (20, 20, 20)
+_LEGEND_BG = (255, 255, 255)
+_LEGEND_EDGE = (190, 190, 190)
+_SCALE_M = 500.0
+"""Length of the scale bar [m]."""
 
 
 def _font(size: int):
@@ -42,8 +52,29 @@ class Renderer:
         self.human = human
         self._fig = None
         self._img = None
-        self._font = _font(13)
-        self._small = _font(11)
+        self._font = None
+        self._small = None
+        self.legend_box: tuple[int, int, int, int] | None = None
+        """(left, top, right, bottom) of the legend in the last frame [px]."""
+        self.scale_box: tuple[int, int, int, int] | None = None
+        """(left, top, right, bottom) of the scale bar and its label in the last frame [px]."""
+
+    # Pillow fonts and matplotlib figures do not pickle (or deep-copy): drop them, make them anew
+    _UNPICKLED = ("_font", "_small", "_fig", "_img")
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for k in self._UNPICKLED:
+            state[k] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+
+    def _fonts(self) -> None:
+        if self._font is None:
+            self._font = _font(13)
+            self._small = _font(11)
 
     def _px(self, x: float, y: float) -> tuple[float, float]:
         c = self.size / 2
@@ -53,6 +84,7 @@ class Renderer:
         from PIL import Image, ImageDraw
 
         s = self.sector
+        self._fonts()
         img = Image.new("RGB", (self.size, self.size), _BG)
         g = ImageDraw.Draw(img)
         L = s.route_length
@@ -96,10 +128,58 @@ class Renderer:
                 font=self._small,
             )
             g.text((10, 44), outcome, fill=col, font=self._font)
+        self._legend(g)
+        self._scale_bar(g)
         frame = np.asarray(img)
         if self.human:
             self._show(frame)
         return frame
+
+    def _legend(self, g) -> None:
+        """What the drawing means, in a boxed legend in the top-right corner (no routes go there)."""
+        s = self.sector
+        fi, fo = f"{s.inner_boundary:g}", f"{s.outer_boundary:g}"
+        rows = [
+            ("aircraft", f"aircraft (ID), ring: {fi} m inner boundary"),
+            ("commanded", "commanded this step"),
+            ("hit", f"loss of separation (<= {fi} m)"),
+            ("outer", f"conflict circle: {fo} m outer boundary"),
+            ("entry", "entry route (paper's route number)"),
+            ("exit", "exit route (route 1)"),
+        ]
+        f = self._small
+        pad, row_h, glyph_w = 8, 18, 26
+        text_w = max(g.textlength(t, font=f) for _, t in rows)
+        w = int(pad + glyph_w + 6 + text_w + pad)
+        h = pad + row_h * len(rows) + pad // 2
+        right, top = self.size - 8, 8
+        left = right - w
+        g.rectangle([left, top, right, top + h], fill=_LEGEND_BG, outline=_LEGEND_EDGE)
+        for k, (kind, text) in enumerate(rows):
+            cy = top + pad + row_h * k + row_h // 2
+            cx = left + pad + glyph_w // 2
+            if kind in ("aircraft", "commanded", "hit"):
+                col = {"aircraft": _AC, "commanded": _CMD, "hit": _HIT}[kind]
+                g.ellipse([cx - 7, cy - 7, cx + 7, cy + 7], outline=col, width=2)
+                g.ellipse([cx - 3, cy - 3, cx + 3, cy + 3], fill=col)
+            elif kind == "outer":
+                g.arc([cx - 12, cy - 6, cx + 12, cy + 18], 200, 340, fill=_OUTER, width=2)
+            else:
+                col, width = (_ROUTE, 2) if kind == "entry" else (_EXIT, 3)
+                g.line([(cx - 12, cy), (cx + 12, cy)], fill=col, width=width)
+            g.text((left + pad + glyph_w + 6, cy), text, fill=_TEXT, font=f, anchor="lm")
+        self.legend_box = (left, top, right, top + h)
+
+    def _scale_bar(self, g) -> None:
+        """A bar of ``_SCALE_M`` metres in the bottom-right corner."""
+        px = _SCALE_M * self.scale
+        right, y = self.size - 16, self.size - 18
+        left = right - px
+        g.line([(left, y), (right, y)], fill=_TEXT, width=3)
+        for x in (left, right):
+            g.line([(x, y - 5), (x, y + 5)], fill=_TEXT, width=2)
+        g.text(((left + right) / 2, y - 8), f"{_SCALE_M:g} m", fill=_TEXT, font=self._small, anchor="mb")
+        self.scale_box = (int(left) - 2, y - 24, right + 2, y + 6)
 
     def _show(self, frame: np.ndarray) -> None:
         import matplotlib.pyplot as plt

@@ -13,13 +13,12 @@ the sector at ``t = 0`` at given distances and speeds.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from uam.params import SectorParams, TrafficParams, check
+from uam.params import SectorParams, TrafficParams, _finite, _integer, as_float, as_int, check
 
 __all__ = [
     "EXIT",
@@ -73,11 +72,32 @@ class Scenario:
                 f"length {len(v)}",
             )
         check(
-            all(isinstance(t, (int, float)) and math.isfinite(t) and t >= 0 for t in self.arrival_times),
+            all(_finite(t) and t >= 0 for t in self.arrival_times),
             "Scenario.arrival_times",
             "finite and >= 0 s",
             self.arrival_times,
         )
+        # numbers (Python or numpy, never bools) are stored as tuples of plain floats
+        for name, unit in (
+            ("entry_angles", "deg"),
+            ("routes", "deg"),
+            ("arrival_times", "s"),
+            ("entry_speeds", "m/s"),
+            ("start_progress", "m"),
+        ):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            check(all(_finite(x) for x in v), f"Scenario.{name}", f"a sequence of finite numbers [{unit}]", v)
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+        if self.blocked is not None:
+            check(
+                all(isinstance(b, (bool, np.bool_)) or (_integer(b) and b in (0, 1)) for b in self.blocked),
+                "Scenario.blocked",
+                "None or a sequence of booleans, one per aircraft",
+                self.blocked,
+            )
+            object.__setattr__(self, "blocked", tuple(bool(b) for b in self.blocked))
         check(
             all(b >= a for a, b in zip(self.arrival_times, self.arrival_times[1:])),
             "Scenario.arrival_times",
@@ -138,6 +158,7 @@ class Scenario:
 
     def with_blocked(self, index: int) -> Scenario:
         """The same traffic with aircraft ``index`` ignoring every command."""
+        index = as_int(index, "index", f"an integer in 0..{self.n_aircraft - 1}")
         check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
         b = [False] * self.n_aircraft
         b[index] = True
@@ -145,9 +166,10 @@ class Scenario:
 
     def with_entry_speed(self, index: int, speed: float) -> Scenario:
         """The same traffic with aircraft ``index`` arriving at ``speed``."""
+        index = as_int(index, "index", f"an integer in 0..{self.n_aircraft - 1}")
         check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
         speeds = list(self.entry_speeds)
-        speeds[index] = float(speed)
+        speeds[index] = as_float(speed, "speed", "a finite number [m/s]")
         return replace(self, entry_speeds=tuple(speeds))
 
     @classmethod
@@ -175,7 +197,7 @@ class Scenario:
         L = sector.route_length
         progress = []
         for i, (r, d) in enumerate(zip(routes, distances)):
-            check(0 <= d <= L, f"distances[{i}]", f"in [0, {L}] m", d)
+            check(_finite(d) and 0 <= d <= L, f"distances[{i}]", f"a number in [0, {L}] m", d)
             progress.append(L + float(d) if r == EXIT else L - float(d))
         if entry_angles is None:
             entry_angles = sorted({float(r) for r in routes if r != EXIT}) or [sector.entry_angles[0]]
@@ -194,7 +216,7 @@ def sample_scenario(
     traffic: TrafficParams | None = None,
     sector: SectorParams | None = None,
 ) -> Scenario:
-    """Draw one scenario from the training distribution (DESIGN.md, "Traffic").
+    """Draw one scenario from the training distribution (docs/design.md, "The paper's sector").
 
     Route count uniform on ``traffic.n_routes_choices``; routes without
     replacement from the sector's grid; each aircraft's route uniform over the
@@ -253,7 +275,7 @@ def sample_scenarios(
 
     Scenario ``k`` does not depend on ``n``, so a longer list extends a shorter one.
     """
-    check(isinstance(n, int) and n >= 0, "n", "an integer >= 0", n)
+    check(_integer(n) and n >= 0, "n", "an integer >= 0", n)
     return [sample_scenario(np.random.default_rng([seed, k]), traffic, sector) for k in range(n)]
 
 
