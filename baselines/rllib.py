@@ -50,8 +50,12 @@ Shared-policy PPO over the per-aircraft view::
         .multi_agent(policies={SHARED_POLICY}, policy_mapping_fn=shared_policy_mapping)
     )
 
-Passing the class itself, ``.environment(MergeMultiAgentEnv, env_config=...)``,
-works as well and needs no registration.
+Without :func:`register_envs`, the bare id ``"uam/Merge-v0"`` works only in the
+driver's own env runner (``num_env_runners=0``): remote runners fail with
+``NamespaceNotFound: Namespace uam not found``, since they never imported ``uam``.
+Gymnasium's module prefix ``"uam:uam/Merge-v0"`` makes them import it, and passing
+the class, ``.environment(MergeMultiAgentEnv, env_config=...)``, needs no
+registration either.
 """
 
 from __future__ import annotations
