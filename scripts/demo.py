@@ -89,7 +89,7 @@ def fly(ctl, env, scenario) -> tuple[list[np.ndarray], int, int]:
     index = {a: i for i, a in enumerate(env.possible_agents)}
     n_commands = n_invalid = 0
     while not sim.terminated:
-        names = list(env.agents)
+        names = [a for a in env.agents if sim.active[index[a]]]  # not yet arrived: nothing to decide
         acts = np.asarray(ctl.act(np.stack([obs[a] for a in names]))).reshape(-1) if names else []
         actions = {a: int(u) for a, u in zip(names, acts)}
         for a, u in actions.items():

@@ -1,6 +1,6 @@
 """Copy a finished training run into baselines/pretrained/ with its card and evaluation.
 
-    python -m scripts.ship --run runs/ppo_masked --name ppo_masked --episodes 6000
+    python -m uam_scripts.ship --run runs/ppo_masked --name ppo_masked --episodes 6000
 
 Takes the run's best model (by mean evaluation return, as the paper), evaluates it
 deterministically on seeded scenarios of the training distribution, and writes
