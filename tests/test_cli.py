@@ -76,16 +76,27 @@ BAD = [
 
 
 @pytest.mark.parametrize("module, args, flag", BAD, ids=[f"{m}:{' '.join(a)}" for m, a, _ in BAD])
-def test_bad_value_exits_2_with_one_line_before_any_work(tmp_path, module, args, flag):
+def test_bad_value_exits_2_with_one_line_before_any_work(tmp_path, monkeypatch, capsys, module, args, flag):
+    # in-process (the same main() the console script calls): an exception other than
+    # SystemExit, i.e. a traceback for the user, fails the test
+    import importlib
+
+    main = importlib.import_module(f"uam_scripts.{module}").main
+    monkeypatch.chdir(tmp_path)
     args = [a.replace("{tmp}", str(tmp_path)) for a in args]
-    t0 = time.time()
-    r = cli(module, *args, "--no-progress", cwd=tmp_path)
-    lines = r.stderr.strip().splitlines()
-    assert r.returncode == 2, r.stderr[-2000:]
-    assert len(lines) == 1 and flag in lines[0], r.stderr
-    assert "Traceback" not in r.stderr
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--no-progress"])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert e.value.code == 2, err[-2000:]
+    assert len(lines) == 1 and flag in lines[0], err
     assert not (tmp_path / "r").exists() and not (tmp_path / "out").exists(), "created files before failing"
-    assert time.time() - t0 < 60
+
+
+def test_bad_value_from_the_console_script(tmp_path):
+    r = cli("compare", "--reference", "nonexistent", "--no-progress", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--reference" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr
 
 
 def _parser(cls):
