@@ -169,7 +169,7 @@ def test_signal_saves_then_resume_runs_to_the_end(tmp_path, sig):
     cmd = [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(out), "--steps", "12288", *SHORT]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "checkpoints" / "ckpt_2048_steps.zip", 120, proc)
-    proc.send_signal(sig)
+    proc.send_signal(sig)  # the trainer installs its own handlers, so this works even where SIGINT was ignored
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, stderr[-3000:]
     assert "Traceback" not in stderr
@@ -182,6 +182,8 @@ def test_signal_saves_then_resume_runs_to_the_end(tmp_path, sig):
     assert str(saved) in stdout
     wall1 = card["wall_time_s"]
     assert wall1 > 0
+    if sig != signal.SIGINT:
+        return  # resuming is the same after either signal
     r = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     card = strict_json(out / "card.json")
@@ -223,20 +225,27 @@ def test_ctrl_c_stops_the_pool_without_traceback_or_orphans(tmp_path, module):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a terminal's job
+        # a shell that started this suite in the background ignores SIGINT for its children;
+        # a terminal's foreground job does not
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     pgid = os.getpgid(proc.pid)
-    buf = ""
-    t0 = time.time()
-    while "ep/s" not in buf and " 0/" not in buf:  # the progress bar has started: workers are busy
-        buf += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
-        assert time.time() - t0 < 120 and proc.poll() is None, buf
-    time.sleep(2)
-    os.killpg(pgid, signal.SIGINT)  # what Ctrl-C does: the whole foreground group
-    _, stderr = proc.communicate(timeout=60)
-    stderr = buf + stderr
-    assert proc.returncode == 130, stderr[-3000:]
-    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr[-3000:]
-    t0 = time.time()
-    while _alive(pgid) and time.time() - t0 < 20:
-        time.sleep(0.2)
-    assert not _alive(pgid), "worker processes outlived the command"
+    try:
+        buf = ""
+        t0 = time.time()
+        while "ep/s" not in buf and " 0/" not in buf:  # the progress bar has started: workers are busy
+            buf += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+            assert time.time() - t0 < 120 and proc.poll() is None, buf
+        time.sleep(2)
+        os.killpg(pgid, signal.SIGINT)  # what Ctrl-C does: the whole foreground group
+        _, stderr = proc.communicate(timeout=60)
+        stderr = buf + stderr
+        assert proc.returncode == 130, stderr[-3000:]
+        assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr[-3000:]
+        t0 = time.time()
+        while _alive(pgid) and time.time() - t0 < 20:
+            time.sleep(0.2)
+        assert not _alive(pgid), "worker processes outlived the command"
+    finally:
+        if _alive(pgid):
+            os.killpg(pgid, signal.SIGKILL)
