@@ -44,7 +44,7 @@ def display_name(name: str, labels: dict[str, str] | None = None) -> str:
     if labels and name in labels:
         return labels[name]
     if name in CONTROLLERS:
-        return CONTROLLERS[name][0]
+        return CONTROLLERS[name].display
     from uam_baselines.zoo import policy_label
 
     return policy_label(name)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 from uam_baselines.rules import FCFS, MVP, NoAction
 
@@ -27,15 +28,25 @@ __all__ = [
 
 PRETRAINED = Path(__file__).resolve().parent / "pretrained"
 
-# name -> (display name, factory kind, shipped file stem)
+class Entry(NamedTuple):
+    """A controller of the registry."""
+
+    display: str
+    """Name in tables and plots."""
+    kind: str
+    """``"rule"`` or ``"policy"`` (a shipped file)."""
+    stem: str | None
+    """File stem under ``pretrained/`` for a policy."""
+
+
 CONTROLLERS = {
-    "none": ("NoAction", "rule", None),
-    "fcfs": ("FCFS", "rule", None),
-    "mvp": ("MVP", "rule", None),
-    "ppo": ("PPO (paper)", "policy", "ppo"),
-    "masked": ("Masked PPO", "policy", "ppo_masked"),
-    "d2ma": ("D2MA", "policy", "d2ma"),
-    "d2mav-a": ("D2MAV-A", "policy", "d2mav_a"),
+    "none": Entry("NoAction", "rule", None),
+    "fcfs": Entry("FCFS", "rule", None),
+    "mvp": Entry("MVP", "rule", None),
+    "ppo": Entry("PPO (paper)", "policy", "ppo"),
+    "masked": Entry("Masked PPO", "policy", "ppo_masked"),
+    "d2ma": Entry("D2MA", "policy", "d2ma"),
+    "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
 DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "ppo", "masked", "d2ma", "d2mav-a"]
 _RULES = {"none": NoAction, "fcfs": FCFS, "mvp": MVP}
@@ -91,8 +102,8 @@ def make_controller(name: str):
     if name in _RULES:
         return _RULES[name]()
     if name in CONTROLLERS:
-        ctl = load_policy(pretrained_path(CONTROLLERS[name][2]))
-        ctl.name = CONTROLLERS[name][0]
+        ctl = load_policy(pretrained_path(CONTROLLERS[name].stem))
+        ctl.name = CONTROLLERS[name].display
         return ctl
     check(str(name).endswith(".zip"), "controller", f"one of {sorted(CONTROLLERS)} or a path to a policy .zip", name)
     ctl = load_policy(name)
