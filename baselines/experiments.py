@@ -155,22 +155,32 @@ def _ci_plot(ax, xs, recs_by_x, name, i, metric):
 
 
 def _training_section(out, controllers, logs, figures) -> list[str]:
-    logs = dict(logs or {})
+    given = dict(logs or {})
+    logs = {}
     for name in controllers:
-        stem = CONTROLLERS.get(name, (None, None, None))[2]
-        if name not in logs and stem and (PRETRAINED / f"{stem}.evaluations.csv").exists():
-            logs[name] = PRETRAINED / f"{stem}.evaluations.csv"
+        entry = CONTROLLERS.get(name)
+        if name not in given and entry and entry.stem and (PRETRAINED / f"{entry.stem}.evaluations.csv").exists():
+            logs[name] = PRETRAINED / f"{entry.stem}.evaluations.csv"
+    logs.update(given)  # the user's own runs last, drawn on top
     lines = ["## Training curves (paper Figures 5-7)", ""]
     if not logs:
         return lines + ["No training logs found.", ""]
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for i, (name, path) in enumerate(logs.items()):
+    own = [n for n in logs if n not in CONTROLLERS]
+    for name, path in logs.items():
+        i = own.index(name) if name in own else 0
         with open(path) as f:
             rows = list(csv.DictReader(f))
         x = np.array([int(r["timesteps"]) for r in rows]) / 1e6
         for ax, key, scale in zip(axes, ("success_rate", "mean_return", "mean_length"), (100, 1, 1)):
-            ax.plot(x, [float(r[key]) * scale for r in rows], color=color(name, i), label=display_name(name), lw=1)
+            ax.plot(
+                x,
+                [float(r[key]) * scale for r in rows],
+                color=color(name, i),
+                label=display_name(name),
+                lw=1 if name in CONTROLLERS else 1.8,
+            )
     axes[0].axhline(38.3, color="r", ls="--", lw=1, label="no controller (paper)")
     axes[0].axhline(100, color="g", ls="--", lw=1)
     axes[0].set_ylabel("success rate [%] (100 evaluation episodes)")

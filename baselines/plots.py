@@ -30,8 +30,12 @@ COLORS = {
 }
 
 
+_OTHERS = ("#8c564b", "#e377c2", "#bcbd22", "#000000", "#aec7e8", "#ffbb78", "#98df8a")
+"""Colours for controllers outside the registry (a user's policy), none of the registry's."""
+
+
 def color(name: str, i: int = 0) -> str:
-    return COLORS.get(name, f"C{(i + 3) % 10}")
+    return COLORS.get(name, _OTHERS[i % len(_OTHERS)])
 
 
 def plot_comparison(summaries: dict, path: Path, paper: dict, label: Callable[[str], str]) -> None:
