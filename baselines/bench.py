@@ -18,7 +18,15 @@ from uam.core import MergeSim
 from uam.parallel import MergeParallelEnv
 from uam.scenario import sample_scenarios
 
-__all__ = ["bench_core", "bench_centralized", "bench_parallel", "bench_no_controller", "bench_ppo"]
+__all__ = [
+    "bench_core",
+    "bench_centralized",
+    "bench_parallel",
+    "bench_no_controller",
+    "bench_ppo",
+    "bench_single",
+    "bench_vector",
+]
 
 
 def bench_core(steps: int = 100_000, seed: int = 0) -> float:
@@ -104,3 +112,40 @@ def bench_ppo(steps: int = 32_768, seed: int = 0) -> dict[str, float]:
         out[env_id] = model.num_timesteps / (time.perf_counter() - t)
     out["ratio"] = out["uam/Merge-v0"] / out["CartPole-v1"]
     return out
+
+
+def bench_single(env_id: str, steps: int = 50_000, seed: int = 0) -> float:
+    """Steps/s of one ``gymnasium.make(env_id)`` with random actions (reset on episode end)."""
+    import gymnasium
+
+    import uam  # noqa: F401  (registers uam/Merge-v0)
+
+    env = gymnasium.make(env_id).unwrapped  # no wrappers: the env's own cost
+    env.action_space.seed(seed)
+    actions = [int(env.action_space.sample()) for _ in range(steps)]
+    env.reset(seed=seed)
+    t = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - t)
+
+
+def bench_vector(env_id: str, num_envs: int, steps: int, mode: str, seed: int = 0) -> float:
+    """Env-steps/s (``num_envs`` x vector steps per second) of ``gymnasium.make_vec`` with
+    random actions and Gymnasium's autoreset."""
+    import gymnasium
+
+    import uam  # noqa: F401
+
+    envs = gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode)
+    envs.action_space.seed(seed)
+    actions = [envs.action_space.sample() for _ in range(steps)]
+    envs.reset(seed=seed)
+    t = time.perf_counter()
+    for a in actions:
+        envs.step(a)
+    dt = time.perf_counter() - t
+    envs.close()
+    return num_envs * steps / dt

@@ -2,19 +2,33 @@
 
 uam-bench            # env figures (~1 minute)
 uam-bench --ppo      # plus PPO on uam/Merge-v0 vs CartPole-v1, same settings, same run
+uam-bench --vector   # plus single and vector envs next to Gymnasium's CartPole-v1, same run
 """
 
 from __future__ import annotations
 
-import argparse
-
-from uam_baselines.bench import bench_centralized, bench_core, bench_no_controller, bench_parallel, bench_ppo
+from uam_baselines.bench import (
+    bench_centralized,
+    bench_core,
+    bench_no_controller,
+    bench_parallel,
+    bench_ppo,
+    bench_single,
+    bench_vector,
+)
+from uam_baselines.cli import Parser, positive_int
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(__doc__)
     p.add_argument("--ppo", action="store_true", help="also benchmark PPO training against CartPole")
-    p.add_argument("--ppo-steps", type=int, default=32_768)
+    p.add_argument("--ppo-steps", type=positive_int, default=32_768, help="PPO steps per env id")
+    p.add_argument(
+        "--vector",
+        action="store_true",
+        help="also single envs and make_vec at B = 16, 256, 4096 next to CartPole-v1 "
+        "(CartPole: Gymnasium's numpy vector env; uam/Merge-v0: sync, it has no vector entry point yet)",
+    )
     p.add_argument("--quick", action="store_true", help="fewer steps")
     a = p.parse_args(argv)
     f = 0.2 if a.quick else 1.0
@@ -31,6 +45,16 @@ def main(argv=None) -> None:
         rows.append(("SB3 PPO on CartPole-v1", f"{r['CartPole-v1']:,.0f} steps/s"))
         rows.append(("SB3 PPO on uam/Merge-v0 (same settings)", f"{r['uam/Merge-v0']:,.0f} steps/s"))
         rows.append(("ratio uam / CartPole", f"{r['ratio']:.1%}"))
+    if a.vector:
+        cp, me = bench_single("CartPole-v1", int(50_000 * f)), bench_single("uam/Merge-v0", int(50_000 * f))
+        rows.append(("CartPole-v1, single env", f"{cp:,.0f} steps/s"))
+        rows.append(("uam/Merge-v0, single env", f"{me:,.0f} steps/s ({me / cp:.2f}x CartPole)"))
+        for b in (16, 256, 4096):
+            n = max(2, int(f * 200_000 / b))
+            c = bench_vector("CartPole-v1", b, n * 4, "vector_entry_point")
+            u = bench_vector("uam/Merge-v0", b, n, "sync")
+            rows.append((f"make_vec B = {b}: CartPole-v1 vector_entry_point", f"{c:,.0f} env-steps/s"))
+            rows.append((f"make_vec B = {b}: uam/Merge-v0 sync", f"{u:,.0f} env-steps/s ({u / c:.3f}x CartPole)"))
     w = max(len(r[0]) for r in rows)
     print(f"{'benchmark':<{w}}  result")
     print("-" * (w + 30))

@@ -197,8 +197,12 @@ class CentralizedController(gymnasium.Env):
             raise RuntimeError("CentralizedController.step called before reset")
         if sim.terminated:
             raise RuntimeError("CentralizedController.step called after the episode ended; call reset")
-        # everything is checked before anything changes: a rejected step changes nothing
-        a = self._parse_action(action)
+        # everything is checked before anything changes: a rejected step changes nothing;
+        # the plain int SB3 and users pass skips the full check (same rule, fewer calls)
+        if type(action) is int and 0 <= action <= 2 * self.n_aircraft:
+            a = action
+        else:
+            a = self._parse_action(action)
         i, delta = decode_action(a)
         valid = True
         if i is not None:
