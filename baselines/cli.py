@@ -201,11 +201,6 @@ def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed
     return traffic, label
 
 
-def traffic_options(a: argparse.Namespace) -> dict[str, Any]:
-    """The traffic flags as a JSON-able dict (what a policy card records)."""
-    return {"preset": a.preset, "inter_arrival_mean": a.inter_arrival_mean, "n_routes": a.n_routes}
-
-
 # -- files -----------------------------------------------------------------
 
 

@@ -25,7 +25,6 @@ from uam.scenario import Scenario
 
 __all__ = [
     "TrainEvalCallback",
-    "latest_checkpoint",
     "write_card",
     "read_card",
     "EVAL_COLUMNS",
@@ -171,11 +170,6 @@ def checkpoints(out_dir: Path) -> list[Path]:
     return [p for _, p in sorted(found, reverse=True)]
 
 
-def latest_checkpoint(out_dir: Path) -> Path | None:
-    found = checkpoints(out_dir)
-    return found[0] if found else None
-
-
 def _strict(o):
     """JSON has no NaN or infinity: write them as null."""
     if isinstance(o, float) and not math.isfinite(o):
@@ -224,6 +218,11 @@ def _opt(default, help: str, **meta):
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda: type(default)(default), metadata={"help": help, **meta})
     return field(default=default, metadata={"help": help, **meta})
+
+
+def _like(base: type, name: str, default):
+    """The field ``name`` of config ``base`` (its help and flag) with another default."""
+    return _opt(default, **base.__dataclass_fields__[name].metadata)
 
 
 @dataclass

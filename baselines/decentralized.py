@@ -39,7 +39,7 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from torch import nn
-from uam_baselines.common import PPOConfig, _opt, run_training, write_card
+from uam_baselines.common import PPOConfig, _like, _opt, run_training, write_card
 
 from uam.parallel import INTRUDER_FEATURES, OWN_FEATURES, MergeParallelEnv
 from uam.params import LocalRewardParams, check
@@ -282,9 +282,9 @@ class DecentralizedConfig(PPOConfig):
     n_envs: int = _opt(2, "SuperSuit copies of the aircraft pool (concat_vec_envs_v1)")
     n_slots: int = _opt(16, "agent slots per pool")
     n_sectors: int = _opt(4, "sectors flown together in one pool")
-    n_steps: int = _opt(256, "rollout length per env")
-    batch_size: int = _opt(512, "minibatch size")
-    eval_freq: int = _opt(50_000, "transitions between evaluations (the best model is kept by mean return)")
+    n_steps: int = _like(PPOConfig, "n_steps", 256)
+    batch_size: int = _like(PPOConfig, "batch_size", 512)
+    eval_freq: int = _like(PPOConfig, "eval_freq", 50_000)
     checkpoint_freq: int = _opt(
         100_000,
         "transitions between checkpoints (100,000 is ~1 min of training here); "
