@@ -8,11 +8,19 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from uam.core import ACTIVE, RewardComponents, team_reward
-from uam.parallel import MergeParallelEnv, global_observation
+from uam import _kernels as K
+from uam.core import REWARD_TERMS, RewardComponents, changes_speed, global_observation, team_reward_terms
+from uam.parallel import MergeParallelEnv
 from uam.params import RewardParams, SectorParams, TrafficParams, as_action, check, with_overrides
 
-__all__ = ["CentralizedController", "NO_COMMAND", "decode_action", "decode_observation"]
+__all__ = [
+    "CentralizedController",
+    "NO_COMMAND",
+    "action_masks",
+    "decode_action",
+    "decode_observation",
+    "fold_actions",
+]
 
 NO_COMMAND = -1
 """``info["commanded"]`` of a step without a command (action 0), and after reset."""
@@ -24,6 +32,50 @@ def decode_action(action: int) -> tuple[int | None, int]:
         return None, 0
     i, r = divmod(action - 1, 2)
     return i, (-1 if r == 0 else 1)
+
+
+# -- the folding: the paper's one agent over per-aircraft commands, for B episodes at once --
+
+
+def fold_actions(sim, actions: np.ndarray, deltas: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Paper actions ``(B,)`` of the episodes of ``sim`` (a :class:`uam.core.BatchSim`) ->
+    per-aircraft commands: fills ``deltas`` ``(B, N)`` with -1/0/+1 and returns, per episode,
+    ``slot`` (commanded aircraft, ``NO_COMMAND`` for action 0), ``delta`` (-1, 0, +1),
+    ``valid`` (no command, or one that changes a speed: :func:`uam.core.changes_speed`) and
+    ``inactive`` (a command to an aircraft not in the sector), judged before the step."""
+    nb = actions.shape[0]
+    s = sim.sector
+    if sim.backend == "numba":
+        slot = np.empty(nb, dtype=np.int64)
+        delta = np.empty(nb, dtype=np.int64)
+        valid = np.empty(nb, dtype=bool)
+        inactive = np.empty(nb, dtype=bool)
+        K.fold(actions, deltas, slot, delta, valid, inactive, sim._bo, sim._f, s.v_min, s.v_max)
+        return slot, delta, valid, inactive
+    a = actions
+    cmd = a > 0
+    slot = np.where(cmd, (a - 1) >> 1, NO_COMMAND)
+    delta = np.where(cmd, ((a - 1) & 1) * 2 - 1, 0)
+    deltas[...] = 0
+    rows = cmd.nonzero()[0]
+    if rows.size:
+        deltas[rows, slot[rows]] = delta[rows]
+    r = np.arange(nb)
+    k = np.maximum(slot, 0)
+    act = sim.active[r, k]
+    valid = ~cmd | changes_speed(act, sim.speed[r, k], delta, s)
+    return slot, delta, valid, cmd & ~act
+
+
+def action_masks(sim, sector: SectorParams) -> np.ndarray:
+    """Valid paper actions ``(B, 2N + 1)`` (``(2N + 1,)`` for one episode): no-op always;
+    a command when it would change its aircraft's speed (:func:`uam.core.changes_speed`)."""
+    active, speed = sim.active, sim.speed
+    m = np.empty((*active.shape[:-1], 2 * active.shape[-1] + 1), dtype=bool)
+    m[..., 0] = True
+    m[..., 1::2] = changes_speed(active, speed, -1, sector)
+    m[..., 2::2] = changes_speed(active, speed, 1, sector)
+    return m
 
 
 class CentralizedController(gymnasium.Env):
@@ -146,7 +198,8 @@ class CentralizedController(gymnasium.Env):
         n = self.n_aircraft = self.parallel.n_aircraft
         self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32)
         self.action_space = gymnasium.spaces.Discrete(2 * n + 1)
-        self._deltas = np.zeros(n, dtype=np.int64)
+        self._deltas = np.zeros((1, n), dtype=np.int64)
+        self._action = np.zeros(1, dtype=np.int64)
         self._obs = np.zeros(3 * n, dtype=np.float32)
         self.n_actions = 0
         self.n_invalid = 0
@@ -163,7 +216,7 @@ class CentralizedController(gymnasium.Env):
         obs = global_observation(self.sim, self._obs).copy()
         info = {
             "active": self.sim.active.copy(),
-            "reward_components": RewardComponents({"episode": 0.0, "separation": 0.0, "speed": 0.0, "action": 0.0}),
+            "reward_components": RewardComponents(dict.fromkeys(REWARD_TERMS, 0.0)),
             "commanded": NO_COMMAND,
             "valid_action": True,
         }
@@ -171,22 +224,10 @@ class CentralizedController(gymnasium.Env):
             self.render()
         return obs, info
 
-    def _valid(self, i: int, delta: int) -> bool:
-        sim, s = self.sim, self.sector
-        if sim.status[i] != ACTIVE:
-            return False
-        return sim.speed[i] > s.v_min if delta < 0 else sim.speed[i] < s.v_max
-
     def action_masks(self) -> np.ndarray:
-        """Valid actions: no-op always; a command when its aircraft is in the sector
-        and can still change speed that way."""
-        sim, s = self.sim, self.sector
-        act = sim.status == ACTIVE
-        m = np.empty(2 * self.n_aircraft + 1, dtype=bool)
-        m[0] = True
-        m[1::2] = act & (sim.speed > s.v_min)
-        m[2::2] = act & (sim.speed < s.v_max)
-        return m
+        """Valid actions (:func:`action_masks`): no-op always; a command when its
+        aircraft is in the sector and can still change speed that way."""
+        return action_masks(self.sim, self.sector)
 
     def _parse_action(self, action) -> int:
         return as_action(action, 2 * self.n_aircraft + 1, "action", f"an integer in [0, {2 * self.n_aircraft}]")
@@ -203,26 +244,27 @@ class CentralizedController(gymnasium.Env):
             a = action
         else:
             a = self._parse_action(action)
-        i, delta = decode_action(a)
-        valid = True
-        if i is not None:
-            active = bool(sim.active[i])
-            v = float(sim.speed[i])
-            valid = active and (v > self.sector.v_min if delta < 0 else v < self.sector.v_max)
+        self._action[0] = a
+        slot, _, ok, inactive = fold_actions(sim.batch, self._action, self._deltas)
+        i = int(slot[0])
+        valid = bool(ok[0])
+        if i >= 0:
             self.n_actions += 1
             self.n_invalid += not valid
-            self.n_inactive += not active
-            sim.command_one(i, delta)
-        ev = self.parallel.advance()
-        self.last_commanded = i
-        comps = team_reward(sim, i is not None, self.reward_params)
-        reward = comps["episode"] + comps["separation"] + comps["speed"] + comps["action"]
+            self.n_inactive += bool(inactive[0])
+            ev = self.parallel.advance(self._deltas[0])
+        else:
+            ev = self.parallel.advance(None)
+        self.last_commanded = None if i < 0 else i
+        terms = team_reward_terms(sim.batch, slot >= 0, self.reward_params)[0].tolist()
+        comps = RewardComponents(zip(REWARD_TERMS, terms))
+        reward = terms[0] + terms[1] + terms[2] + terms[3]
         obs = global_observation(sim, self._obs).copy()
         info: dict[str, Any] = {
             "active": sim.active.copy(),
             "reward_components": comps,
-            "commanded": NO_COMMAND if i is None else i,
-            "valid_action": bool(valid),
+            "commanded": i,
+            "valid_action": valid,
         }
         if ev.terminated:
             info.update(

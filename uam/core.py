@@ -1,8 +1,10 @@
-"""The merging-point simulator: plain numpy arrays over aircraft.
+"""The merging-point simulator: numpy arrays over a batch of episodes.
 
-This module knows nothing of Gymnasium or PettingZoo. :class:`MergeSim` holds
-the state of one episode as arrays indexed by aircraft (arrival order) and
-advances it one step at a time. One step, in this order (docs/design.md):
+This module knows nothing of Gymnasium or PettingZoo. :class:`BatchSim` holds
+B independent episodes (each its own :class:`~uam.scenario.Scenario`) as
+arrays of shape ``(B, N)`` (row = episode, column = aircraft in arrival
+order) and advances all of them at once with numpy operations over the batch,
+never a Python loop over episodes. One step, in this order (docs/design.md):
 
 1. command: each commanded aircraft's speed changes by ``delta * v_step``,
    clipped to the envelope; commands to inactive or blocked aircraft change
@@ -14,6 +16,13 @@ advances it one step at a time. One step, in this order (docs/design.md):
 5. collision: any pair of active aircraft at ``<= inner_boundary`` ends the episode;
 6. success: all aircraft gone without collision ends the episode.
 
+The paper's observation (Eq. 20, :func:`global_observation`), its reward
+(Eqs. 22-26, :func:`team_reward_terms`) and the rule of which command changes a
+speed (:func:`changes_speed`) are pure functions of that state, batched the
+same way. :class:`MergeSim` is the one-episode view (B = 1) the envs fly: its
+arrays are views of row 0 of a :class:`BatchSim`, so there is one copy of the
+dynamics.
+
 Positions: the merge point is the origin, the exit route points along +x, and
 an aircraft ``d`` metres before the merge on entry route ``theta`` is at
 ``d (cos theta, sin theta)``.
@@ -21,30 +30,42 @@ an aircraft ``d`` metres before the merge on entry route ``theta`` is at
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 
+from uam import _kernels as K
 from uam.params import RewardParams, SectorParams, check
 from uam.scenario import EXIT, Scenario
 
-__all__ = ["MergeSim", "RewardComponents", "StepEvents", "WAITING", "ACTIVE", "LEFT", "COLLIDED", "team_reward"]
+__all__ = [
+    "BatchSim",
+    "MergeSim",
+    "RewardComponents",
+    "StepEvents",
+    "WAITING",
+    "ACTIVE",
+    "LEFT",
+    "COLLIDED",
+    "REWARD_TERMS",
+    "changes_speed",
+    "global_observation",
+    "team_reward",
+    "team_reward_terms",
+]
 
 WAITING, ACTIVE, LEFT, COLLIDED = 0, 1, 2, 3
 
-_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+REWARD_TERMS = ("episode", "separation", "speed", "action")
+"""The named terms of the paper's reward (Eq. 26), in the order of :func:`team_reward_terms`' columns."""
+
 _EMPTY = np.empty(0, dtype=np.int64)
-
-
-def _triu(n: int) -> tuple[np.ndarray, np.ndarray]:
-    p = _TRIU.get(n)
-    if p is None:
-        p = _TRIU[n] = np.triu_indices(n, 1)
-    return p
+_NO_DELTAS = np.zeros((1, 1), dtype=np.int64)
 
 
 class StepEvents(NamedTuple):
-    """What happened in one step."""
+    """What happened in one step of one episode."""
 
     arrived: np.ndarray
     """Indices of aircraft that appeared this step."""
@@ -56,178 +77,372 @@ class StepEvents(NamedTuple):
     success: bool
 
 
-class MergeSim:
-    """State and dynamics of one episode over a fixed :class:`Scenario`.
+def changes_speed(active, speed, delta, sector: SectorParams):
+    """Would a command ``delta`` (-1 slow, +1 speed up) change an aircraft's speed?
 
-    State arrays (length N, aircraft in arrival order): ``status`` (WAITING,
-    ACTIVE, LEFT, COLLIDED), ``progress`` (metres flown from the entry point;
+    The one rule behind the action masks, ``info["valid_action"]``, the
+    invalid-command counts and the rules' choices: the aircraft is in the
+    sector and not already at the envelope limit in that direction (a blocked
+    aircraft counts as one that would change: its blockage is not observable).
+    Works elementwise on scalars or arrays.
+    """
+    return active & np.where(delta < 0, speed > sector.v_min, speed < sector.v_max)
+
+
+class BatchSim:
+    """State and dynamics of B episodes of N aircraft each.
+
+    Per-episode data, ``(B, N)``: ``route_angle`` [deg], ``ux``/``uy`` (unit
+    vector from the merge towards the entry point), ``arrival_times`` [s],
+    ``entry_speeds`` [m/s], ``blocked``, ``start_progress`` [m].
+    State, ``(B, N)``: ``status`` (WAITING, ACTIVE, LEFT, COLLIDED), ``active``
+    (status == ACTIVE), ``progress`` (metres flown from the entry point;
     ``route_length`` is the merge), ``speed`` [m/s], ``entered_at`` and
-    ``exited_at`` [s] (NaN until it happens), ``n_commands``.
+    ``exited_at`` [s] (NaN until it happens), ``n_commands``, position ``x``,
+    ``y`` [m], ``before_merge`` (signed distance to the merge [m]) and
+    ``on_entry``. Per episode, ``(B,)``: ``time`` [s], ``steps``,
+    ``terminated``, ``success``, ``collision``. Pairs ``(B, P)`` over
+    ``pair_i < pair_j`` (all N (N - 1) / 2 pairs, upper-triangle order):
+    ``pair_d`` [m] and ``pair_live`` (both aircraft active). Events of the
+    last step or load, ``(B, N)`` bool: ``arrived``, ``left``, ``collided``.
+
+    A row that has not been loaded is terminated; :meth:`step` leaves
+    terminated rows (and rows outside ``rows``) exactly as they are.
     """
 
-    def __init__(self, sector: SectorParams | None = None):
-        self.sector = sector or SectorParams()
-        self.scenario: Scenario | None = None
+    # every (B, N) array a MergeSim exposes as a row view
+    ROW_ARRAYS = (
+        "route_angle",
+        "angle_norm",
+        "ux",
+        "uy",
+        "arrival_times",
+        "entry_speeds",
+        "blocked",
+        "start_progress",
+        "status",
+        "active",
+        "progress",
+        "speed",
+        "entered_at",
+        "exited_at",
+        "n_commands",
+        "x",
+        "y",
+        "before_merge",
+        "on_entry",
+        "arrived",
+        "left",
+        "collided",
+    )
 
-    # -- episode ---------------------------------------------------------
-    def reset(self, scenario: Scenario) -> StepEvents:
-        scenario.validate(self.sector)
-        s = self.sector
-        self.scenario = scenario
-        n = self.n = scenario.n_aircraft
-        self.time = 0.0
-        self.steps = 0
-        theta = np.deg2rad(np.asarray(scenario.routes, dtype=float))
-        self.ux = np.cos(theta)
-        self.uy = np.sin(theta)
-        self.route_angle = np.asarray(scenario.routes, dtype=float)
-        self.arrival_times = np.asarray(scenario.arrival_times, dtype=float)
-        self.entry_speeds = np.asarray(scenario.entry_speeds, dtype=float)
-        self.blocked = scenario.blocked_mask
-        if scenario.start_progress is None:
-            self.start_progress = np.zeros(n)
-        else:
-            self.start_progress = np.asarray(scenario.start_progress, dtype=float)
-        self.status = np.full(n, WAITING, dtype=np.int8)
-        self.active = np.zeros(n, dtype=bool)  # status == ACTIVE, kept in step with status
+    def __init__(self, sector: SectorParams, n_aircraft: int, batch_size: int = 1, backend: str = "auto"):
+        check(backend in ("auto", "numba", "numpy"), "backend", "'auto', 'numba' or 'numpy'", backend)
+        check(
+            backend != "numba" or K.AVAILABLE,
+            "backend",
+            "'auto' or 'numpy' (numba is not installed: pip install 'uam-merge[fast]')",
+            backend,
+        )
+        self.backend = "numba" if (backend == "auto" and K.AVAILABLE) or backend == "numba" else "numpy"
+        self.sector = sector
+        b = self.batch_size = int(batch_size)
+        n = self.n = int(n_aircraft)
+        s = sector
         self._L = float(s.route_length)
         self._L2 = float(s.crossing_distance)
         self._dt = float(s.dt)
-        self.progress = np.zeros(n)
-        self.speed = np.zeros(n)
-        self.entered_at = np.full(n, np.nan)
-        self.exited_at = np.full(n, np.nan)
-        self.n_commands = np.zeros(n, dtype=np.int64)
-        self.x = np.zeros(n)
-        self.y = np.zeros(n)
-        self._next_arrival = 0
-        self.angle_norm = self.route_angle / 180.0 - 1.0  # the paper's [0, 360] -> [-1, 1]
-        self.terminated = False
-        self.success = False
-        self.collision = False
-        arrived = self._arrive()
-        self._positions()
-        collided = self._separation()
-        check(
-            collided.size == 0,
-            "Scenario",
-            f"aircraft that start more than inner_boundary = {s.inner_boundary} m apart",
-            f"aircraft {collided.tolist()} in loss of separation at t = 0",
-        )
-        return self._finish(arrived, _EMPTY, collided)
+        self._prm = np.array([s.v_step, s.v_min, s.v_max, s.dt, self._L, self._L2, s.inner_boundary], dtype=float)
+        self.pair_i, self.pair_j = np.triu_indices(n, 1)
+        # packed storage (one array per dtype, so a compiled kernel takes few arguments); named views
+        self._f = np.zeros((13, b, n))
+        self._bo = np.zeros((6, b, n), dtype=bool)
+        self._ri = np.zeros((4, b), dtype=np.int64)
+        self._rb = np.zeros((3, b), dtype=bool)
+        f, bo = self._f, self._bo
+        (self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress,
+         self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge) = f  # fmt: skip
+        self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = bo
+        self.steps, self._n_arrived, self.n_active, self.n_pairs = self._ri
+        self.terminated, self.success, self.collision = self._rb
+        self.route_angle = np.zeros((b, n))
+        self.status = np.full((b, n), WAITING, dtype=np.int8)
+        self.n_commands = np.zeros((b, n), dtype=np.int64)
+        self.entered_at[...] = np.nan
+        self.exited_at[...] = np.nan
+        self.before_merge[...] = self._L
+        p = self.pair_i.size
+        self.pair_d = np.zeros((b, p))
+        self.pair_live = np.zeros((b, p), dtype=bool)
+        self.time = np.zeros(b)
+        self.terminated[...] = True  # nothing loaded yet
+        self._arrival_pad = np.full((b, n + 1), np.inf)  # arrival times and an inf column
+        self.next_arrival = np.full(b, np.inf)
+        """Time of each episode's next arrival [s] (inf when all have arrived)."""
+        self._rows = np.arange(b)
+        self.scenarios: list[Scenario | None] = [None] * b
+        k = 2.0 / (s.v_max - s.v_min)
+        self.obs_constants = np.array([k, 2.0 * s.v_min / (s.v_max - s.v_min) + 1.0, 2.0 / s.route_length])
+        """Eq. 20's scaling: speed * c0 - c1, distance * c2 - 1."""
+        self._reward_constants: dict[int, np.ndarray] = {}
+        self._reward_params: list = []
 
-    # -- one step --------------------------------------------------------
-    def step(self, deltas: np.ndarray | None = None) -> StepEvents:
-        """Advance one ``dt``. ``deltas[i]`` in {-1, 0, +1} is aircraft i's command."""
-        if self.scenario is None:
-            raise RuntimeError("MergeSim.step called before reset")
-        if self.terminated:
-            raise RuntimeError("MergeSim.step called after the episode ended; call reset")
-        s = self.sector
-        active = self.active
-        if deltas is not None:
-            cmd = deltas != 0
-            if cmd.any():
-                self.n_commands += cmd
-                eff = cmd & active & ~self.blocked
-                if eff.any():
-                    v = self.speed[eff] + deltas[eff] * s.v_step
-                    self.speed[eff] = np.clip(v, s.v_min, s.v_max)
-        self.time += self._dt
-        self.steps += 1
-        # move (waiting and departed aircraft stay where they are)
-        self.progress += self.speed * active * self._dt
-        # leave
-        gone = active & (self.progress >= self._L2)
-        if gone.any():
-            left = gone.nonzero()[0]
-            self.status[left] = LEFT
-            self.active[left] = False
-            self.exited_at[left] = self.time
-        else:
-            left = _EMPTY
-        arrived = self._arrive()
-        self._positions()
-        collided = self._separation()
-        return self._finish(arrived, left, collided)
+    def __getstate__(self):
+        st = dict(self.__dict__)
+        for name in self.VIEWS:
+            st.pop(name, None)
+        st["_reward_constants"], st["_reward_params"] = {}, []  # keyed by id(): not valid in a copy
+        return st
 
-    def command_one(self, index: int, delta: int) -> None:
-        """Apply one command (the paper's action) before :meth:`step` with no deltas."""
-        s = self.sector
-        self.n_commands[index] += 1
-        if self.active[index] and not self.blocked[index]:
-            v = self.speed[index] + delta * s.v_step
-            self.speed[index] = min(max(v, s.v_min), s.v_max)
+    def __setstate__(self, st):
+        self.__dict__.update(st)
+        self._bind_views()
 
-    # -- internals -------------------------------------------------------
-    def _arrive(self) -> np.ndarray:
-        k0 = k = self._next_arrival
+    VIEWS = ROW_ARRAYS[:0]  # set below the class
+
+    def _bind_views(self) -> None:
+        (self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress,
+         self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge) = self._f  # fmt: skip
+        self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = self._bo
+        self.steps, self._n_arrived, self.n_active, self.n_pairs = self._ri
+        self.terminated, self.success, self.collision = self._rb
+
+    # -- episodes ----------------------------------------------------------
+    def load(self, rows: Sequence[int], scenarios: Sequence[Scenario]) -> None:
+        """Start episode ``scenarios[k]`` in row ``rows[k]`` (other rows are untouched).
+
+        Raises ``ValueError`` (and loads nothing) if a scenario does not fit the
+        sector or has aircraft in loss of separation at t = 0.
+        """
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if rows.size == 0:
+            return
         n = self.n
-        t = self.time + 1e-9
-        while k < n and self.arrival_times[k] <= t:
-            k += 1
-        if k == k0:
-            return _EMPTY
-        self._next_arrival = k
-        idx = np.arange(k0, k)
-        self.status[idx] = ACTIVE
-        self.active[idx] = True
-        self.progress[idx] = self.start_progress[idx]
-        self.speed[idx] = self.entry_speeds[idx]
-        self.entered_at[idx] = self.time
-        return idx
+        for sc in scenarios:
+            sc.validate(self.sector)
+            check(sc.n_aircraft == n, "scenario", f"a scenario of {n} aircraft", f"{sc.n_aircraft} aircraft")
+        angle = np.array([sc.routes for sc in scenarios], dtype=float).reshape(rows.size, n)
+        theta = np.deg2rad(angle)
+        self.route_angle[rows] = angle
+        self.angle_norm[rows] = angle / 180.0 - 1.0  # the paper's [0, 360] -> [-1, 1]
+        self.ux[rows] = np.cos(theta)
+        self.uy[rows] = np.sin(theta)
+        self.arrival_times[rows] = [sc.arrival_times for sc in scenarios]
+        self._arrival_pad[rows, :n] = self.arrival_times[rows]
+        self.entry_speeds[rows] = [sc.entry_speeds for sc in scenarios]
+        self.blocked[rows] = [sc.blocked_mask for sc in scenarios]
+        self.start_progress[rows] = [sc.start_progress or (0.0,) * n for sc in scenarios]
+        self.status[rows] = WAITING
+        self.active[rows] = False
+        self.progress[rows] = 0.0
+        self.speed[rows] = 0.0
+        self.entered_at[rows] = np.nan
+        self.exited_at[rows] = np.nan
+        self.n_commands[rows] = 0
+        self.time[rows] = 0.0
+        self.steps[rows] = 0
+        self.terminated[rows] = False
+        self.success[rows] = False
+        self.collision[rows] = False
+        self.left[rows] = False
+        self.arrived[rows] = False
+        self.collided[rows] = False
+        self._n_arrived[rows] = 0
+        self.next_arrival[rows] = self._arrival_pad[rows, 0]
+        go = np.zeros(self.batch_size, dtype=bool)
+        go[rows] = True
+        self._arrive(go)
+        self._positions()
+        self._live()
+        self._separation(go)
+        bad = self.collided[rows].any(axis=1)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            hit = np.flatnonzero(self.collided[rows[k]]).tolist()
+            self.terminated[rows] = True
+            check(
+                False,
+                "Scenario",
+                f"aircraft that start more than inner_boundary = {self.sector.inner_boundary} m apart",
+                f"aircraft {hit} in loss of separation at t = 0",
+            )
+        for r, sc in zip(rows.tolist(), scenarios):
+            self.scenarios[r] = sc
+
+    # -- one step ----------------------------------------------------------
+    def step(self, deltas: np.ndarray | None = None, rows: np.ndarray | None = None) -> None:
+        """Advance the episodes in ``rows`` (bool (B,), default: all that are not
+        terminated) by one ``dt``. ``deltas[b, i]`` in {-1, 0, +1} is aircraft
+        i's command in episode b. Events are in ``arrived``, ``left``,
+        ``collided``, ``terminated`` and ``success``; rows that did not step
+        show no events."""
+        go = ~self.terminated if rows is None else rows & ~self.terminated
+        if self.backend == "numba":
+            K.step(self._f, self._bo, self.status, self.n_commands, _NO_DELTAS if deltas is None else deltas,
+                   deltas is not None, go, self.time, self.next_arrival, self._arrival_pad, self._ri, self._rb,
+                   self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
+            return
+        g = go[:, None]
+        act = self.active & g
+        if deltas is not None:
+            cmd = (deltas != 0) & g
+            self.n_commands += cmd
+            eff = cmd & act & ~self.blocked
+            if np.count_nonzero(eff):
+                s = self.sector
+                np.copyto(self.speed, np.clip(self.speed + deltas * s.v_step, s.v_min, s.v_max), where=eff)
+        self.time += self._dt * go
+        self.steps += go
+        # move (waiting and departed aircraft, and other episodes, stay where they are)
+        self.progress += self.speed * act * self._dt
+        # leave
+        gone = np.greater_equal(self.progress, self._L2, out=self.left)
+        gone &= act
+        changed = False
+        if np.count_nonzero(gone):
+            changed = True
+            self.status[gone] = LEFT
+            self.active &= ~gone
+            np.copyto(self.exited_at, self.time[:, None], where=gone)
+        changed |= self._arrive(go)
+        self._positions()
+        if changed:
+            self._live()
+        self._separation(go)
+        if changed:
+            # success: nobody waiting, nobody flying (only possible when somebody left)
+            done = go & ~self.terminated & (self._n_arrived == self.n) & (self.n_active == 0)
+            self.terminated |= done
+            self.success |= done
+
+    # -- phases ------------------------------------------------------------
+    def _arrive(self, go: np.ndarray) -> bool:
+        due = self.next_arrival <= self.time + 1e-9
+        due &= go
+        if not np.count_nonzero(due):
+            self.arrived[...] = False
+            return False
+        new = np.less_equal(self.arrival_times, (self.time + 1e-9)[:, None], out=self.arrived)
+        new &= self.status == WAITING
+        new &= due[:, None]
+        self.status[new] = ACTIVE
+        self.active |= new
+        np.copyto(self.progress, self.start_progress, where=new)
+        np.copyto(self.speed, self.entry_speeds, where=new)
+        np.copyto(self.entered_at, self.time[:, None], where=new)
+        self._n_arrived += new.sum(axis=1)
+        self.next_arrival[...] = self._arrival_pad[self._rows, self._n_arrived]
+        return True
 
     def _positions(self) -> None:
-        before = self.before_merge = self._L - self.progress
-        entry = self.on_entry = before > 0
-        self.x = np.where(entry, before * self.ux, -before)
-        self.y = np.where(entry, before * self.uy, 0.0)
+        before = np.subtract(self._L, self.progress, out=self.before_merge)
+        entry = np.greater(before, 0.0, out=self.on_entry)
+        self.x[...] = np.where(entry, before * self.ux, -before)
+        self.y[...] = np.where(entry, before * self.uy, 0.0)
 
-    def _separation(self) -> np.ndarray:
-        """Pairwise distances of active aircraft; returns aircraft in collision."""
-        idx = self.active_idx = self.active.nonzero()[0]
-        m = idx.size
-        if m < 2:
-            self.pair_a = self.pair_b = idx[:0]
-            self.pair_d = np.empty(0)
-            return idx[:0]
-        i, j = _triu(m)
-        a, b = idx[i], idx[j]
-        d = np.hypot(self.x[a] - self.x[b], self.y[a] - self.y[b])
-        self.pair_a, self.pair_b, self.pair_d = a, b, d
-        hit = d <= self.sector.inner_boundary
-        if hit.any():
-            return np.unique(np.concatenate([a[hit], b[hit]]))
-        return idx[:0]
+    def _live(self) -> None:
+        """Pairs of active aircraft, and the counts the reward averages over (after a status change)."""
+        a = self.active
+        np.logical_and(a[:, self.pair_i], a[:, self.pair_j], out=self.pair_live)
+        self.n_pairs[...] = self.pair_live.sum(axis=1)
+        self.n_active[...] = a.sum(axis=1)
 
-    def _finish(self, arrived: np.ndarray, left: np.ndarray, collided: np.ndarray) -> StepEvents:
-        if collided.size:
-            self.status[collided] = COLLIDED
-            self.active[collided] = False
-            self.terminated = self.collision = True
-        elif self._next_arrival == self.n and not self.active.any():
-            self.terminated = self.success = True
-        return StepEvents(arrived, left, collided, self.terminated, self.success)
+    def _separation(self, go: np.ndarray) -> None:
+        """Pairwise distances; marks the aircraft of episodes ``go`` in loss of separation
+        and ends their episodes."""
+        i, j = self.pair_i, self.pair_j
+        np.hypot(self.x[:, i] - self.x[:, j], self.y[:, i] - self.y[:, j], out=self.pair_d)
+        hit = self.pair_d <= self.sector.inner_boundary
+        hit &= self.pair_live
+        if not np.count_nonzero(hit):
+            self.collided[...] = False
+            return
+        hit &= go[:, None]
+        self.collided[...] = False
+        b, p = np.nonzero(hit)
+        self.collided[b, i[p]] = True
+        self.collided[b, j[p]] = True
+        crash = self.collided.any(axis=1)
+        self.status[self.collided] = COLLIDED
+        self.active &= ~self.collided
+        self.terminated |= crash
+        self.collision |= crash
+        self._live()
 
-    # -- views -----------------------------------------------------------
-    @property
-    def distance_to_merge(self) -> np.ndarray:
-        """Unsigned distance to the merge point along the route [m]."""
-        return np.abs(self.sector.route_length - self.progress)
-
-    @property
-    def on_exit(self) -> np.ndarray:
-        return self.progress >= self.sector.route_length
-
-    @property
-    def current_route(self) -> np.ndarray:
-        """Route angle now: the entry angle before the merge, 0 after it."""
-        return np.where(self.on_exit, EXIT, self.route_angle)
-
+    # -- views -------------------------------------------------------------
     @property
     def crossing_times(self) -> np.ndarray:
         """Exit time minus entry time per aircraft [s]; NaN if it did not exit."""
         return self.exited_at - self.entered_at
+
+
+BatchSim.VIEWS = tuple(set(BatchSim.ROW_ARRAYS) - {"route_angle", "status", "n_commands"}) + (
+    "steps",
+    "_n_arrived",
+    "n_active",
+    "n_pairs",
+    "terminated",
+    "success",
+    "collision",
+)
+
+
+def global_observation(sim, out: np.ndarray | None = None) -> np.ndarray:
+    """The paper's observation (Eq. 20), float32 in [-1, 1]; zeros for inactive slots.
+
+    For a :class:`BatchSim`, shape ``(B, 3N)``; for a :class:`MergeSim`, ``(3N,)``.
+    """
+    one = not isinstance(sim, BatchSim)
+    bs = sim.batch if one else sim
+    nb, n = bs.batch_size, bs.n
+    obs = np.empty((3 * n,) if one else (nb, 3 * n), dtype=np.float32) if out is None else out
+    c = bs.obs_constants
+    if bs.backend == "numba":
+        K.observe(bs._f, bs._bo, obs.reshape(nb, 3 * n), c)
+        return obs
+    o = obs.reshape(nb, n, 3)
+    o[..., 0] = np.where(bs.on_entry, bs.angle_norm, -1.0)
+    o[..., 1] = bs.speed * c[0] - c[1]
+    o[..., 2] = np.abs(bs.before_merge) * c[2] - 1.0
+    o *= bs.active[..., None]
+    return obs
+
+
+def team_reward_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams) -> np.ndarray:
+    """The paper's reward (Eqs. 22-26) after a step, per episode: ``(B, 4)`` columns
+    :data:`REWARD_TERMS` (episode, separation, speed, action); their sum is the reward.
+
+    On the terminal step only the episode term ``+-L``; otherwise the separation
+    term (mean over active pairs of ``beta_s (delta_o - d)`` for pairs in
+    ``[delta_i, delta_o)``), the speed term (mean of ``beta_v v`` over active
+    aircraft) and the action term (``beta_u`` where ``commanded``).
+    """
+    sp = sim.sector
+    out = np.zeros((sim.batch_size, 4))
+    if sim.backend == "numba":
+        c = sim._reward_constants.get(id(params))
+        if c is None:
+            c = np.array([sp.outer_boundary, params.beta_s, params.beta_v, params.beta_u, params.terminal])
+            sim._reward_constants[id(params)] = c
+            sim._reward_params.append(params)  # keeps id(params) unique while cached
+        K.reward(sim._f, sim._bo, sim._rb, sim._ri, sim.pair_d, sim.pair_live, commanded, out, c)
+        return out
+    # not terminal, so every live pair is beyond the inner boundary: only d < outer contributes;
+    # summed left to right (cumsum), the order of the compiled loop
+    close = np.maximum(sp.outer_boundary - sim.pair_d, 0.0)
+    close *= sim.pair_live
+    n_pairs = sim.n_pairs
+    if close.shape[1]:
+        np.divide(params.beta_s * close.cumsum(axis=1)[:, -1], n_pairs, out=out[:, 1], where=n_pairs > 0)
+    n_act = sim.n_active
+    v = sim.speed * sim.active
+    np.divide(params.beta_v * v.cumsum(axis=1)[:, -1], n_act, out=out[:, 2], where=n_act > 0)
+    out[:, 3] = np.where(commanded, params.beta_u, 0.0)
+    end = sim.terminated
+    if end.any():
+        out[end] = 0.0
+        out[end, 0] = np.where(sim.success[end], params.terminal, -params.terminal)
+    return out
 
 
 class RewardComponents(dict):
@@ -254,29 +469,137 @@ class RewardComponents(dict):
         return (RewardComponents, (dict(self),))
 
 
-def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> RewardComponents:
-    """The paper's reward (Eqs. 22-26) after a step, as named components.
+class MergeSim:
+    """One episode over a fixed :class:`Scenario`: the row-0 view of a :class:`BatchSim`.
 
-    On the terminal step only the episode term ``+-L``; otherwise the separation
-    term (mean over active pairs of ``beta_s (delta_o - d)`` for pairs in
-    ``[delta_i, delta_o)``), the speed term (mean of ``beta_v v`` over active
-    aircraft) and the action term (``beta_u`` for any command).
+    Arrays (length N, aircraft in arrival order) are views of the batch's row,
+    so they change as the simulator steps: ``status``, ``active``,
+    ``progress``, ``speed``, ``entered_at``, ``exited_at``, ``n_commands``,
+    ``x``, ``y``, ... (see :class:`BatchSim`); ``time``, ``steps``,
+    ``terminated``, ``success``, ``collision`` are plain numbers.
     """
-    if sim.terminated:
-        return RewardComponents(
-            {
-                "episode": params.terminal if sim.success else -params.terminal,
-                "separation": 0.0,
-                "speed": 0.0,
-                "action": 0.0,
-            }
-        )
-    sp = sim.sector
-    d = sim.pair_d
-    # not terminal, so every pair is beyond the inner boundary: only d < outer contributes
-    r_s = float(params.beta_s * np.maximum(sp.outer_boundary - d, 0.0).sum() / d.size) if d.size else 0.0
-    idx = sim.active_idx
-    r_v = float(params.beta_v * sim.speed[idx].sum() / idx.size) if idx.size else 0.0
-    return RewardComponents(
-        {"episode": 0.0, "separation": r_s, "speed": r_v, "action": params.beta_u if commanded else 0.0}
-    )
+
+    def __init__(self, sector: SectorParams | None = None):
+        self.sector = sector or SectorParams()
+        self.scenario: Scenario | None = None
+        self.batch: BatchSim | None = None
+        self.n = 0
+
+    def _bind(self, n: int) -> None:
+        b = self.batch = BatchSim(self.sector, n, 1)
+        self.n = n
+        for name in BatchSim.ROW_ARRAYS:
+            setattr(self, name, getattr(b, name)[0])
+
+    def __getstate__(self):
+        st = dict(self.__dict__)
+        for name in BatchSim.ROW_ARRAYS:
+            st.pop(name, None)
+        return st
+
+    def __setstate__(self, st):
+        self.__dict__.update(st)
+        if self.batch is not None:
+            for name in BatchSim.ROW_ARRAYS:
+                setattr(self, name, getattr(self.batch, name)[0])
+
+    # -- episode ---------------------------------------------------------
+    def reset(self, scenario: Scenario) -> StepEvents:
+        if self.batch is None or self.n != scenario.n_aircraft:
+            self._bind(scenario.n_aircraft)
+        self.batch.load([0], [scenario])
+        self.scenario = scenario
+        return self.events()
+
+    def step(self, deltas: np.ndarray | None = None) -> StepEvents:
+        """Advance one ``dt``. ``deltas[i]`` in {-1, 0, +1} is aircraft i's command."""
+        if self.scenario is None:
+            raise RuntimeError("MergeSim.step called before reset")
+        b = self.batch
+        if b.terminated[0]:
+            raise RuntimeError("MergeSim.step called after the episode ended; call reset")
+        b.step(None if deltas is None else deltas[None, :])
+        return self.events()
+
+    def command_one(self, index: int, delta: int) -> None:
+        """Apply one command (the paper's action) before :meth:`step` with no deltas."""
+        s = self.sector
+        self.n_commands[index] += 1
+        if self.active[index] and not self.blocked[index]:
+            v = self.speed[index] + delta * s.v_step
+            self.speed[index] = min(max(v, s.v_min), s.v_max)
+
+    def events(self) -> StepEvents:
+        """What the last step (or reset) did."""
+        b = self.batch
+        nz = np.count_nonzero
+        left = self.left.nonzero()[0] if nz(self.left) else _EMPTY
+        hit = self.collided.nonzero()[0] if nz(self.collided) else _EMPTY
+        arrived = self.arrived.nonzero()[0] if nz(self.arrived) else _EMPTY
+        return StepEvents(arrived, left, hit, bool(b.terminated[0]), bool(b.success[0]))
+
+    # -- views -----------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return float(self.batch.time[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.batch.steps[0])
+
+    @property
+    def terminated(self) -> bool:
+        return bool(self.batch.terminated[0]) if self.scenario is not None else False
+
+    @property
+    def success(self) -> bool:
+        return bool(self.batch.success[0]) if self.scenario is not None else False
+
+    @property
+    def collision(self) -> bool:
+        return bool(self.batch.collision[0]) if self.scenario is not None else False
+
+    @property
+    def active_idx(self) -> np.ndarray:
+        """Indices of the aircraft in the sector."""
+        return self.active.nonzero()[0]
+
+    @property
+    def pair_a(self) -> np.ndarray:
+        """First aircraft of each pair of active aircraft (with :attr:`pair_b`, :attr:`pair_d`)."""
+        return self.batch.pair_i[self.batch.pair_live[0]]
+
+    @property
+    def pair_b(self) -> np.ndarray:
+        return self.batch.pair_j[self.batch.pair_live[0]]
+
+    @property
+    def pair_d(self) -> np.ndarray:
+        """Distances of the pairs of active aircraft [m]."""
+        return self.batch.pair_d[0][self.batch.pair_live[0]]
+
+    @property
+    def distance_to_merge(self) -> np.ndarray:
+        """Unsigned distance to the merge point along the route [m]."""
+        return np.abs(self.sector.route_length - self.progress)
+
+    @property
+    def on_exit(self) -> np.ndarray:
+        return self.progress >= self.sector.route_length
+
+    @property
+    def current_route(self) -> np.ndarray:
+        """Route angle now: the entry angle before the merge, 0 after it."""
+        return np.where(self.on_exit, EXIT, self.route_angle)
+
+    @property
+    def crossing_times(self) -> np.ndarray:
+        """Exit time minus entry time per aircraft [s]; NaN if it did not exit."""
+        return self.exited_at - self.entered_at
+
+
+def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> RewardComponents:
+    """The paper's reward (Eqs. 22-26) after a step of one episode, as named components
+    (:func:`team_reward_terms` for B = 1)."""
+    t = team_reward_terms(sim.batch, np.array([commanded]), params)[0]
+    return RewardComponents(zip(REWARD_TERMS, t.tolist()))

@@ -9,7 +9,7 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, MergeSim, StepEvents, team_reward
+from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, MergeSim, StepEvents, global_observation, team_reward
 from uam.params import (
     LocalRewardParams,
     RewardParams,
@@ -26,18 +26,7 @@ __all__ = ["MergeParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_F
 
 OWN_FEATURES = ("route_angle", "speed", "distance_to_merge", "progress")
 INTRUDER_FEATURES = ("present", "distance", "along_track_gap", "speed", "same_segment")
-
-
-def global_observation(sim: MergeSim, out: np.ndarray | None = None) -> np.ndarray:
-    """The paper's observation (Eq. 20), float32 (3N,) in [-1, 1]; zeros for inactive slots."""
-    s = sim.sector
-    obs = np.empty(3 * sim.n, dtype=np.float32) if out is None else out
-    o = obs.reshape(sim.n, 3)
-    o[:, 0] = np.where(sim.on_entry, sim.angle_norm, -1.0)
-    o[:, 1] = sim.speed * (2.0 / (s.v_max - s.v_min)) - (2.0 * s.v_min / (s.v_max - s.v_min) + 1.0)
-    o[:, 2] = np.abs(sim.before_merge) * (2.0 / s.route_length) - 1.0
-    o *= sim.active[:, None]
-    return obs
+_NONE = np.empty(0, dtype=np.int64)
 
 
 class MergeParallelEnv(ParallelEnv):
@@ -263,7 +252,7 @@ class MergeParallelEnv(ParallelEnv):
         """``agents``: aircraft in the sector (``skip_idle``) or not yet finished; none at the end."""
         sim = self.sim
         if sim.terminated:
-            idx = sim.active_idx[:0]
+            idx = _NONE
         elif self.skip_idle:
             idx = sim.active_idx
         else:
@@ -277,10 +266,16 @@ class MergeParallelEnv(ParallelEnv):
         return self._observations(idx), self._infos(idx)
 
     def advance(self, deltas: np.ndarray | None = None) -> StepEvents:
-        """One simulator step with per-aircraft commands, without building dicts."""
+        """One step with per-aircraft commands, without building the five dicts.
+
+        The documented way for a wrapper (the paper's centralizer) to fly this env:
+        ``deltas[i]`` in {-1, 0, +1} is aircraft i's command (slow, none, speed up),
+        counted and applied as :meth:`step` would; read the result through
+        :meth:`state`, ``sim`` (read only) and ``agents``. Returns the step's events.
+        """
         sim = self.sim
         ev = sim.step(deltas)
-        if self.skip_idle and not ev.terminated and sim.active_idx.size == 0:
+        if self.skip_idle and not ev.terminated and not sim.active.any():
             more = self._skip_idle(ev)
             ev = StepEvents(more.arrived, ev.left, ev.collided, more.terminated, more.success)
         if ev.terminated or ev.arrived.size or ev.left.size:
@@ -289,9 +284,15 @@ class MergeParallelEnv(ParallelEnv):
 
     def _skip_idle(self, ev: StepEvents) -> StepEvents:
         sim = self.sim
-        while not sim.terminated and sim.active_idx.size == 0:
+        while not sim.terminated and not sim.active.any():
             ev = sim.step(None)
         return ev
+
+    def agent_index(self, agent: str) -> int:
+        """The aircraft index (slot, arrival order) of agent ``agent``."""
+        i = self._index.get(agent) if isinstance(agent, str) else None
+        check(i is not None, "agent", f"one of {self.possible_agents[:3]} ... (possible_agents)", agent)
+        return i
 
     def _parse_actions(self, actions: Any) -> list[tuple[int, int]]:
         """Validate the whole actions dict before anything changes: [(aircraft index, action)]."""

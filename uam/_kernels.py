@@ -1,0 +1,209 @@
+"""Compiled loops over the batch (numba, the optional ``fast`` extra).
+
+Each kernel does, row by row and aircraft by aircraft, exactly the arithmetic
+of the numpy code in :mod:`uam.core` (same operations, same order, sums left
+to right), so both give bit-identical states, observations and rewards
+(``tests/test_batch.py`` flies both). Without numba, or with the environment
+variable ``UAM_NUMBA=0``, :data:`AVAILABLE` is False and :mod:`uam.core` uses
+numpy alone.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+__all__ = ["AVAILABLE", "step", "observe", "reward"]
+
+WAITING, ACTIVE, LEFT, COLLIDED = 0, 1, 2, 3
+
+try:
+    if os.environ.get("UAM_NUMBA", "1") == "0":
+        raise ImportError("UAM_NUMBA=0")
+    import numba
+
+    AVAILABLE = True
+    _jit = numba.njit(cache=True, nogil=True)
+except ImportError:
+    AVAILABLE = False
+
+    def _jit(f):
+        return f
+
+
+# field indices of BatchSim's packed arrays (uam.core keeps the names)
+F_ANGLE_NORM, F_UX, F_UY, F_ARRIVAL, F_ENTRY_SPEED, F_START = 0, 1, 2, 3, 4, 5
+F_PROGRESS, F_SPEED, F_ENTERED, F_EXITED, F_X, F_Y, F_BEFORE = 6, 7, 8, 9, 10, 11, 12
+B_BLOCKED, B_ACTIVE, B_ON_ENTRY, B_ARRIVED, B_LEFT, B_COLLIDED = 0, 1, 2, 3, 4, 5
+R_TERMINATED, R_SUCCESS, R_COLLISION = 0, 1, 2
+I_STEPS, I_N_ARRIVED, I_N_ACTIVE, I_N_PAIRS = 0, 1, 2, 3
+
+
+@_jit
+def _live_row(b, bo, pair_i, pair_j, pair_live, ri):
+    n_pairs = 0
+    for p in range(pair_i.size):
+        v = bo[B_ACTIVE, b, pair_i[p]] and bo[B_ACTIVE, b, pair_j[p]]
+        pair_live[b, p] = v
+        n_pairs += v
+    n_act = 0
+    for i in range(bo.shape[2]):
+        n_act += bo[B_ACTIVE, b, i]
+    ri[I_N_PAIRS, b] = n_pairs
+    ri[I_N_ACTIVE, b] = n_act
+
+
+@_jit
+def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, arrival_pad, ri, rb,
+         pair_i, pair_j, pair_d, pair_live, prm):  # fmt: skip
+    """One step of every row with ``go[b]`` (see ``BatchSim.step``)."""
+    v_step, v_min, v_max, dt, L, L2, inner = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    nb, n = status.shape
+    for b in range(nb):
+        if not go[b]:
+            for i in range(n):
+                bo[B_ARRIVED, b, i] = False
+                bo[B_LEFT, b, i] = False
+                bo[B_COLLIDED, b, i] = False
+            continue
+        if has_deltas:
+            for i in range(n):
+                d = deltas[b, i]
+                if d != 0:
+                    n_commands[b, i] += 1
+                    if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
+                        v = f[F_SPEED, b, i] + d * v_step
+                        f[F_SPEED, b, i] = min(max(v, v_min), v_max)
+        time[b] += dt
+        ri[I_STEPS, b] += 1
+        t = time[b]
+        changed = False
+        for i in range(n):
+            bo[B_LEFT, b, i] = False
+            if bo[B_ACTIVE, b, i]:
+                f[F_PROGRESS, b, i] += f[F_SPEED, b, i] * dt
+                if f[F_PROGRESS, b, i] >= L2:
+                    status[b, i] = LEFT
+                    bo[B_ACTIVE, b, i] = False
+                    bo[B_LEFT, b, i] = True
+                    f[F_EXITED, b, i] = t
+                    changed = True
+        for i in range(n):
+            bo[B_ARRIVED, b, i] = False
+        if next_arrival[b] <= t + 1e-9:
+            tt = t + 1e-9
+            for i in range(n):
+                if status[b, i] == WAITING and f[F_ARRIVAL, b, i] <= tt:
+                    status[b, i] = ACTIVE
+                    bo[B_ACTIVE, b, i] = True
+                    bo[B_ARRIVED, b, i] = True
+                    f[F_PROGRESS, b, i] = f[F_START, b, i]
+                    f[F_SPEED, b, i] = f[F_ENTRY_SPEED, b, i]
+                    f[F_ENTERED, b, i] = t
+                    ri[I_N_ARRIVED, b] += 1
+            next_arrival[b] = arrival_pad[b, ri[I_N_ARRIVED, b]]
+            changed = True
+        for i in range(n):
+            before = L - f[F_PROGRESS, b, i]
+            f[F_BEFORE, b, i] = before
+            entry = before > 0.0
+            bo[B_ON_ENTRY, b, i] = entry
+            if entry:
+                f[F_X, b, i] = before * f[F_UX, b, i]
+                f[F_Y, b, i] = before * f[F_UY, b, i]
+            else:
+                f[F_X, b, i] = -before
+                f[F_Y, b, i] = 0.0
+        if changed:
+            _live_row(b, bo, pair_i, pair_j, pair_live, ri)
+        for i in range(n):
+            bo[B_COLLIDED, b, i] = False
+        hit = False
+        for p in range(pair_i.size):
+            a, c = pair_i[p], pair_j[p]
+            d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
+            pair_d[b, p] = d
+            if d <= inner and pair_live[b, p]:
+                bo[B_COLLIDED, b, a] = True
+                bo[B_COLLIDED, b, c] = True
+                hit = True
+        if hit:
+            for i in range(n):
+                if bo[B_COLLIDED, b, i]:
+                    status[b, i] = COLLIDED
+                    bo[B_ACTIVE, b, i] = False
+            rb[R_TERMINATED, b] = True
+            rb[R_COLLISION, b] = True
+            _live_row(b, bo, pair_i, pair_j, pair_live, ri)
+        elif changed and ri[I_N_ARRIVED, b] == n and ri[I_N_ACTIVE, b] == 0:
+            rb[R_TERMINATED, b] = True
+            rb[R_SUCCESS, b] = True
+
+
+@_jit
+def observe(f, bo, out, c):
+    """The paper's observation (Eq. 20) into ``out`` (B, 3N) float32."""
+    a1, a2, a3 = c[0], c[1], c[2]
+    nb, n = bo.shape[1], bo.shape[2]
+    for b in range(nb):
+        for i in range(n):
+            act = np.float32(bo[B_ACTIVE, b, i])
+            o0 = f[F_ANGLE_NORM, b, i] if bo[B_ON_ENTRY, b, i] else -1.0
+            out[b, 3 * i] = np.float32(o0) * act
+            out[b, 3 * i + 1] = np.float32(f[F_SPEED, b, i] * a1 - a2) * act
+            out[b, 3 * i + 2] = np.float32(abs(f[F_BEFORE, b, i]) * a3 - 1.0) * act
+
+
+@_jit
+def reward(f, bo, rb, ri, pair_d, pair_live, commanded, out, c):
+    """The paper's reward terms (Eq. 26) into ``out`` (B, 4)."""
+    outer, beta_s, beta_v, beta_u, terminal = c[0], c[1], c[2], c[3], c[4]
+    nb, n = bo.shape[1], bo.shape[2]
+    for b in range(nb):
+        if rb[R_TERMINATED, b]:
+            out[b, 0] = terminal if rb[R_SUCCESS, b] else -terminal
+            out[b, 1] = 0.0
+            out[b, 2] = 0.0
+            out[b, 3] = 0.0
+            continue
+        out[b, 0] = 0.0
+        acc = 0.0
+        for p in range(pair_d.shape[1]):
+            if pair_live[b, p]:
+                acc += max(outer - pair_d[b, p], 0.0)
+        m = ri[I_N_PAIRS, b]
+        out[b, 1] = beta_s * acc / m if m > 0 else 0.0
+        acc = 0.0
+        for i in range(n):
+            if bo[B_ACTIVE, b, i]:
+                acc += f[F_SPEED, b, i]
+        m = ri[I_N_ACTIVE, b]
+        out[b, 2] = beta_v * acc / m if m > 0 else 0.0
+        out[b, 3] = beta_u if commanded[b] else 0.0
+
+
+@_jit
+def fold(actions, deltas, slot, delta, valid, inactive, bo, f, v_min, v_max):
+    """The centralizer's folding (``uam.centralized.fold_actions`` and ``command_outcome``)."""
+    nb, n = deltas.shape
+    for b in range(nb):
+        for i in range(n):
+            deltas[b, i] = 0
+        a = actions[b]
+        if a > 0:
+            i = (a - 1) >> 1
+            d = ((a - 1) & 1) * 2 - 1
+            slot[b] = i
+            delta[b] = d
+            deltas[b, i] = d
+            act = bo[B_ACTIVE, b, i]
+            v = f[F_SPEED, b, i]
+            valid[b] = act and (v > v_min if d < 0 else v < v_max)
+            inactive[b] = not act
+        else:
+            slot[b] = -1
+            delta[b] = 0
+            valid[b] = True
+            inactive[b] = False
