@@ -6,8 +6,8 @@ centralized environment (:class:`uam.CentralizedController`);
 """
 
 from uam.centralized import CentralizedController, decode_action
-from uam.core import MergeSim, StepEvents, team_reward
-from uam.parallel import MergeParallelEnv, global_observation
+from uam.core import BatchSim, MergeSim, StepEvents, global_observation, team_reward
+from uam.parallel import MergeParallelEnv
 from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficParams
 from uam.scenario import (
     EXIT,
@@ -21,6 +21,7 @@ from uam.scenario import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "BatchSim",
     "CentralizedController",
     "EXIT",
     "LocalRewardParams",
@@ -45,7 +46,11 @@ def _register() -> None:
     import gymnasium
 
     if "uam/Merge-v0" not in gymnasium.registry:
-        gymnasium.register(id="uam/Merge-v0", entry_point="uam.centralized:CentralizedController")
+        gymnasium.register(
+            id="uam/Merge-v0",
+            entry_point="uam.centralized:CentralizedController",
+            vector_entry_point="uam.vector:MergeVectorEnv",
+        )
 
 
 _register()
