@@ -207,3 +207,44 @@ def fold(actions, deltas, slot, delta, valid, inactive, bo, f, v_min, v_max):
             delta[b] = 0
             valid[b] = True
             inactive[b] = False
+
+
+@_jit
+def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair_j, pair_d, pair_live, prm):
+    """After ``BatchSim.load`` reset rows ``rows``: arrivals at t = 0, positions, pairs and
+    losses of separation (marked in ``collided``), as ``load``'s numpy phases do."""
+    L, inner = prm[4], prm[6]
+    n = status.shape[1]
+    for b in rows:
+        t = time[b]
+        if next_arrival[b] <= t + 1e-9:
+            tt = t + 1e-9
+            for i in range(n):
+                if status[b, i] == WAITING and f[F_ARRIVAL, b, i] <= tt:
+                    status[b, i] = ACTIVE
+                    bo[B_ACTIVE, b, i] = True
+                    bo[B_ARRIVED, b, i] = True
+                    f[F_PROGRESS, b, i] = f[F_START, b, i]
+                    f[F_SPEED, b, i] = f[F_ENTRY_SPEED, b, i]
+                    f[F_ENTERED, b, i] = t
+                    ri[I_N_ARRIVED, b] += 1
+            next_arrival[b] = arrival_pad[b, ri[I_N_ARRIVED, b]]
+        for i in range(n):
+            before = L - f[F_PROGRESS, b, i]
+            f[F_BEFORE, b, i] = before
+            entry = before > 0.0
+            bo[B_ON_ENTRY, b, i] = entry
+            if entry:
+                f[F_X, b, i] = before * f[F_UX, b, i]
+                f[F_Y, b, i] = before * f[F_UY, b, i]
+            else:
+                f[F_X, b, i] = -before
+                f[F_Y, b, i] = 0.0
+        _live_row(b, bo, pair_i, pair_j, pair_live, ri)
+        for p in range(pair_i.size):
+            a, c = pair_i[p], pair_j[p]
+            d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
+            pair_d[b, p] = d
+            if d <= inner and pair_live[b, p]:
+                bo[B_COLLIDED, b, a] = True
+                bo[B_COLLIDED, b, c] = True

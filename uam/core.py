@@ -159,12 +159,7 @@ class BatchSim:
         self._bo = np.zeros((6, b, n), dtype=bool)
         self._ri = np.zeros((4, b), dtype=np.int64)
         self._rb = np.zeros((3, b), dtype=bool)
-        f, bo = self._f, self._bo
-        (self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress,
-         self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge) = f  # fmt: skip
-        self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = bo
-        self.steps, self._n_arrived, self.n_active, self.n_pairs = self._ri
-        self.terminated, self.success, self.collision = self._rb
+        self._bind_views()
         self.route_angle = np.zeros((b, n))
         self.status = np.full((b, n), WAITING, dtype=np.int8)
         self.n_commands = np.zeros((b, n), dtype=np.int64)
@@ -201,25 +196,28 @@ class BatchSim:
     VIEWS = ROW_ARRAYS[:0]  # set below the class
 
     def _bind_views(self) -> None:
-        (self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress,
-         self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge) = self._f  # fmt: skip
+        f = self._f
+        self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress = f[:6]
+        self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge = f[6:]
         self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = self._bo
         self.steps, self._n_arrived, self.n_active, self.n_pairs = self._ri
         self.terminated, self.success, self.collision = self._rb
 
     # -- episodes ----------------------------------------------------------
-    def load(self, rows: Sequence[int], scenarios: Sequence[Scenario]) -> None:
-        """Start episode ``scenarios[k]`` in row ``rows[k]`` (other rows are untouched).
+    def load(self, rows: Sequence[int], scenarios: Sequence[Scenario], validate: bool = True) -> None:
+        """Start episode ``scenarios[k]`` in row ``rows[k]`` (other rows keep their state).
 
-        Raises ``ValueError`` (and loads nothing) if a scenario does not fit the
-        sector or has aircraft in loss of separation at t = 0.
+        Raises ``ValueError`` if a scenario does not fit the sector (checked unless
+        ``validate=False``, for scenarios drawn from traffic already checked against
+        it) or has aircraft in loss of separation at t = 0 (those rows end).
         """
         rows = np.asarray(rows, dtype=np.int64).reshape(-1)
         if rows.size == 0:
             return
         n = self.n
         for sc in scenarios:
-            sc.validate(self.sector)
+            if validate:
+                sc.validate(self.sector)
             check(sc.n_aircraft == n, "scenario", f"a scenario of {n} aircraft", f"{sc.n_aircraft} aircraft")
         angle = np.array([sc.routes for sc in scenarios], dtype=float).reshape(rows.size, n)
         theta = np.deg2rad(angle)
@@ -249,12 +247,16 @@ class BatchSim:
         self.collided[rows] = False
         self._n_arrived[rows] = 0
         self.next_arrival[rows] = self._arrival_pad[rows, 0]
-        go = np.zeros(self.batch_size, dtype=bool)
-        go[rows] = True
-        self._arrive(go)
-        self._positions()
-        self._live()
-        self._separation(go)
+        if self.backend == "numba":
+            K.start(rows, self._f, self._bo, self.status, self.time, self.next_arrival, self._arrival_pad, self._ri,
+                    self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
+        else:
+            go = np.zeros(self.batch_size, dtype=bool)
+            go[rows] = True
+            self._arrive(go)
+            self._positions()
+            self._live()
+            self._separation(go)
         bad = self.collided[rows].any(axis=1)
         if bad.any():
             k = int(np.flatnonzero(bad)[0])

@@ -120,6 +120,15 @@ class Scenario:
                 r,
             )
 
+    @classmethod
+    def _checked_elsewhere(cls, **fields) -> Scenario:
+        """A scenario whose fields are already tuples of plain floats that pass every check
+        (the sampler's output): built without re-checking them."""
+        sc = object.__new__(cls)
+        for f in cls.__dataclass_fields__:
+            object.__setattr__(sc, f, fields.get(f))
+        return sc
+
     @property
     def n_aircraft(self) -> int:
         return len(self.routes)
@@ -257,10 +266,11 @@ def sample_scenario(
         sel = route_idx == r
         times[sel] = np.cumsum(gaps[sel])
     order = np.argsort(times, kind="stable")
-    return Scenario(
-        entry_angles=tuple(float(a) for a in angles),
-        routes=tuple(float(angles[route_idx[i]]) for i in order),
-        arrival_times=tuple(float(times[i]) for i in order),
+    # built from plain floats that satisfy every Scenario check (tests/test_sector.py compares)
+    return Scenario._checked_elsewhere(
+        entry_angles=tuple(angles.astype(float).tolist()),
+        routes=tuple(angles[route_idx[order]].astype(float).tolist()),
+        arrival_times=tuple(times[order].tolist()),
         entry_speeds=(float(traffic.entry_speed),) * n,
     )
 

@@ -122,13 +122,14 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         return list(seed)
 
     def _load(self, rows: np.ndarray, scenarios: list[Scenario] | None) -> None:
-        if scenarios is None:
+        drawn = scenarios is None
+        if drawn:
             scenarios = []
             for r in rows.tolist():
                 if self._rngs[r] is None:
                     self._rngs[r], _ = np_random()
                 scenarios.append(sample_scenario(self._rngs[r], self.traffic, self.sector))
-        self.sim.load(rows, scenarios)
+        self.sim.load(rows, scenarios, validate=not drawn)  # drawn from traffic checked against the sector
         self.n_actions[rows] = 0
         self.n_invalid[rows] = 0
         self.n_inactive[rows] = 0
