@@ -16,20 +16,20 @@ A controller is any object with ``kind`` and ``act``:
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from uam.centralized import CentralizedController, decode_action
-from uam.core import ACTIVE
-from uam.metrics import ActionLog, episode_record
+from uam.centralized import CentralizedController, action_masks, fold_actions
+from uam.core import ACTIVE, BatchSim, changes_speed, global_observation, team_reward_terms
+from uam.metrics import BIN_WIDTH, ActionLog, episode_record
 from uam.parallel import MergeParallelEnv
 from uam.params import check
 from uam.scenario import Scenario
 
 __all__ = ["evaluate", "DEFAULT_BATCH"]
 
-DEFAULT_BATCH = 64
+DEFAULT_BATCH = 1000
 
 
 def _progress(total: int, desc: str | None, enabled: bool):
@@ -87,52 +87,88 @@ def evaluate(
     return sorted(recs, key=lambda r: r["episode"])
 
 
+class _Row(NamedTuple):
+    """One finished episode of a batch, as :func:`uam.metrics.episode_record` reads it."""
+
+    crossing_times: np.ndarray
+    success: bool
+    collision: bool
+    steps: int
+    n: int
+
+
 def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
+    """Lock-step episodes on the batched core, with the centralizer's own folding
+    (:func:`uam.centralized.fold_actions`, :func:`uam.core.team_reward_terms`,
+    :func:`uam.core.global_observation`): the records of :class:`uam.CentralizedController`."""
     n = scenarios[0].n_aircraft
     kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}  # the env the policy was trained on
-    envs = [CentralizedController(n_aircraft=n, **kw) for _ in range(batch)]
-    obs = np.zeros((batch, 3 * n), dtype=np.float32)
-    episode = [-1] * batch
-    ret = [0.0] * batch
-    logs: list[ActionLog | None] = [None] * batch
+    one = CentralizedController(n_aircraft=n, **kw)  # resolves and checks the env's parameters
+    sector, rp = one.sector, one.reward_params
+    one.close()
+    sim = BatchSim(sector, n, batch)
+    deltas = np.zeros((batch, n), dtype=np.int64)
+    episode = np.full(batch, -1)
+    ret = np.zeros(batch)
+    n_act = np.zeros(batch, dtype=np.int64)
+    n_inv = np.zeros(batch, dtype=np.int64)
+    n_ina = np.zeros(batch, dtype=np.int64)
+    log0 = ActionLog(sector.crossing_distance)
+    up = np.zeros((batch, log0.n_bins), dtype=np.int64)
+    down = np.zeros_like(up)
     records: list[dict] = []
     nxt = 0
 
-    def load(b: int) -> None:
+    def load(rows: np.ndarray) -> None:
         nonlocal nxt
-        if nxt < len(scenarios):
-            obs[b] = envs[b].reset(options={"scenario": scenarios[nxt]})[0]
-            episode[b], ret[b] = nxt, 0.0
-            logs[b] = ActionLog(envs[b].sector.crossing_distance)
-            nxt += 1
-        else:
-            episode[b] = -1
+        k = min(rows.size, len(scenarios) - nxt)
+        take, rest = rows[:k], rows[k:]
+        if k:
+            sim.load(take, scenarios[nxt : nxt + k])
+            episode[take] = np.arange(nxt, nxt + k)
+            nxt += k
+            for arr in (ret, n_act, n_inv, n_ina):
+                arr[take] = 0
+            up[take] = 0
+            down[take] = 0
+        episode[rest] = -1
 
-    for b in range(batch):
-        load(b)
-    while True:
-        live = [b for b in range(batch) if episode[b] >= 0]
-        if not live:
-            break
-        masks = np.stack([envs[b].action_masks() for b in live])
-        actions = np.asarray(controller.act(obs[live], masks)).reshape(-1)
-        for row, (b, a) in enumerate(zip(live, actions)):
-            env = envs[b]
-            a = int(a)
-            i, d = decode_action(a)
-            if i is not None and masks[row, a]:
-                logs[b].add(env.sim.progress[i], d)
-            o, r, term, _, _ = env.step(a)
-            ret[b] += r
-            if term:
-                records.append(
-                    episode_record(env.sim, episode[b], ret[b], env.n_actions, env.n_invalid, logs[b], env.n_inactive)
-                )
-                if bar is not None:
-                    bar.update(1)
-                load(b)
-            else:
-                obs[b] = o
+    load(np.arange(batch))
+    live = episode >= 0
+    obs = global_observation(sim)
+    while live.any():
+        rows = np.flatnonzero(live)
+        masks = action_masks(sim, sector)
+        a = np.zeros(batch, dtype=np.int64)
+        a[rows] = np.asarray(controller.act(obs[rows], masks[rows])).reshape(-1)
+        slot, delta, valid, inactive = fold_actions(sim, a, deltas)
+        cmd = slot >= 0
+        n_act += cmd
+        n_inv += cmd & ~valid
+        n_ina += inactive
+        good = np.flatnonzero(cmd & valid)  # the commands that change a speed, by distance flown
+        if good.size:
+            bins = np.minimum(sim.progress[good, slot[good]] // BIN_WIDTH, log0.n_bins - 1).astype(np.int64)
+            np.add.at(up, (good[delta[good] > 0], bins[delta[good] > 0]), 1)
+            np.add.at(down, (good[delta[good] < 0], bins[delta[good] < 0]), 1)
+        sim.step(deltas, rows=live)
+        t = team_reward_terms(sim, cmd, rp)
+        np.add(ret, t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=ret, where=live)
+        ended = np.flatnonzero(live & sim.terminated)
+        ct = sim.crossing_times
+        for b in ended.tolist():
+            log = ActionLog(sector.crossing_distance)
+            log.up, log.down = up[b].copy(), down[b].copy()
+            row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
+            records.append(
+                episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log, int(n_ina[b]))
+            )
+            if bar is not None:
+                bar.update(1)
+        if ended.size:
+            load(ended)
+            live = episode >= 0
+        obs = global_observation(sim)
     return records
 
 
@@ -188,11 +224,10 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
                 pos += 1
                 acts[a] = u
                 if u != 1:
-                    i = env._index[a]
+                    i = env.agent_index(a)
                     d = u - 1
                     n_act[b] += 1
-                    ok = sim.status[i] == ACTIVE and (sim.speed[i] > s.v_min if d < 0 else sim.speed[i] < s.v_max)
-                    if ok:
+                    if changes_speed(sim.status[i] == ACTIVE, sim.speed[i], d, s):
                         logs[b].add(sim.progress[i], d)
                     else:
                         n_inv[b] += 1
