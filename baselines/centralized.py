@@ -25,7 +25,13 @@ class CentralizedConfig(PPOConfig):
     """Recipe of the centralized PPO run (defaults: the paper's Table 1, 3M steps, 4 envs, N = 10)."""
 
     masked: bool = _opt(False, "sb3-contrib MaskablePPO with the env's action_masks() (no invalid actions)")
-    n_envs: int = _opt(4, "environments collected sequentially (DummyVecEnv), as in the paper")
+    n_envs: int = _opt(4, "parallel episodes collected per rollout step (4 in the paper)")
+    vec_env: str = _opt(
+        "dummy",
+        "how the n_envs episodes run: 'dummy' = SB3 DummyVecEnv of single envs (the paper), "
+        "'batched' = the batched core as one SB3 VecEnv (uam_baselines.vec; same traffic per seed, much faster)",
+        choices=("dummy", "batched"),
+    )
     env_kwargs: dict = _opt(
         {},
         'extra keywords of uam/Merge-v0 as JSON, e.g. \'{"beta_u": 0}\' (not n_aircraft: use --n-aircraft)',
@@ -36,6 +42,7 @@ class CentralizedConfig(PPOConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check(self.vec_env in ("dummy", "batched"), "CentralizedConfig.vec_env", "'dummy' or 'batched'", self.vec_env)
         check(
             isinstance(self.env_kwargs, dict) and "n_aircraft" not in self.env_kwargs,
             "CentralizedConfig.env_kwargs",
@@ -58,7 +65,14 @@ def make_env(cfg: CentralizedConfig) -> CentralizedController:
 
 def make_vec_env(cfg: CentralizedConfig):
     from stable_baselines3.common.monitor import Monitor
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    if cfg.vec_env == "batched":
+        from uam_baselines.vec import MergeSB3VecEnv
+
+        vec = VecMonitor(MergeSB3VecEnv(cfg.n_envs, **cfg.env_arguments()))
+        vec.seed(cfg.seed)
+        return vec
 
     def factory():
         return Monitor(make_env(cfg))
@@ -127,7 +141,7 @@ def train_centralized(
             "features_extractor": None,
         },
     }
-    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, vec.envs[0].unwrapped.traffic)
+    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, make_env(cfg).traffic)
     card, _ = run_training(
         cfg,
         out_dir,

@@ -188,3 +188,65 @@ def test_reset_mask_resets_only_those():
     single = uam.CentralizedController()
     single.reset(seed=6)  # sub-env 1 of seed 5
     assert vec.sim.scenarios[1] == single.sim.scenario
+
+
+def test_unbatch_info_gives_the_single_env_info():
+    from uam.vector import unbatch_info
+
+    vec = MergeVectorEnv(num_envs=2)
+    single = uam.CentralizedController()
+    vec.reset(seed=3)
+    single.reset(seed=3)
+    while True:
+        _, _, term, _, info = vec.step(np.zeros(2, dtype=np.int64))
+        _, _, t1, _, info1 = single.step(0)
+        got = unbatch_info(info, 0)
+        assert set(got) == set(info1)
+        assert_same(got, info1)
+        if t1:
+            assert term[0]
+            break
+
+
+def test_sb3_vecenv_over_the_core_matches_dummyvecenv_of_single_envs():
+    """SB3's conventions: same-step reset, terminal_observation, seed(s) = single envs s + i."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    from uam_baselines.vec import MergeSB3VecEnv
+
+    b = 4
+    fast = MergeSB3VecEnv(b)
+    ref = DummyVecEnv([lambda: uam.CentralizedController() for _ in range(b)])
+    fast.seed(9)
+    ref.seed(9)
+    np.testing.assert_array_equal(fast.reset(), ref.reset())
+    rng = np.random.default_rng(1)
+    ends = 0
+    for _ in range(700):
+        masks = np.stack(fast.env_method("action_masks"))
+        np.testing.assert_array_equal(masks, np.stack(ref.env_method("action_masks")))
+        a = _random_actions(rng, masks)
+        o1, r1, d1, i1 = fast.step(a)
+        o2, r2, d2, i2 = ref.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        for k in np.flatnonzero(d1):
+            ends += 1
+            np.testing.assert_array_equal(i1[k]["terminal_observation"], i2[k]["terminal_observation"])
+            assert i1[k]["success"] == i2[k]["success"] and i1[k]["n_invalid"] == i2[k]["n_invalid"]
+    assert ends >= 10
+
+
+def test_ppo_and_maskable_ppo_learn_on_the_sb3_vecenv():
+    pytest.importorskip("sb3_contrib")
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+    from uam_baselines.vec import MergeSB3VecEnv
+
+    for algo in (PPO, MaskablePPO):
+        vec = VecMonitor(MergeSB3VecEnv(8, n_aircraft=3))
+        model = algo("MlpPolicy", vec, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+        model.learn(256)
+        assert model.num_timesteps == 256 and len(model.ep_info_buffer) >= 0

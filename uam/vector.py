@@ -25,7 +25,7 @@ from uam.core import REWARD_TERMS, BatchSim, global_observation, team_reward_ter
 from uam.params import check
 from uam.scenario import Scenario, sample_scenario
 
-__all__ = ["MergeVectorEnv"]
+__all__ = ["MergeVectorEnv", "unbatch_info"]
 
 
 class MergeVectorEnv(gymnasium.vector.VectorEnv):
@@ -310,6 +310,20 @@ def _restrict(infos: dict[str, Any], rows: np.ndarray) -> dict[str, Any]:
             x[m] = v[m]
             out[k] = x
         out[f"_{k}"] = m
+    return out
+
+
+def unbatch_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
+    """Sub-env ``i``'s info (the single env's dict) from batched vector-env infos."""
+    out: dict[str, Any] = {}
+    for k, v in infos.items():
+        if k.startswith("_") or not infos[f"_{k}"][i]:
+            continue
+        if isinstance(v, dict):
+            out[k] = unbatch_info(v, i)
+        else:
+            x = v[i]
+            out[k] = x.copy() if isinstance(x, np.ndarray) else x.item() if isinstance(x, np.generic) else x
     return out
 
 
