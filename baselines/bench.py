@@ -26,6 +26,8 @@ __all__ = [
     "bench_ppo",
     "bench_single",
     "bench_vector",
+    "bench_vector_aircraft",
+    "bench_ppo_recipes",
 ]
 
 
@@ -135,6 +137,13 @@ def bench_single(env_id: str, steps: int = 50_000, seed: int = 0) -> float:
 def bench_vector(env_id: str, num_envs: int, steps: int, mode: str, seed: int = 0) -> float:
     """Env-steps/s (``num_envs`` x vector steps per second) of ``gymnasium.make_vec`` with
     random actions and Gymnasium's autoreset."""
+    return bench_vector_aircraft(env_id, num_envs, steps, mode, seed)[0]
+
+
+def bench_vector_aircraft(env_id: str, num_envs: int, steps: int, mode: str, seed: int = 0) -> tuple[float, float]:
+    """(env-steps/s, aircraft-steps/s) of ``gymnasium.make_vec`` with random actions and
+    Gymnasium's autoreset; aircraft-steps count the aircraft in the sector each step
+    (``info["active"]``; 0 for envs without that key)."""
     import gymnasium
 
     import uam  # noqa: F401
@@ -143,9 +152,44 @@ def bench_vector(env_id: str, num_envs: int, steps: int, mode: str, seed: int = 
     envs.action_space.seed(seed)
     actions = [envs.action_space.sample() for _ in range(steps)]
     envs.reset(seed=seed)
+    aircraft = 0
     t = time.perf_counter()
     for a in actions:
-        envs.step(a)
+        info = envs.step(a)[4]
+        if "active" in info:
+            aircraft += int(np.count_nonzero(info["active"]))
     dt = time.perf_counter() - t
     envs.close()
-    return num_envs * steps / dt
+    return num_envs * steps / dt, aircraft / dt
+
+
+def bench_ppo_recipes(steps: int = 65_536, seed: int = 0) -> dict[str, float]:
+    """SB3 PPO steps/s, back to back in one process: the paper's recipe on ``uam/Merge-v0``
+    (4 DummyVecEnv single envs), the fast recipe on the batched core
+    (:data:`uam_baselines.centralized.RECIPES`), and the fast recipe on ``CartPole-v1``
+    (a DummyVecEnv of as many single envs)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+    from uam_baselines.centralized import RECIPES, CentralizedConfig, make_vec_env
+
+    torch.set_num_threads(1)
+    fast = RECIPES["fast"]
+    out = {}
+    runs = {
+        "paper recipe, uam/Merge-v0 (4 DummyVecEnv)": CentralizedConfig(),
+        "fast recipe, uam/Merge-v0 (batched core)": CentralizedConfig(**{**fast, "masked": False}),
+        "fast recipe, CartPole-v1 (DummyVecEnv)": CentralizedConfig(**{**fast, "masked": False}),
+    }
+    for name, cfg in runs.items():
+        if "CartPole" in name:
+            vec = sb3_make_vec_env("CartPole-v1", n_envs=cfg.n_envs, seed=seed)
+        else:
+            vec = make_vec_env(cfg)
+        kw = cfg.ppo_kwargs()
+        model = PPO("MlpPolicy", vec, **kw)
+        n = max(steps, cfg.n_steps * cfg.n_envs * 2)
+        t = time.perf_counter()
+        model.learn(total_timesteps=n)
+        out[name] = model.num_timesteps / (time.perf_counter() - t)
+    return out

@@ -14,7 +14,26 @@ from uam.centralized import CentralizedController
 from uam.params import check
 from uam.scenario import sample_scenarios
 
-__all__ = ["CentralizedConfig", "train_centralized", "SB3Centralized", "load_centralized", "make_vec_env"]
+__all__ = ["RECIPES", "CentralizedConfig", "train_centralized", "SB3Centralized", "load_centralized", "make_vec_env"]
+
+RECIPES: dict[str, dict] = {
+    "paper": {},
+    "fast": dict(
+        vec_env="batched",
+        n_envs=64,
+        n_steps=128,
+        batch_size=1024,
+        n_epochs=10,
+        total_timesteps=1_200_000,
+        eval_freq=65_536,
+        eval_episodes=1000,
+        checkpoint_freq=262_144,
+        stop_at_success=0.99,
+    ),
+}
+"""Named recipes (``--recipe``): ``paper`` = Table 1 (the defaults); ``fast`` = many parallel
+episodes on the batched core with a large minibatch, the paper's other settings unchanged,
+ending at the first evaluation (1000 held-out scenarios) at >= 99 % success."""
 
 EVAL_SEED = 1_000_003
 """Seed of the fixed scenarios evaluated during training (disjoint from test seeds)."""

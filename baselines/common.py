@@ -69,8 +69,12 @@ class TrainEvalCallback(BaseCallback):
         checkpoint_freq: int,
         env_kwargs: dict | None = None,
         verbose: int = 0,
+        stop_at_success: float = 0.0,
     ):
         super().__init__(verbose)
+        self.stop_at_success = stop_at_success
+        self.reached: bool = False
+        """An evaluation reached ``stop_at_success``: training ends."""
         self.make_controller = make_controller
         self.scenarios = scenarios
         self.out_dir = Path(out_dir)
@@ -111,7 +115,10 @@ class TrainEvalCallback(BaseCallback):
             return False  # SB3 ends learn() cleanly; run_training saves and reports
         if self.num_timesteps >= self._next_eval:
             self._next_eval += self.eval_freq
-            self.run_eval()
+            row = self.run_eval()
+            if 0 < self.stop_at_success <= row["success_rate"]:
+                self.reached = True
+                return False
         if self.num_timesteps >= self._next_ckpt:
             self._next_ckpt += self.checkpoint_freq
             self.save_checkpoint()
@@ -249,6 +256,10 @@ class PPOConfig:
         "transitions between checkpoints (50,000 is ~25 s of training here); "
         "Ctrl-C also saves one, and --resume continues from the newest that loads",
     )
+    stop_at_success: float = _opt(
+        0.0,
+        "end training at the first evaluation with at least this success rate (0 = train all --steps)",
+    )
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
 
@@ -280,6 +291,7 @@ class PPOConfig:
         check(self.clip_range > 0, f"{n}.clip_range", "> 0", self.clip_range)
         check(self.vf_coef >= 0, f"{n}.vf_coef", ">= 0", self.vf_coef)
         check(self.ent_coef >= 0, f"{n}.ent_coef", ">= 0", self.ent_coef)
+        check(0 <= self.stop_at_success <= 1, f"{n}.stop_at_success", "in [0, 1] (0 = off)", self.stop_at_success)
         check(
             len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
             f"{n}.net_arch",
@@ -383,6 +395,7 @@ def run_training(
         eval_freq=cfg.eval_freq,
         checkpoint_freq=cfg.checkpoint_freq,
         env_kwargs=env_kwargs,
+        stop_at_success=cfg.stop_at_success,
     )
     card = {**card, "recipe": asdict(cfg), "status": "training"}
     write_card(out / "card.json", {**card, "timesteps": int(model.num_timesteps), "wall_time_s": wall_before})
@@ -414,6 +427,7 @@ def run_training(
         first_step_eval_success_99=cb.first_99,
         resumed_from=str(ckpt) if ckpt is not None else None,
         interrupted_by=signal.Signals(cb.stop_signal).name if interrupted else None,
+        stopped_at_success=cb.reached,
     )
     write_card(out / "card.json", card)
     if interrupted and say:

@@ -3,6 +3,7 @@
 uam-bench            # env figures (~1 minute)
 uam-bench --ppo      # plus PPO on uam/Merge-v0 vs CartPole-v1, same settings, same run
 uam-bench --vector   # plus single and vector envs next to Gymnasium's CartPole-v1, same run
+uam-bench --recipes  # plus PPO steps/s: paper recipe, fast recipe (batched core), fast recipe on CartPole
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ from uam_baselines.bench import (
     bench_no_controller,
     bench_parallel,
     bench_ppo,
+    bench_ppo_recipes,
     bench_single,
     bench_vector,
+    bench_vector_aircraft,
 )
 from uam_baselines.cli import Parser, positive_int
 
@@ -27,7 +30,13 @@ def main(argv=None) -> None:
         "--vector",
         action="store_true",
         help="also single envs and make_vec at B = 16, 256, 4096 next to CartPole-v1 "
-        "(CartPole: Gymnasium's numpy vector env; uam/Merge-v0: sync, it has no vector entry point yet)",
+        "(both through their vector_entry_point: Gymnasium's numpy CartPole, uam's batched core; "
+        "and uam/Merge-v0 as a SyncVectorEnv of single envs)",
+    )
+    p.add_argument(
+        "--recipes",
+        action="store_true",
+        help="also PPO training steps/s of the paper recipe, the fast recipe and the fast recipe on CartPole-v1",
     )
     p.add_argument("--quick", action="store_true", help="fewer steps")
     a = p.parse_args(argv)
@@ -52,9 +61,22 @@ def main(argv=None) -> None:
         for b in (16, 256, 4096):
             n = max(2, int(f * 200_000 / b))
             c = bench_vector("CartPole-v1", b, n * 4, "vector_entry_point")
-            u = bench_vector("uam/Merge-v0", b, n, "sync")
+            u, ac = bench_vector_aircraft("uam/Merge-v0", b, n * 2, "vector_entry_point")
             rows.append((f"make_vec B = {b}: CartPole-v1 vector_entry_point", f"{c:,.0f} env-steps/s"))
-            rows.append((f"make_vec B = {b}: uam/Merge-v0 sync", f"{u:,.0f} env-steps/s ({u / c:.3f}x CartPole)"))
+            rows.append(
+                (
+                    f"make_vec B = {b}: uam/Merge-v0 vector_entry_point (batched core)",
+                    f"{u:,.0f} env-steps/s ({u / c:.3f}x CartPole), {ac:,.0f} aircraft-steps/s",
+                )
+            )
+            if b <= 256:
+                s = bench_vector("uam/Merge-v0", b, max(2, n // 4), "sync")
+                rows.append((f"make_vec B = {b}: uam/Merge-v0 sync", f"{s:,.0f} env-steps/s ({s / c:.3f}x CartPole)"))
+    if a.recipes:
+        r = bench_ppo_recipes(a.ppo_steps * 2)
+        base = next(iter(r.values()))
+        for k, v in r.items():
+            rows.append((f"SB3 PPO, {k}", f"{v:,.0f} steps/s ({v / base:.2f}x the paper recipe)"))
     w = max(len(r[0]) for r in rows)
     print(f"{'benchmark':<{w}}  result")
     print("-" * (w + 30))
