@@ -44,7 +44,10 @@ EVAL_COLUMNS = [
     "mean_crossing_time",
     "invalid_share",
     "commands_per_aircraft",
+    "train_time",
 ]
+"""Columns of ``evaluations.csv``; ``wall_time`` counts from the start [s], ``train_time`` the same
+without the evaluations' own time."""
 
 
 def set_torch_threads(n: int = 1) -> None:
@@ -86,6 +89,7 @@ class TrainEvalCallback(BaseCallback):
         self._next_eval = 0
         self._next_ckpt = 0
         self._t0 = time.time()
+        self._eval_s = 0.0  # seconds spent evaluating (wall_time - train_time)
         self.stop_signal: int | None = None
         """Set by run_training's SIGINT/SIGTERM handler: stop at the next step."""
 
@@ -104,6 +108,8 @@ class TrainEvalCallback(BaseCallback):
                 hit = [int(r["timesteps"]) for r in rows if float(r["success_rate"]) >= 0.99]
                 self.first_99 = hit[0] if hit else None
                 self._t0 = time.time() - float(rows[-1]["wall_time"])
+                last = rows[-1].get("train_time")
+                self._eval_s = float(rows[-1]["wall_time"]) - float(last) if last else 0.0
         else:
             with open(self.csv_path, "w", newline="") as f:
                 csv.DictWriter(f, fieldnames=EVAL_COLUMNS).writeheader()
@@ -125,11 +131,14 @@ class TrainEvalCallback(BaseCallback):
         return True
 
     def run_eval(self) -> dict:
+        t = time.time()
         recs = evaluate(self.make_controller(self.model), self.scenarios, self.env_kwargs, batch=len(self.scenarios))
         s = summarize(recs)
+        self._eval_s += time.time() - t
         row = {
             "timesteps": self.num_timesteps,
             "wall_time": round(time.time() - self._t0, 2),
+            "train_time": round(time.time() - self._t0 - self._eval_s, 2),
             "success_rate": s["success_rate"],
             "mean_return": s["mean_return"],
             "mean_length": s["mean_length"],

@@ -23,7 +23,7 @@ from uam.scenario import Scenario, sample_scenario
 
 __all__ = ["Condition", "scenarios_for", "run_conditions", "CHUNK", "default_workers"]
 
-CHUNK = 100
+CHUNK = 1000
 """Episodes per task (fixed, so batches and hence results never depend on the workers)."""
 
 
