@@ -50,7 +50,7 @@ def fold_actions(sim, actions: np.ndarray, deltas: np.ndarray) -> tuple[np.ndarr
         delta = np.empty(nb, dtype=np.int64)
         valid = np.empty(nb, dtype=bool)
         inactive = np.empty(nb, dtype=bool)
-        K.fold(actions, deltas, slot, delta, valid, inactive, sim._bo, sim._f, s.v_min, s.v_max)
+        K.fold(actions, deltas, slot, delta, valid, inactive, sim.flags, sim.floats, s.v_min, s.v_max)
         return slot, delta, valid, inactive
     a = actions
     cmd = a > 0

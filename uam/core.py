@@ -154,11 +154,13 @@ class BatchSim:
         self._dt = float(s.dt)
         self._prm = np.array([s.v_step, s.v_min, s.v_max, s.dt, self._L, self._L2, s.inner_boundary], dtype=float)
         self.pair_i, self.pair_j = np.triu_indices(n, 1)
-        # packed storage (one array per dtype, so a compiled kernel takes few arguments); named views
-        self._f = np.zeros((13, b, n))
-        self._bo = np.zeros((6, b, n), dtype=bool)
-        self._ri = np.zeros((4, b), dtype=np.int64)
-        self._rb = np.zeros((3, b), dtype=bool)
+        # packed storage, public for the compiled kernels (uam._kernels: one array per dtype, so a
+        # kernel takes few arguments): floats (13, B, N), flags (6, B, N), counts (4, B), ends (3, B);
+        # every named array above is a view of one of them
+        self.floats = np.zeros((13, b, n))
+        self.flags = np.zeros((6, b, n), dtype=bool)
+        self.counts = np.zeros((4, b), dtype=np.int64)
+        self.ends = np.zeros((3, b), dtype=bool)
         self._bind_views()
         self.route_angle = np.zeros((b, n))
         self.status = np.full((b, n), WAITING, dtype=np.int8)
@@ -196,12 +198,12 @@ class BatchSim:
     VIEWS = ROW_ARRAYS[:0]  # set below the class
 
     def _bind_views(self) -> None:
-        f = self._f
+        f = self.floats
         self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress = f[:6]
         self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge = f[6:]
-        self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = self._bo
-        self.steps, self._n_arrived, self.n_active, self.n_pairs = self._ri
-        self.terminated, self.success, self.collision = self._rb
+        self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = self.flags
+        self.steps, self._n_arrived, self.n_active, self.n_pairs = self.counts
+        self.terminated, self.success, self.collision = self.ends
 
     # -- episodes ----------------------------------------------------------
     def load(self, rows: Sequence[int], scenarios: Sequence[Scenario], validate: bool = True) -> None:
@@ -248,8 +250,8 @@ class BatchSim:
         self._n_arrived[rows] = 0
         self.next_arrival[rows] = self._arrival_pad[rows, 0]
         if self.backend == "numba":
-            K.start(rows, self._f, self._bo, self.status, self.time, self.next_arrival, self._arrival_pad, self._ri,
-                    self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
+            K.start(rows, self.floats, self.flags, self.status, self.time, self.next_arrival, self._arrival_pad,
+                    self.counts, self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
         else:
             go = np.zeros(self.batch_size, dtype=bool)
             go[rows] = True
@@ -280,8 +282,8 @@ class BatchSim:
         show no events."""
         go = ~self.terminated if rows is None else rows & ~self.terminated
         if self.backend == "numba":
-            K.step(self._f, self._bo, self.status, self.n_commands, _NO_DELTAS if deltas is None else deltas,
-                   deltas is not None, go, self.time, self.next_arrival, self._arrival_pad, self._ri, self._rb,
+            K.step(self.floats, self.flags, self.status, self.n_commands, _NO_DELTAS if deltas is None else deltas,
+                   deltas is not None, go, self.time, self.next_arrival, self._arrival_pad, self.counts, self.ends,
                    self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
             return
         g = go[:, None]
@@ -400,7 +402,7 @@ def global_observation(sim, out: np.ndarray | None = None) -> np.ndarray:
     obs = np.empty((3 * n,) if one else (nb, 3 * n), dtype=np.float32) if out is None else out
     c = bs.obs_constants
     if bs.backend == "numba":
-        K.observe(bs._f, bs._bo, obs.reshape(nb, 3 * n), c)
+        K.observe(bs.floats, bs.flags, obs.reshape(nb, 3 * n), c)
         return obs
     o = obs.reshape(nb, n, 3)
     o[..., 0] = np.where(bs.on_entry, bs.angle_norm, -1.0)
@@ -427,7 +429,7 @@ def team_reward_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams
             c = np.array([sp.outer_boundary, params.beta_s, params.beta_v, params.beta_u, params.terminal])
             sim._reward_constants[id(params)] = c
             sim._reward_params.append(params)  # keeps id(params) unique while cached
-        K.reward(sim._f, sim._bo, sim._rb, sim._ri, sim.pair_d, sim.pair_live, commanded, out, c)
+        K.reward(sim.floats, sim.flags, sim.ends, sim.counts, sim.pair_d, sim.pair_live, commanded, out, c)
         return out
     # not terminal, so every live pair is beyond the inner boundary: only d < outer contributes;
     # summed left to right (cumsum), the order of the compiled loop
