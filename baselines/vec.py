@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from uam.vector import MergeVectorEnv, unbatch_info
+from uam.vector import MergeVectorEnv
 
 __all__ = ["MergeSB3VecEnv"]
 
@@ -31,7 +31,7 @@ class MergeSB3VecEnv(VecEnv):
     """
 
     def __init__(self, num_envs: int, **env_kwargs: Any):
-        self.venv = MergeVectorEnv(num_envs=num_envs, autoreset_mode="SameStep", **env_kwargs)
+        self.venv = MergeVectorEnv(num_envs=num_envs, **env_kwargs)
         super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
 
@@ -48,14 +48,20 @@ class MergeSB3VecEnv(VecEnv):
         self._actions = actions
 
     def step_wait(self):
-        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
-        dones = terminated | truncated
+        obs, rewards, dones, final = self.venv.step_arrays(self._actions)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for i in np.flatnonzero(dones).tolist():
-            d = unbatch_info(info["final_info"], i)
-            d["terminal_observation"] = info["final_obs"][i]
-            d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-            infos[i] = d
+        for k, i in enumerate(final["rows"].tolist()):
+            infos[i] = {
+                "success": bool(final["success"][k]),
+                "collision": bool(final["collision"][k]),
+                "crossing_times": final["crossing_times"][k],
+                "n_commands": final["n_commands"][k],
+                "n_actions": int(final["n_actions"][k]),
+                "n_invalid": int(final["n_invalid"][k]),
+                "n_inactive": int(final["n_inactive"][k]),
+                "terminal_observation": final["obs"][k],
+                "TimeLimit.truncated": False,  # episodes always end (every aircraft flies >= v_min)
+            }
         return obs, rewards.astype(np.float32), dones, infos
 
     def action_masks(self) -> np.ndarray:

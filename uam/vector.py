@@ -212,11 +212,12 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         check(ok, "actions", f"an integer array of shape ({b},) with values in [0, {hi}]", actions)
         return a
 
-    def step(self, actions):
+    def _advance(self, actions) -> tuple[np.ndarray, ...]:
+        """The step's arrays: (fresh, slot, valid, terms, rewards, terminated, obs)."""
         if not self._started:
             raise RuntimeError("MergeVectorEnv.step called before reset")
         a = self._parse_actions(actions)
-        sim, b = self.sim, self.num_envs
+        sim = self.sim
         fresh = self._autoreset.copy()  # NextStep: these sub-envs reset now; their actions are ignored
         if fresh.any():
             a = np.where(fresh, 0, a)
@@ -232,8 +233,40 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         terms[fresh] = 0.0
         rewards = terms[:, 0] + terms[:, 1] + terms[:, 2] + terms[:, 3]
         terminated = sim.terminated & go
-        truncated = np.zeros(b, dtype=bool)
         obs = global_observation(sim, self._obs)
+        return fresh, slot, valid, terms, rewards, terminated, obs
+
+    def step_arrays(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """A step without Gymnasium's info dicts, for learners that want arrays (SB3):
+        ``(obs, rewards, terminated, final)``. Sub-envs that ended are reset in this same
+        step (``obs`` holds their new first observation, whatever ``autoreset_mode``);
+        ``final`` has, for those rows ``final["rows"]``, their last observation ``obs`` and
+        the single env's terminal info fields (``success``, ``collision``,
+        ``crossing_times``, ``n_commands``, ``n_actions``, ``n_invalid``, ``n_inactive``)."""
+        _, _, _, _, rewards, terminated, obs = self._advance(actions)
+        rows = np.flatnonzero(terminated)
+        final: dict[str, np.ndarray] = {"rows": rows}
+        if rows.size:
+            sim = self.sim
+            final.update(
+                obs=obs[rows].copy(),
+                success=sim.success[rows].copy(),
+                collision=sim.collision[rows].copy(),
+                crossing_times=sim.crossing_times[rows],
+                n_commands=sim.n_commands[rows].copy(),
+                n_actions=self.n_actions[rows].copy(),
+                n_invalid=self.n_invalid[rows].copy(),
+                n_inactive=self.n_inactive[rows].copy(),
+            )
+            self._load(rows, None)
+            obs = global_observation(sim, self._obs)
+        self._autoreset[...] = False
+        return obs.copy(), rewards, terminated, final
+
+    def step(self, actions):
+        fresh, slot, valid, terms, rewards, terminated, obs = self._advance(actions)
+        sim, b = self.sim, self.num_envs
+        truncated = np.zeros(b, dtype=bool)
         every = np.ones(b, dtype=bool)
         comps: dict[str, Any] = {}
         for k, col in zip(REWARD_TERMS, terms.T):
