@@ -32,6 +32,7 @@ __all__ = [
     "json_object",
     "cli_main",
     "training_parser",
+    "add_seed_args",
     "preload_policies",
 ]
 
@@ -149,10 +150,26 @@ def training_parser(doc: str, cls: type, argv=None):
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_traffic_args(p)
-    add_config_args(p, cls)
-    a = p.parse_args(argv)
+    add_config_args(p, cls, skip=("seed",))
+    add_seed_args(p, cls)
+    # argparse's exclusive group misses "--seed 0 --seeds 1" (a value that *is* the default
+    # counts as not given): an unset --seed is told apart by a sentinel instead
+    unset = object()
+    a = p.parse_args(argv, namespace=argparse.Namespace(seed=unset))
+    if a.seed is unset:
+        a.seed = _default(cls.__dataclass_fields__["seed"])
+    elif a.seeds is not None:
+        p.error("argument --seeds: not allowed with argument --seed")
     out = Path(a.out)
-    if a.resume:
+    if a.seeds is not None and len(set(a.seeds)) < len(a.seeds):
+        twice = sorted({s for s in a.seeds if a.seeds.count(s) > 1})
+        p.error(f"--seeds must be distinct integers >= 0; got {', '.join(map(str, twice))} more than once")
+    if a.backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
+    if a.resume and a.seeds is None:
         from uam_baselines.common import checkpoints
 
         if not checkpoints(out):
@@ -161,7 +178,38 @@ def training_parser(doc: str, cls: type, argv=None):
     n_aircraft = getattr(a, "n_aircraft", None)
     traffic, _ = traffic_from_args(p, a, **({} if n_aircraft is None else {"n_aircraft": n_aircraft}))
     cfg = config_from_args(p, cls, a, traffic=traffic)
+    if a.resume and a.seeds is not None:
+        from uam_baselines.seeds import plan
+
+        if all(mode == "fresh" for _, _, mode in plan(out, a.seeds, cfg.total_timesteps, resume=True)):
+            p.error(
+                f"--resume: no checkpoint under {out}/seed_<s>/checkpoints and no finished run "
+                f"for any of --seeds {' '.join(map(str, a.seeds))} (nothing to resume)"
+            )
     return p, a, cfg
+
+
+def add_seed_args(p: argparse.ArgumentParser, cls: type) -> None:
+    """``--seed`` (the field of the config ``cls``) or ``--seeds`` (one run per seed,
+    :mod:`uam_baselines.seeds`), and ``--backend`` (where the runs go)."""
+    g = p.add_argument_group("seeds")
+    one = g.add_mutually_exclusive_group()
+    add_config_args(one, cls, skip=[f.name for f in fields(cls) if f.name != "seed"])
+    one.add_argument(
+        "--seeds",
+        nargs="+",
+        type=non_negative_int,
+        metavar="SEED",
+        help="several runs, one per seed (distinct integers >= 0): seed s trains into OUT/seed_<s>/ as "
+        "--seed s --out OUT/seed_<s> would, then OUT/seeds.json summarizes them (IQM with a bootstrap CI)",
+    )
+    g.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local: the runs one after another here; ray: one Ray task (1 CPU) per run, on the cluster at "
+        "RAY_ADDRESS if set, else on a Ray started here (pip install 'uam-merge[ray]')",
+    )
 
 
 # -- traffic ---------------------------------------------------------------

@@ -7,7 +7,8 @@ route speed-ups and slow-downs were given. Over a set of episodes
 per aircraft (aircraft of successful episodes, as the paper), invalid share of
 all commands (commands that changed nothing) and the share sent to aircraft
 not in the sector (the paper's "invalid actions"), mean episode length,
-commands per aircraft.
+commands per aircraft. Over training seeds (:func:`across_seeds`): mean,
+min, max and the interquartile mean with a bootstrap interval.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ __all__ = [
     "mcnemar_test",
     "cv_curve",
     "normal_cdf",
+    "interquartile_mean",
+    "across_seeds",
 ]
 
 BIN_WIDTH = 300.0
@@ -90,6 +93,67 @@ def cv_curve(values: Sequence[float], step: int = 100) -> tuple[np.ndarray, np.n
     ks = np.arange(step, v.size + 1, step)
     cv = np.array([np.std(v[:k]) / np.mean(v[:k]) if np.mean(v[:k]) != 0 else np.nan for k in ks])
     return ks, cv
+
+
+def _iqm_weights(n: int) -> np.ndarray:
+    """Weight of each of ``n`` sorted values in the interquartile mean (they sum to 1)."""
+    edges = np.arange(n + 1) / n
+    return np.clip(np.minimum(edges[1:], 0.75) - np.maximum(edges[:-1], 0.25), 0.0, None) / 0.5
+
+
+def interquartile_mean(values: Sequence[float]) -> float:
+    """Interquartile mean (IQM): the mean of the middle 50 % of ``values``.
+
+    As in Agarwal et al. 2021, "Deep reinforcement learning at the edge of the
+    statistical precipice": the mean of the empirical quantile function over
+    [0.25, 0.75]. Each of the ``n`` sorted values holds 1/n of the mass; a value
+    straddling a quartile counts with the fraction inside, so ``n`` need not be a
+    multiple of 4: IQM([1, 2, 3, 4]) = (2 + 3) / 2 = 2.5, and five values weigh
+    0, 0.3, 0.4, 0.3, 0 (IQM([1, 2, 3, 4, 10]) = 3.0). One value is its own IQM;
+    no values give NaN.
+    """
+    v = np.sort(np.asarray(values, dtype=float).ravel())
+    if v.size == 0:
+        return math.nan
+    return float(_iqm_weights(v.size) @ v)
+
+
+def across_seeds(
+    values: Sequence[float], resamples: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> dict[str, float]:
+    """One figure over training seeds: ``n``, ``mean``, ``min``, ``max``, ``iqm``
+    (:func:`interquartile_mean`) and its percentile-bootstrap interval
+    ``iqm_ci_low``, ``iqm_ci_high``.
+
+    The bootstrap resamples the seeds with replacement ``resamples`` times from
+    ``numpy.random.default_rng(seed)`` (so it is reproducible) and takes the
+    ``(1 - confidence) / 2`` and ``(1 + confidence) / 2`` quantiles of the
+    resampled IQMs. NaN values (e.g. no crossing time where no episode
+    succeeded) are left out and not counted in ``n``; with none left every
+    figure is NaN.
+    """
+    if not (isinstance(resamples, int) and resamples >= 1):
+        raise ValueError(f"resamples must be an integer >= 1; got {resamples!r}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1); got {confidence!r}")
+    v = np.asarray(values, dtype=float).ravel()
+    v = v[~np.isnan(v)]
+    n = int(v.size)
+    if n == 0:
+        nan = math.nan
+        return {"n": 0, "mean": nan, "min": nan, "max": nan, "iqm": nan, "iqm_ci_low": nan, "iqm_ci_high": nan}
+    rng = np.random.default_rng(seed)
+    boot = np.sort(v[rng.integers(0, n, size=(resamples, n))], axis=1) @ _iqm_weights(n)
+    lo, hi = np.quantile(boot, [(1 - confidence) / 2, (1 + confidence) / 2])
+    return {
+        "n": n,
+        "mean": float(v.mean()),
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "iqm": interquartile_mean(v),
+        "iqm_ci_low": float(lo),
+        "iqm_ci_high": float(hi),
+    }
 
 
 class ActionLog:
