@@ -58,6 +58,7 @@ class CentralizedConfig(PPOConfig):
     )
 
     INT_FIELDS = PPOConfig.INT_FIELDS + ("n_envs",)
+    RECIPES = RECIPES
 
     def __post_init__(self) -> None:
         super().__post_init__()

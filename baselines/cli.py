@@ -152,6 +152,23 @@ def training_parser(doc: str, cls: type, argv=None):
     add_traffic_args(p)
     add_config_args(p, cls, skip=("seed",))
     add_seed_args(p, cls)
+    recipes = getattr(cls, "RECIPES", None)
+    if recipes:
+        p.add_argument(
+            "--recipe",
+            choices=sorted(recipes),
+            default=None,
+            help="a named set of defaults that other flags override: "
+            + "; ".join(
+                f"{k} = {', '.join(f'{f}={v}' for f, v in r.items()) or 'the defaults above'}"
+                for k, r in recipes.items()
+            ),
+        )
+        pre = argparse.ArgumentParser(add_help=False)
+        pre.add_argument("--recipe")
+        known, _ = pre.parse_known_args(argv)
+        if known.recipe in recipes:
+            p.set_defaults(**recipes[known.recipe])
     # argparse's exclusive group misses "--seed 0 --seeds 1" (a value that *is* the default
     # counts as not given): an unset --seed is told apart by a sentinel instead
     unset = object()

@@ -2,6 +2,7 @@
 
 uam-train-centralized --out runs/ppo --seed 0
 uam-train-centralized --out runs/ppo_masked --masked
+uam-train-centralized --out runs/fast --recipe fast --masked   # batched core: 99 % in minutes
 uam-train-centralized --out runs/ppo --resume      # continue from the newest checkpoint
 uam-train-centralized --out runs/ppo_fig2 --preset figure2 --inter-arrival-mean 10
 uam-train-centralized --out runs/ppo5 --seeds 0 1 2 3 4                 # runs/ppo5/seed_<s>/, seeds.json
