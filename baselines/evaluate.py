@@ -20,6 +20,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from uam import local
 from uam.centralized import CentralizedController, action_masks, fold_actions
 from uam.core import ACTIVE, BatchSim, changes_speed, global_observation, team_reward_terms
 from uam.metrics import BIN_WIDTH, ActionLog, episode_record
@@ -173,69 +174,121 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
 
 
 def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
+    """Lock-step episodes on the batched core, with :class:`uam.MergeParallelEnv`'s own rules
+    (:mod:`uam.local`): the records of flying each scenario through that env's dicts.
+
+    As the env does: the controller is asked for every agent; with ``skip_idle`` (default)
+    seconds with no aircraft in the sector are flown without asking (they count in
+    ``length``); with ``skip_idle=False`` aircraft that have not arrived are agents too (they
+    observe zeros and have no say, but a non-hold action of theirs counts, as invalid).
+    Observations and rewards are computed among the aircraft the env reports when its
+    ``step`` returns (the agents before the step and the arrivals), so the return includes
+    the rewards of aircraft on the step they leave or collide, and the intruders seen
+    include an aircraft that has just left. Idle seconds are flown as lock-step steps of
+    their own: a row whose ``step`` (or ``reset``) has not returned yet just has no agents.
+    """
     n = scenarios[0].n_aircraft
     kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}
-    envs = [MergeParallelEnv(n_aircraft=n, **kw) for _ in range(batch)]
-    obs: list[dict] = [{} for _ in range(batch)]
-    episode = [-1] * batch
-    ret = [0.0] * batch
-    n_act = [0] * batch
-    n_inv = [0] * batch
-    logs: list[ActionLog | None] = [None] * batch
+    one = MergeParallelEnv(n_aircraft=n, **kw)  # resolves and checks the env's parameters
+    sector, k, skip, team = one.sector, one.k, one.skip_idle, one.team_reward
+    lp, rp = one.local_reward, one.reward_params
+    one.close()
+    sim = BatchSim(sector, n, batch)
+    episode = np.full(batch, -1)
+    ret = np.zeros(batch)
+    n_act = np.zeros(batch, dtype=np.int64)
+    n_inv = np.zeros(batch, dtype=np.int64)
+    log0 = ActionLog(sector.crossing_distance)
+    up = np.zeros((batch, log0.n_bins), dtype=np.int64)
+    down = np.zeros_like(up)
+    members = np.zeros((batch, n), dtype=bool)  # whom the env reported when step/reset last returned
+    before = np.zeros((batch, n), dtype=bool)  # the agents at each row's last commanded step
+    commanded = np.zeros((batch, n), dtype=bool)  # and the speed changes it asked for
+    fresh = np.zeros(batch, dtype=bool)  # loaded, reset not returned yet (idle seconds to fly)
     records: list[dict] = []
     nxt = 0
-    s = envs[0].sector
 
-    def load(b: int) -> None:
+    def agents() -> np.ndarray:
+        """(B, N): the env's ``agents``: in the sector (or not finished, without skip_idle); none once over."""
+        a = sim.active.copy() if skip else sim.status <= ACTIVE
+        a &= ~sim.terminated[:, None]
+        return a
+
+    def finish(rows: np.ndarray) -> None:
+        ct = sim.crossing_times
+        for b in rows.tolist():
+            log = ActionLog(sector.crossing_distance)
+            log.up, log.down = up[b].copy(), down[b].copy()
+            row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
+            records.append(episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log))
+            if bar is not None:
+                bar.update(1)
+
+    def load(rows: np.ndarray) -> None:
+        """The next scenarios into ``rows`` (the env's reset, up to its idle seconds)."""
         nonlocal nxt
-        if nxt < len(scenarios):
-            obs[b] = envs[b].reset(options={"scenario": scenarios[nxt]})[0]
-            episode[b], ret[b], n_act[b], n_inv[b] = nxt, 0.0, 0, 0
-            logs[b] = ActionLog(s.crossing_distance)
-            nxt += 1
-        else:
-            episode[b] = -1
+        m = min(rows.size, len(scenarios) - nxt)
+        take, rest = rows[:m], rows[m:]
+        episode[rest] = -1
+        if not m:
+            return
+        sim.load(take, scenarios[nxt : nxt + m])
+        episode[take] = np.arange(nxt, nxt + m)
+        nxt += m
+        for arr in (ret, n_act, n_inv):
+            arr[take] = 0
+        up[take] = 0
+        down[take] = 0
+        members[take] = agents()[take]
+        fresh[take] = ~members[take].any(axis=1)  # with skip_idle, reset flies on to the first arrival
 
-    def finish(b: int) -> None:
-        env = envs[b]
-        records.append(episode_record(env.sim, episode[b], ret[b], n_act[b], n_inv[b], logs[b]))
-        if bar is not None:
-            bar.update(1)
-        load(b)
-
-    for b in range(batch):
-        load(b)
-        while episode[b] >= 0 and not envs[b].agents:  # a scenario that ends at reset
-            finish(b)
+    load(np.arange(batch))
+    deltas = np.zeros((batch, n), dtype=np.int64)
+    act = np.ones((batch, n), dtype=np.int64)
     while True:
-        live = [b for b in range(batch) if episode[b] >= 0]
-        if not live:
+        live = episode >= 0
+        if not live.any():
             break
-        names = [list(envs[b].agents) for b in live]
-        stacked = np.concatenate([np.stack([obs[b][a] for a in nm]) for b, nm in zip(live, names)])
-        actions = np.asarray(controller.act(stacked)).reshape(-1)
-        pos = 0
-        for b, nm in zip(live, names):
-            env = envs[b]
-            sim = env.sim
-            acts = {}
-            for a in nm:
-                u = int(actions[pos])
-                pos += 1
-                acts[a] = u
-                if u != 1:
-                    i = env.agent_index(a)
-                    d = u - 1
-                    n_act[b] += 1
-                    if changes_speed(sim.status[i] == ACTIVE, sim.speed[i], d, s):
-                        logs[b].add(sim.progress[i], d)
-                    else:
-                        n_inv[b] += 1
-            o, r, _, _, _ = env.step(acts)
-            ret[b] += sum(r.values())
-            obs[b] = o
-            if not env.agents:
-                finish(b)
-                while episode[b] >= 0 and not envs[b].agents:
-                    finish(b)
+        ask = agents()  # none in a row still flying the idle seconds of its step or reset
+        ask &= live[:, None]
+        deltas[...] = 0
+        if ask.any():
+            obs = local.local_observations(sim, members, k, owners=ask)
+            act[...] = 1
+            act[ask] = np.asarray(controller.act(obs[ask])).reshape(-1)
+            delta = act - 1
+            cmd = ask & (delta != 0)
+            valid = cmd & changes_speed(sim.active, sim.speed, delta, sector)
+            n_act += cmd.sum(axis=1)
+            n_inv += (cmd & ~valid).sum(axis=1)
+            b, i = np.nonzero(valid)  # the commands that change a speed, by distance flown
+            if b.size:
+                bins = np.minimum(sim.progress[b, i] // BIN_WIDTH, log0.n_bins - 1).astype(np.int64)
+                d = delta[b, i]
+                np.add.at(up, (b[d > 0], bins[d > 0]), 1)
+                np.add.at(down, (b[d < 0], bins[d < 0]), 1)
+            np.multiply(delta, sim.active & ask, out=deltas)  # an aircraft not in the sector has no say
+        asking = ask.any(axis=1)  # the rows stepped by the env's step now
+        before[asking] = ask[asking]
+        commanded[asking] = deltas[asking] != 0
+        sim.step(deltas, rows=live)
+        # rows whose env.step/reset returns now (with skip_idle, only once an aircraft is in the sector)
+        done = live & (sim.terminated | sim.active.any(axis=1)) if skip else live
+        stepped = done & ~fresh
+        if stepped.any():
+            np.logical_or(before, sim.arrived, out=members, where=stepped[:, None])  # the env reports these
+            rep = members & stepped[:, None]
+            if team:
+                r = local.team_rewards(sim, rep, commanded.any(axis=1), rp)
+            else:
+                r = local.local_rewards(sim, rep, commanded, lp)
+            np.add(ret, r.cumsum(axis=1)[:, -1], out=ret, where=stepped)  # the agents' rewards, in slot order
+        reset = done & fresh
+        if reset.any():
+            members[reset] = agents()[reset]
+            fresh &= ~reset
+        ended = np.flatnonzero(live & sim.terminated)
+        if ended.size:
+            finish(ended)
+            load(ended)
     return records

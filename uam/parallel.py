@@ -9,7 +9,9 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, MergeSim, StepEvents, global_observation, team_reward
+from uam import local
+from uam.core import ACTIVE, LEFT, WAITING, MergeSim, StepEvents, global_observation
+from uam.local import INTRUDER_FEATURES, OWN_FEATURES
 from uam.params import (
     LocalRewardParams,
     RewardParams,
@@ -20,12 +22,10 @@ from uam.params import (
     check,
     check_compatible,
 )
-from uam.scenario import EXIT, Scenario, sample_scenario
+from uam.scenario import Scenario, sample_scenario
 
 __all__ = ["MergeParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_FEATURES"]
 
-OWN_FEATURES = ("route_angle", "speed", "distance_to_merge", "progress")
-INTRUDER_FEATURES = ("present", "distance", "along_track_gap", "speed", "same_segment")
 _NONE = np.empty(0, dtype=np.int64)
 
 
@@ -358,58 +358,21 @@ class MergeParallelEnv(ParallelEnv):
         }
 
     # -- observations ------------------------------------------------------
-    def _relevance(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Distances, relevance and same-segment flags among the aircraft ``idx`` (m x m)."""
-        sim, s = self.sim, self.sector
-        L = s.route_length
-        x, y = sim.x[idx], sim.y[idx]
-        d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
-        p = sim.progress[idx]
-        on_exit = p >= L
-        seg = np.where(on_exit, EXIT, sim.route_angle[idx])
-        same = seg[:, None] == seg[None, :]
-        both_entry = ~on_exit[:, None] & ~on_exit[None, :]
-        near = np.abs(L - p) < s.outer_boundary
-        mixed = (on_exit[:, None] != on_exit[None, :]) & near[:, None] & near[None, :]
-        rel = same | both_entry | mixed
-        np.fill_diagonal(rel, False)
-        return d, rel, same
+    def _members(self, idx: np.ndarray) -> np.ndarray:
+        """``idx`` as the (1, N) membership mask of :mod:`uam.local`."""
+        m = np.zeros((1, self.n_aircraft), dtype=bool)
+        m[0, idx] = True
+        return m
 
     def local_observations(self, idx: np.ndarray) -> np.ndarray:
-        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``; zeros for one not yet arrived."""
-        sim, s, k = self.sim, self.sector, self.k
-        m = idx.size
-        out = np.zeros((m, 4 + 5 * k), dtype=np.float32)
-        if m == 0:
-            return out
-        waiting = sim.status[idx] == WAITING
-        if waiting.any():  # skip_idle=False: they observe zeros and are nobody's intruder
-            out[~waiting] = self.local_observations(idx[~waiting])
-            return out
-        L = s.route_length
-        p = sim.progress[idx]
-        vn = (sim.speed[idx] - s.v_min) / (s.v_max - s.v_min) * 2.0 - 1.0
-        out[:, 0] = np.where(p >= L, EXIT, sim.route_angle[idx]) / 180.0 - 1.0
-        out[:, 1] = vn
-        out[:, 2] = np.minimum(np.abs(L - p), L) / L * 2.0 - 1.0  # an aircraft that just left: L
-        out[:, 3] = np.clip((p - L) / L, -1.0, 1.0)
-        if m == 1:
-            return out
-        d, rel, same = self._relevance(idx)
-        dm = np.where(rel, d, np.inf)
-        kk = min(k, m - 1)
-        order = np.argsort(dm, axis=1, kind="stable")[:, :kk]
-        rows = np.arange(m)[:, None]
-        dsel = dm[rows, order]
-        present = np.isfinite(dsel)
-        block = np.zeros((m, kk, 5), dtype=np.float32)
-        block[..., 0] = present
-        block[..., 1] = np.where(present, dsel / s.outer_boundary, 0.0)
-        block[..., 2] = np.where(present, np.clip((p[order] - p[:, None]) / L, -2, 2), 0.0)
-        block[..., 3] = np.where(present, vn[order], 0.0)
-        block[..., 4] = np.where(present, same[rows, order], 0.0)
-        out[:, 4 : 4 + 5 * kk] = block.reshape(m, 5 * kk)
-        return out
+        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``; zeros for one not yet arrived.
+
+        Intruders are looked for among the aircraft ``idx`` (:func:`uam.local.local_observations`,
+        ties in slot order)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.size == 0:
+            return np.zeros((0, 4 + 5 * self.k), dtype=np.float32)
+        return local.local_observations(self.sim.batch, self._members(idx), self.k)[0, idx]
 
     def _observations(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         obs = self.local_observations(idx)
@@ -417,32 +380,22 @@ class MergeParallelEnv(ParallelEnv):
 
     # -- rewards -----------------------------------------------------------
     def local_rewards(self, idx: np.ndarray, ev: StepEvents) -> np.ndarray:
-        """Brittain-style per-aircraft rewards of the aircraft ``idx`` after a step."""
-        sim, s, rp = self.sim, self.sector, self.local_reward
-        r = np.zeros(idx.size)
+        """Brittain-style per-aircraft rewards of the aircraft ``idx`` after a step
+        (:func:`uam.local.local_rewards`; ``ev`` is not needed, the state has it)."""
+        idx = np.asarray(idx, dtype=np.int64)
         if idx.size == 0:
-            return r
-        status = sim.status[idx]
-        flying = status == ACTIVE
-        v = (sim.speed[idx] - s.v_min) / (s.v_max - s.v_min)
-        r += np.where(flying | (status == LEFT), rp.speed * v, 0.0)
-        r += np.where(self.commanded[idx], rp.command, 0.0)
-        r[status == COLLIDED] = rp.collision
-        live = idx[flying]
-        if live.size > 1:
-            d, rel, _ = self._relevance(live)
-            dm = np.where(rel, d, np.inf).min(axis=1)
-            w = 1.0 - (dm - s.inner_boundary) / (s.outer_boundary - s.inner_boundary)
-            shaping = np.where(dm < s.outer_boundary, rp.conflict * np.clip(w, 0.0, 1.0), 0.0)
-            r[flying] += shaping
-        return r
+            return np.zeros(0)
+        cmd = np.asarray(self.commanded, dtype=bool)[None, :]
+        return local.local_rewards(self.sim.batch, self._members(idx), cmd, self.local_reward)[0, idx]
 
     def _rewards(self, idx: np.ndarray, ev: StepEvents) -> dict[str, float]:
         if self.team_reward:
-            team = float(sum(team_reward(self.sim, bool(self.commanded.any()), self.reward_params).values()))
-            waiting = self.sim.status[idx] == WAITING
-            return {self.possible_agents[i]: 0.0 if w else team for i, w in zip(idx, waiting)}
-        r = self.local_rewards(idx, ev)
+            if idx.size == 0:
+                return {}
+            any_cmd = np.array([bool(np.any(self.commanded))])
+            r = local.team_rewards(self.sim.batch, self._members(idx), any_cmd, self.reward_params)[0, idx]
+        else:
+            r = self.local_rewards(idx, ev)
         return {self.possible_agents[i]: float(x) for i, x in zip(idx, r)}
 
     # -- global view -------------------------------------------------------
