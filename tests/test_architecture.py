@@ -21,7 +21,7 @@ def imports(path: Path) -> set[str]:
     return out
 
 
-@pytest.mark.parametrize("module", ["params", "scenario", "core", "metrics"])
+@pytest.mark.parametrize("module", ["params", "scenario", "core", "_kernels", "local", "metrics"])
 def test_core_modules_know_no_rl_api(module):
     found = imports(ROOT / "uam" / f"{module}.py")
     assert not found & {"gymnasium", "pettingzoo", "torch", "stable_baselines3", "sb3_contrib", "supersuit"}
