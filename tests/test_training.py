@@ -52,7 +52,7 @@ def run(module, *args):
 
 def _evals(out):
     with open(Path(out) / "evaluations.csv") as f:
-        return [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
+        return [{k: v for k, v in row.items() if k not in ("wall_time", "train_time")} for row in csv.DictReader(f)]
 
 
 @pytest.mark.parametrize("masked", [False, True], ids=["ppo", "masked"])
