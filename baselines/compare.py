@@ -9,19 +9,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from uam_baselines import paper
+from uam_baselines.paper import num, pct
 from uam_baselines.runner import Condition, run_conditions
 from uam_baselines.zoo import CONTROLLERS
 
 from uam.metrics import mcnemar_test, summarize
 from uam.params import check
 
-__all__ = ["PAPER", "compare", "paired_crossing_difference", "summary_table", "display_name"]
-
-PAPER = {
-    # the paper's section 5.1 figures
-    "none": {"success_rate": 0.383, "mean_crossing_time": 72.0},
-    "ppo": {"success_rate": 0.99, "mean_crossing_time": 46.0, "inactive_share": 0.11, "mean_length": 150.0},
-}
+__all__ = ["compare", "paired_crossing_difference", "summary_table", "display_name"]
 
 COLUMNS = [
     "controller",
@@ -140,7 +136,7 @@ def compare(
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cond = condition or Condition(seed=seed, episodes=episodes, label="training distribution")
+    cond = condition or paper.condition("distribution", "training", seed=seed, episodes=episodes)
     (recs,) = run_conditions(
         controllers,
         [cond],
@@ -218,7 +214,7 @@ def compare(
     )
     from uam_baselines.plots import plot_action_distribution, plot_comparison
 
-    plot_comparison(summaries, out / "comparison.png", PAPER, name)
+    plot_comparison(summaries, out / "comparison.png", paper.by_controller(), name)
     plot_action_distribution(
         {c: by[c] for c in controllers if summaries[c]["n_commands"]}, out / "actions_by_distance.png", name
     )
@@ -236,9 +232,7 @@ def _markdown(summaries, paired, rows, cond, ref, name=display_name) -> str:
         "",
         _md_table(rows),
         "",
-        "Paper (Santana 2023, section 5.1): PPO 99 % success, 46 s crossing time, ~11 % invalid actions "
-        "(commands to inactive aircraft), "
-        "~150 steps per episode; no controller ~38 % (0.383), 72 s.",
+        _paper_line(),
         "",
     ]
     if paired:
@@ -262,6 +256,18 @@ def _markdown(summaries, paired, rows, cond, ref, name=display_name) -> str:
         lines.append("")
     lines += ["![comparison](comparison.png)", "", "![actions by distance](actions_by_distance.png)", ""]
     return "\n".join(lines)
+
+
+def _paper_line() -> str:
+    """The paper's section 5.1 figures, from :data:`uam_baselines.paper.FIGURES`."""
+    v = paper.value
+    return (
+        f"Paper (Santana 2023, section 5.1): PPO {pct(v('ppo_success_rate'))} % success, "
+        f"{num(v('ppo_crossing_time'))} s crossing time, ~{pct(v('ppo_invalid_share'))} % invalid actions "
+        f"(commands to inactive aircraft), ~{num(v('ppo_episode_length'))} steps per episode; no controller "
+        f"~{pct(round(v('none_success_rate'), 2))} % ({num(v('none_success_rate'))}), "
+        f"{num(v('none_crossing_time'))} s."
+    )
 
 
 def _write_csv(path: Path, rows: list[dict], cols: list[str]) -> None:

@@ -7,7 +7,14 @@ ID 5 (11); experiment II: 2..6 entry routes (12-14); experiment III: one random
 aircraft blocked, with the paper's one-sided Z-test (Eq. 29); and the
 coefficient-of-variation curves that justify the sample sizes (Part III ch. 3),
 computed on the training distribution, which also gives each controller's
-section 5.1 figures.
+section 5.1 figures. Two more sections: "Training in minutes" (success against
+training wall-clock for the paper and the fast recipe, from their
+``evaluations.csv``) and "Across training seeds" (from ``seeds.json`` files of
+``--seeds`` runs).
+
+Every condition is made, and looked up again, through
+:func:`uam_baselines.paper.condition` / :func:`~uam_baselines.paper.condition_label`;
+every figure of the paper quoted comes from :data:`uam_baselines.paper.FIGURES`.
 """
 
 from __future__ import annotations
@@ -17,11 +24,13 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from uam_baselines.compare import PAPER, _md_table, display_name, summary_table
+from uam_baselines import paper
+from uam_baselines.compare import _md_table, display_name, summary_table
+from uam_baselines.paper import condition, condition_label, num, pct
 from uam_baselines.plots import _plt, color, plot_action_distribution
 from uam_baselines.runner import Condition, run_conditions
 from uam_baselines.zoo import CONTROLLERS, PRETRAINED
@@ -29,21 +38,30 @@ from uam_baselines.zoo import CONTROLLERS, PRETRAINED
 from uam.metrics import cv_curve, mcnemar_test, summarize, z_test_proportion
 from uam.scenario import traffic_preset
 
-__all__ = ["ExperimentPlan", "run_experiments"]
+__all__ = ["ExperimentPlan", "run_experiments", "plan_conditions", "RECIPE_LOGS"]
+
+RECIPE_LOGS = {
+    "paper recipe": PRETRAINED / "recipes" / "paper_masked.evaluations.csv",
+    "fast recipe": PRETRAINED / "recipes" / "fast_masked.evaluations.csv",
+}
+"""The default logs of "Training in minutes" (Masked PPO trained with each recipe), used when they exist."""
+
+_LAMBDAS = paper.value("lambda_range")
+_ROUTES = paper.value("routes_range")
 
 
 @dataclass(frozen=True)
 class ExperimentPlan:
     """How many episodes each part flies (defaults: the full report)."""
 
-    lambdas: tuple[int, ...] = tuple(range(5, 21))
+    lambdas: tuple[int, ...] = tuple(range(_LAMBDAS[0], _LAMBDAS[1] + 1))
     lambda_episodes: int = 300
     speeds: tuple[float, ...] = (30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
     speed_episodes: int = 300
-    routes: tuple[int, ...] = (2, 3, 4, 5, 6)
+    routes: tuple[int, ...] = tuple(range(_ROUTES[0], _ROUTES[1] + 1))
     route_episodes: int = 300
     blocked_episodes: int = 1000
-    baseline_episodes: int = 6000
+    baseline_episodes: int = paper.value("cv_success_episodes")
     seed: int = 2023
 
     @classmethod
@@ -60,6 +78,29 @@ class ExperimentPlan:
         )
 
 
+def plan_conditions(plan: ExperimentPlan) -> list[Condition]:
+    """The conditions ``plan`` flies, in report order, each made by :func:`uam_baselines.paper.condition`:
+    the training distribution, the lambda sweep, the entry speeds, the route counts, one aircraft
+    blocked, and Figure 10's arrival rates if the sweep lacks them."""
+    spec: list[tuple[str, object, int]] = [("baseline", None, plan.baseline_episodes)]
+    spec += [("lambda", lam, plan.lambda_episodes) for lam in plan.lambdas]
+    spec += [("speed", v, plan.speed_episodes) for v in plan.speeds]
+    spec += [("routes", k, plan.route_episodes) for k in plan.routes]
+    spec += [("blocked", None, plan.blocked_episodes)]
+    spec += [("lambda", lam, plan.lambda_episodes) for lam in sorted(_fig10()) if lam not in plan.lambdas]
+    return [condition(kind, v, seed=plan.seed, episodes=n) for kind, v, n in spec]
+
+
+def _fig10() -> tuple[int, ...]:
+    """The arrival rates of the paper's Figure 10 (lambda = 20, then 10)."""
+    return tuple(paper.value("fig10_lambdas"))
+
+
+def _at(by: dict, kind: str, value=None) -> dict:
+    """The records of condition ``(kind, value)`` by controller."""
+    return by[condition_label(kind, value)]
+
+
 def run_experiments(
     out_dir: str | Path,
     controllers: Sequence[str],
@@ -68,36 +109,21 @@ def run_experiments(
     backend: str = "local",
     progress: bool = True,
     training_logs: dict[str, Path] | None = None,
+    recipe_logs: dict[str, Path] | None = None,
+    seed_summaries: dict[str, Path] | None = None,
 ) -> dict:
+    """Fly ``plan`` for ``controllers`` and write ``report.md``, its PNGs, ``results.json`` and
+    ``results.csv`` into ``out_dir``.
+
+    ``training_logs``: extra ``evaluations.csv`` to draw as training curves (by label).
+    ``recipe_logs``: the ``evaluations.csv`` of "Training in minutes" by label (default: the
+    :data:`RECIPE_LOGS` that exist). ``seed_summaries``: ``seeds.json`` files (or their run
+    folders) of "Across training seeds" by label; without them that section is left out."""
     plan = plan or ExperimentPlan()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    fig2 = traffic_preset("figure2")
-    train = traffic_preset("training")
-    conds: list[Condition] = []
-    conds += [Condition(replace(train), plan.seed, plan.baseline_episodes, label="baseline")]
-    conds += [
-        Condition(
-            replace(fig2, inter_arrival_mean=float(lam)), plan.seed + 1, plan.lambda_episodes, label=f"lambda={lam}"
-        )
-        for lam in plan.lambdas
-    ]
-    conds += [
-        Condition(fig2, plan.seed + 2, plan.speed_episodes, entry_speed=(4, v), label=f"speed={v:g}")
-        for v in plan.speeds
-    ]
-    conds += [
-        Condition(replace(train, n_routes_choices=(k,)), plan.seed + 3, plan.route_episodes, label=f"routes={k}")
-        for k in plan.routes
-    ]
-    conds += [Condition(train, plan.seed + 4, plan.blocked_episodes, blocked="random", label="blocked")]
-    if 10 not in plan.lambdas:
-        conds += [
-            Condition(replace(fig2, inter_arrival_mean=10.0), plan.seed + 1, plan.lambda_episodes, label="lambda=10")
-        ]
-    if 20 not in plan.lambdas:
-        conds += [Condition(fig2, plan.seed + 1, plan.lambda_episodes, label="lambda=20")]
+    conds = plan_conditions(plan)
     results = run_conditions(
         list(controllers), conds, workers=workers, backend=backend, progress=progress, desc="experiments"
     )
@@ -114,11 +140,13 @@ def run_experiments(
     ]
     figures: dict[str, str] = {}
     report += _training_section(out, controllers, training_logs, figures)
-    report += _baseline_section(out, controllers, by["baseline"], plan, figures)
+    report += _training_speed_section(out, recipe_logs, figures)
+    report += _seeds_section(seed_summaries)
+    report += _baseline_section(out, controllers, _at(by, "baseline"), plan, figures)
     report += _lambda_section(out, controllers, by, plan, figures)
     report += _speed_section(out, controllers, by, plan, figures)
     report += _routes_section(out, controllers, by, plan, figures)
-    report += _blocked_section(controllers, by["blocked"], plan, by["baseline"])
+    report += _blocked_section(controllers, _at(by, "blocked"), plan)
     report += [f"_Generated in {time.time() - t0:.0f} s with {workers or 'all'} workers._", ""]
     (out / "report.md").write_text("\n".join(report))
     summary = {label: {n: summarize(v) for n, v in d.items() if v} for label, d in by.items()}
@@ -181,12 +209,13 @@ def _training_section(out, controllers, logs, figures) -> list[str]:
                 label=display_name(name),
                 lw=1 if name in CONTROLLERS else 1.8,
             )
-    axes[0].axhline(38.3, color="r", ls="--", lw=1, label="no controller (paper)")
-    axes[0].axhline(100, color="g", ls="--", lw=1)
+    axes[0].axhline(100 * paper.value("none_success_rate"), color="r", ls="--", lw=1, label="no controller (paper)")
+    axes[0].axhline(100 * paper.value("optimal_success_rate"), color="g", ls="--", lw=1)
     axes[0].set_ylabel("success rate [%] (100 evaluation episodes)")
     axes[1].set_ylabel("mean episode return")
     axes[2].set_ylabel("mean episode length [steps]")
-    axes[2].axhline(150, color="k", ls=":", lw=1, label="paper: ~150")
+    length = paper.value("ppo_episode_length")
+    axes[2].axhline(length, color="k", ls=":", lw=1, label=f"paper: ~{num(length)}")
     for ax in axes:
         ax.set_xlabel("training steps [millions]")
     axes[0].legend(fontsize=8)
@@ -198,12 +227,195 @@ def _training_section(out, controllers, logs, figures) -> list[str]:
     lines += [
         "![training curves](training_curves.png)",
         "",
-        "Paper: success quickly passes the no-controller 38 % and converges to ~99-100 %; the mean return "
-        "rises from about -20 to about 90; the episode length settles near 150 steps. Decentralized runs "
-        "report the sum of their local rewards, which is on another scale, and count aircraft-slot "
+        f"Paper: success quickly passes the no-controller {pct(round(paper.value('none_success_rate'), 2))} % "
+        f"and converges to ~{pct(paper.value('ppo_success_rate'))}-{pct(paper.value('optimal_success_rate'))} %; "
+        f"the mean return rises from about {num(paper.value('return_start'))} to about "
+        f"{num(paper.value('return_end'))}; the episode length settles near {num(length)} steps. Decentralized "
+        "runs report the sum of their local rewards, which is on another scale, and count aircraft-slot "
         "transitions as steps.",
         "",
     ]
+    return lines
+
+
+def _read_log(path: Path) -> dict:
+    """An ``evaluations.csv`` as arrays: steps, seconds (``train_time``, the wall time without
+    the evaluations' own time, where every row has it; else ``wall_time``), success and the clock used."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    clock = "train_time" if rows and all((r.get("train_time") or "").strip() for r in rows) else "wall_time"
+    return {
+        "steps": np.array([int(float(r["timesteps"])) for r in rows], dtype=np.int64),
+        "seconds": np.array([float(r[clock]) for r in rows]),
+        "success": np.array([float(r["success_rate"]) for r in rows]),
+        "clock": clock,
+    }
+
+
+def _first_at(log: dict, target: float) -> int | None:
+    """Index of the first evaluation at ``target`` success or more, else ``None``."""
+    hit = np.flatnonzero(log["success"] >= target)
+    return int(hit[0]) if hit.size else None
+
+
+def _training_speed_section(out, recipe_logs, figures) -> list[str]:
+    """Success against training wall-clock for each recipe's evaluations.csv."""
+    lines = ["## Training in minutes", ""]
+    if recipe_logs is None:
+        logs = {k: p for k, p in RECIPE_LOGS.items() if p.exists()}
+        if not logs:
+            names = " and ".join(f"`{p.relative_to(PRETRAINED.parent.parent)}`" for p in RECIPE_LOGS.values())
+            return lines + [f"No recipe logs yet: {names} do not exist.", ""]
+    else:
+        logs = dict(recipe_logs)
+        if not logs:
+            return lines + ["No recipe logs given.", ""]
+    target = paper.value("ppo_success_rate")
+    read = {label: _read_log(Path(path)) for label, path in logs.items()}
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    t_all = np.concatenate([d["seconds"] for d in read.values()])
+    for i, (label, d) in enumerate(read.items()):
+        c = color(label, i)
+        ax.plot(d["seconds"], 100 * d["success"], "-o", ms=3, color=c, label=f"{label} ({d['clock']})")
+        k = _first_at(d, target)
+        if k is not None:
+            ax.plot(d["seconds"][k], 100 * d["success"][k], "*", ms=14, color=c, mec="k")
+    ax.axhline(100 * target, color="g", ls="--", lw=1, label=f"{pct(target)} % (paper's PPO)")
+    if t_all.size and t_all.min() > 0 and t_all.max() / t_all.min() > 20:
+        ax.set_xscale("log")
+    ax.set_xlabel("training wall-clock [s]")
+    ax.set_ylabel("success rate [%] (evaluations during training)")
+    ax.set_ylim(0, 102)
+    ax.legend(fontsize=8)
+    ax.set_title("Success against training time (star: first evaluation at the paper's rate)")
+    fig.tight_layout()
+    fig.savefig(out / "training_speed.png", dpi=110)
+    plt.close(fig)
+    figures["training_speed"] = "training_speed.png"
+    lines += [
+        "![training speed](training_speed.png)",
+        "",
+        f"Success of the evaluations logged during training against the training wall-clock: `train_time` "
+        "(without the evaluations' own time) where the log has it, else `wall_time`. The dashed line is the "
+        f"paper's PPO {pct(target)} %.",
+        "",
+    ]
+    for label, d in read.items():
+        k = _first_at(d, target)
+        if not d["steps"].size:
+            lines.append(f"- {label}: no evaluations.")
+        elif k is None:
+            b = int(np.argmax(d["success"]))
+            lines.append(
+                f"- {label}: no evaluation reached {pct(target)} % in {d['steps'][-1]:,} steps, "
+                f"{d['seconds'][-1]:.0f} s (`{d['clock']}`); best {100 * d['success'][b]:.1f} % at "
+                f"{d['steps'][b]:,} steps, {d['seconds'][b]:.0f} s."
+            )
+        else:
+            lines.append(
+                f"- {label}: first evaluation >= {pct(target)} % at {d['steps'][k]:,} steps, "
+                f"{d['seconds'][k]:.0f} s (`{d['clock']}`; {100 * d['success'][k]:.1f} %)."
+            )
+    return lines + [""]
+
+
+_SEED_FIGURES = (
+    ("final", "success_rate", "success, last evaluation"),
+    ("final", "mean_crossing_time", "crossing time [s], last evaluation"),
+    ("best", "success_rate", "success, best evaluation"),
+    ("best", "mean_crossing_time", "crossing time [s], best evaluation"),
+)
+
+
+def _seed_runs_from_folder(folder: Path) -> list[dict]:
+    """Per seed ``OUT/seed_<s>/evaluations.csv``: the last and the best evaluation (the earliest of equals)."""
+    runs = []
+    for csv_path in sorted(folder.glob("seed_*/evaluations.csv")):
+        with open(csv_path, newline="") as f:
+            rows = [
+                {
+                    "timesteps": int(float(r["timesteps"])),
+                    **{k: float(r[k]) for k in ("success_rate", "mean_crossing_time")},
+                }
+                for r in csv.DictReader(f)
+            ]
+        if rows:
+            seed = csv_path.parent.name.removeprefix("seed_")
+            runs.append(
+                {"seed": seed, "status": None, "final": rows[-1], "best": max(rows, key=lambda r: r["success_rate"])}
+            )
+    return runs
+
+
+def _seed_summary(path: Path) -> dict:
+    """``across_seeds`` (``<final|best>_<figure>`` -> n, mean, min, max, iqm, iqm_ci_low, iqm_ci_high),
+    ``runs`` and the interval's ``confidence``: from ``seeds.json`` as ``baselines/seeds.py`` writes it
+    (``path`` the file or its folder), else computed from the folder's ``seed_*/evaluations.csv``
+    with :func:`uam.metrics.across_seeds`."""
+    path = Path(path)
+    file = path / "seeds.json" if path.is_dir() else path
+    keys = {f"{w}_{k}" for w, k, _ in _SEED_FIGURES}
+    data = json.loads(file.read_text()) if file.is_file() else {}
+    if keys <= set(data.get("across_seeds") or {}):
+        conf = (data.get("bootstrap") or {}).get("confidence", 0.95)
+        return {"across_seeds": data["across_seeds"], "runs": data.get("runs") or [], "confidence": conf, "from": file}
+    from uam.metrics import across_seeds
+
+    runs = _seed_runs_from_folder(file.parent)
+    stats = {f"{w}_{k}": across_seeds([r[w][k] for r in runs if r[w] is not None]) for w, k, _ in _SEED_FIGURES}
+    return {"across_seeds": stats, "runs": runs, "confidence": 0.95, "from": file.parent}
+
+
+def _seeds_section(seed_summaries) -> list[str]:
+    """Success and crossing time across training seeds, one table per run (label)."""
+    if not seed_summaries:
+        return []
+    lines = [
+        "## Across training seeds",
+        "",
+        "Each learned controller trained with several seeds: per seed its last evaluation and its best "
+        "(highest success, the earliest of equals), then across seeds the mean, the range and the "
+        "interquartile mean (IQM, the mean of the middle 50 %) with its percentile-bootstrap interval over "
+        f"seeds. Paper (one run): PPO {pct(paper.value('ppo_success_rate'))} % success, "
+        f"{num(paper.value('ppo_crossing_time'))} s.",
+        "",
+    ]
+
+    def cell(v, success: bool) -> str:
+        if v is None or (isinstance(v, float) and math.isnan(v)):
+            return "-"
+        return f"{100 * v:.1f}" if success else f"{v:.1f}"
+
+    for label, path in seed_summaries.items():
+        s = _seed_summary(Path(path))
+        runs = s["runs"]
+        status = {}
+        for r in runs:
+            if r.get("status"):
+                status[r["status"]] = status.get(r["status"], 0) + 1
+        seeds = ", ".join(str(r.get("seed")) for r in runs)
+        how = "; " + ", ".join(f"{n} {st}" for st, n in status.items()) if status else ""
+        ci = f"{100 * float(s['confidence']):g} %"
+        lines += [
+            f"### {label}",
+            "",
+            f"{len(runs)} seed(s) ({seeds or '-'}{how}), from `{s['from']}`.",
+            "",
+            f"| figure | seeds | mean | min-max | IQM [{ci} CI] |",
+            "|---|---|---|---|---|",
+        ]
+        for w, k, name in _SEED_FIGURES:
+            st = s["across_seeds"][f"{w}_{k}"]
+            succ = k == "success_rate"
+            unit = " %" if succ else ""
+            lines.append(
+                f"| {name} | {st.get('n', 0)} | {cell(st.get('mean'), succ)}{unit} | "
+                f"{cell(st.get('min'), succ)}-{cell(st.get('max'), succ)}{unit} | "
+                f"{cell(st.get('iqm'), succ)}{unit} [{cell(st.get('iqm_ci_low'), succ)}, "
+                f"{cell(st.get('iqm_ci_high'), succ)}] |"
+            )
+        lines.append("")
     return lines
 
 
@@ -214,7 +426,10 @@ def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
         "",
         _md_table(summary_table(summaries)),
         "",
-        "Paper: PPO 99 % success, 46 s, ~11 % invalid actions, ~150 steps; no controller ~38 %, 72 s.",
+        f"Paper: PPO {pct(paper.value('ppo_success_rate'))} % success, {num(paper.value('ppo_crossing_time'))} s, "
+        f"~{pct(paper.value('ppo_invalid_share'))} % invalid actions, ~{num(paper.value('ppo_episode_length'))} "
+        f"steps; no controller ~{pct(round(paper.value('none_success_rate'), 2))} %, "
+        f"{num(paper.value('none_crossing_time'))} s.",
         "",
     ]
     plt = _plt()
@@ -241,19 +456,26 @@ def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
         "",
         "![cv](cv_curves.png)",
         "",
-        "Paper: the CV of the success rate stabilises after about 6k episodes, with or without the agent, "
-        "and that of the crossing time after about 4k; hence 6000 episodes for section 5.1.",
+        f"Paper: the CV of the success rate stabilises after about {_k(paper.value('cv_success_episodes'))} "
+        "episodes, with or without the agent, and that of the crossing time after about "
+        f"{_k(paper.value('cv_crossing_episodes'))}; hence {paper.value('cv_success_episodes')} episodes for "
+        "section 5.1.",
         "",
     ]
     return lines
 
 
-def _sweep_pair(out, controllers, by, xs, key, xlabel, title, fname, baseline_time=None) -> None:
-    """Success (with CI band) and crossing time against a swept parameter."""
+def _k(n: int) -> str:
+    """``6000`` -> ``6k``, as the paper writes sample sizes."""
+    return f"{num(n / 1000)}k"
+
+
+def _sweep_pair(out, controllers, by, xs, kind, xlabel, title, fname, baseline_time=None) -> None:
+    """Success (with CI band) and crossing time against a swept parameter (condition ``kind``)."""
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for i, n in enumerate(controllers):
-        recs = [by[key.format(x)][n] for x in xs]
+        recs = [_at(by, kind, x)[n] for x in xs]
         _ci_plot(axes[0], xs, recs, n, i, "success")
         _ci_plot(axes[1], xs, recs, n, i, "time")
     axes[0].set_ylabel("success rate [%]")
@@ -276,16 +498,17 @@ def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
         controllers,
         by,
         xs,
-        "lambda={}",
+        "lambda",
         "Poisson parameter lambda [s]",
         f"Experiment I: Figure 2 sector (routes 7 and 9), {plan.lambda_episodes} episodes per point",
         "exp1_lambda.png",
-        baseline_time=72,
+        baseline_time=paper.value("none_crossing_time"),
     )
-    acting = [n for n in controllers if any(r["n_actions"] for r in by["lambda=20"][n])]
-    for lam in (20, 10):
+    lams = _fig10()
+    acting = [n for n in controllers if any(r["n_actions"] for r in _at(by, "lambda", lams[0])[n])]
+    for lam in lams:
         plot_action_distribution(
-            {n: by[f"lambda={lam}"][n] for n in acting},
+            {n: _at(by, "lambda", lam)[n] for n in acting},
             out / f"exp1_actions_lambda{lam}.png",
             display_name,
             title=f"Commands by distance travelled, lambda = {lam}",
@@ -296,29 +519,31 @@ def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
         "",
         "![lambda](exp1_lambda.png)",
         "",
-        "Paper (Figure 8): an S-shaped success curve, roughly linear between lambda = 6 and 11 and reaching "
-        "1 for lambda >= 14. (Figure 9): the crossing time falls linearly as lambda grows (72 s without "
-        "commands).",
+        "Paper (Figure 8): an S-shaped success curve, roughly linear between lambda = "
+        f"{' and '.join(map(num, paper.value('fig8_linear')))} and reaching "
+        f"{num(paper.value('optimal_success_rate'))} for lambda >= {num(paper.value('fig8_full_from'))}. "
+        "(Figure 9): the crossing time falls linearly as lambda grows "
+        f"({num(paper.value('none_crossing_time'))} s without commands).",
         "",
-        "| controller | commands / ep, lambda 20 | slow-down share | commands / ep, lambda 10 | slow-down share |",
-        "|---|---|---|---|---|",
+        "| controller | " + " | ".join(f"commands / ep, lambda {num(lam)} | slow-down share" for lam in lams) + " |",
+        "|---|" + "---|---|" * len(lams),
     ]
     for n in acting:
         cells = []
-        for lam in (20, 10):
-            rs = by[f"lambda={lam}"][n]
+        for lam in lams:
+            rs = _at(by, "lambda", lam)[n]
             up = np.mean([sum(r["speed_up_by_distance"]) for r in rs])
             dn = np.mean([sum(r["slow_down_by_distance"]) for r in rs])
             cells += [f"{up + dn:.1f}", f"{100 * dn / (up + dn):.0f} %" if up + dn else "-"]
         lines.append(f"| {display_name(n)} | " + " | ".join(cells) + " |")
+    lines.append("")
+    for lam in lams:
+        lines += [f"![actions {lam}](exp1_actions_lambda{lam}.png)", ""]
+    (c20, c10), (s20, s10) = paper.value("fig10_commands"), paper.value("fig10_slow_down_share")
     lines += [
-        "",
-        "![actions 20](exp1_actions_lambda20.png)",
-        "",
-        "![actions 10](exp1_actions_lambda10.png)",
-        "",
-        "Paper (Figure 10, entry route only, valid commands): ~54 commands per episode with ~8 % slow-downs "
-        "at lambda = 20; ~58 with ~24 % slow-downs at lambda = 10, concentrated in the first 900 m.",
+        f"Paper (Figure 10, entry route only, valid commands): ~{num(c20)} commands per episode with "
+        f"~{pct(s20)} % slow-downs at lambda = {num(lams[0])}; ~{num(c10)} with ~{pct(s10)} % slow-downs at "
+        f"lambda = {num(lams[1])}, concentrated in the first {num(paper.value('fig10_distance'))} m.",
         "",
     ]
     return lines
@@ -329,11 +554,12 @@ def _speed_section(out, controllers, by, plan, figures) -> list[str]:
     xs = list(plan.speeds)
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for i, n in enumerate(controllers):
-        _ci_plot(ax, xs, [by[f"speed={x:g}"][n] for x in xs], n, i, "success")
-    ax.set_xlabel("entry speed of aircraft ID 5 [m/s]")
+        _ci_plot(ax, xs, [_at(by, "speed", x)[n] for x in xs], n, i, "success")
+    ax.set_xlabel(f"entry speed of aircraft ID {paper.value('fig11_aircraft_id')} [m/s]")
     ax.set_ylabel("success rate [%]")
     ax.legend(fontsize=8)
-    ax.set_title(f"Experiment I: Figure 2 sector, lambda = 20, {plan.speed_episodes} episodes per point")
+    lam = num(traffic_preset("figure2").inter_arrival_mean)
+    ax.set_title(f"Experiment I: Figure 2 sector, lambda = {lam}, {plan.speed_episodes} episodes per point")
     fig.tight_layout()
     fig.savefig(out / "exp1_entry_speed.png", dpi=110)
     plt.close(fig)
@@ -343,7 +569,8 @@ def _speed_section(out, controllers, by, plan, figures) -> list[str]:
         "",
         "![speed](exp1_entry_speed.png)",
         "",
-        "Paper: no loss for entry speeds <= 60 m/s; success falls roughly linearly above (>= 70 m/s hurts).",
+        f"Paper: no loss for entry speeds <= {num(paper.value('fig11_safe_speed'))} m/s; success falls roughly "
+        f"linearly above (>= {num(paper.value('fig11_hurts_from'))} m/s hurts).",
         "",
     ]
 
@@ -355,59 +582,66 @@ def _routes_section(out, controllers, by, plan, figures) -> list[str]:
         controllers,
         by,
         xs,
-        "routes={}",
+        "routes",
         "number of entry routes",
-        f"Experiment II: random routes, lambda = 20, {plan.route_episodes} episodes per point",
+        f"Experiment II: random routes, lambda = {num(traffic_preset('training').inter_arrival_mean)}, "
+        f"{plan.route_episodes} episodes per point",
         "exp2_routes.png",
     )
+    trained = paper.value("trained_routes")
+    untrained = f"{max(trained) + 1}-{paper.value('routes_range')[1]}"
+    two_three = " to ".join(map(str, trained))
     lines = [
         "## Experiment II: number of entry routes (paper Figures 12-14)",
         "",
         "![routes](exp2_routes.png)",
         "",
-        "Paper (Figure 12): success drops for 4-6 routes (not trained on) and already from 2 to 3. "
-        "(Figure 13): crossing time grows with the route count, most from 2 to 3.",
+        f"Paper (Figure 12): success drops for {untrained} routes (not trained on) and already from {two_three}. "
+        f"(Figure 13): crossing time grows with the route count, most from {two_three}.",
         "",
     ]
-    acting = [n for n in controllers if any(r["n_actions"] for r in by[f"routes={xs[0]}"][n])]
+    acting = [n for n in controllers if any(r["n_actions"] for r in _at(by, "routes", xs[0])[n])]
     for k in xs[:2]:
         plot_action_distribution(
-            {n: by[f"routes={k}"][n] for n in acting},
+            {n: _at(by, "routes", k)[n] for n in acting},
             out / f"exp2_actions_routes{k}.png",
             display_name,
             title=f"Commands by distance travelled, {k} entry routes",
         )
         lines += [f"![actions {k} routes](exp2_actions_routes{k}.png)", ""]
+    (s2, s3), (c2, c3) = paper.value("fig14_slow_down_share"), paper.value("fig14_commands")
     lines += [
-        "Paper (Figure 14): slow-downs are 7.5 % of commands with 2 routes and ~16 % with 3; total commands "
-        "per episode 53 -> 57.",
+        f"Paper (Figure 14): slow-downs are {pct(s2)} % of commands with {trained[0]} routes and ~{pct(s3)} % with "
+        f"{trained[1]}; total commands per episode {num(c2)} -> {num(c3)}.",
         "",
     ]
     figures["routes"] = "exp2_routes.png"
     return lines
 
 
-def _blocked_section(controllers, recs, plan, baseline) -> list[str]:
+def _blocked_section(controllers, recs, plan) -> list[str]:
+    p_paper = paper.value("none_success_rate")
     lines = [
         f"## Experiment III: one random aircraft ignores every command ({plan.blocked_episodes} episodes)",
         "",
         "One-sided Z-test for a proportion (Eq. 29), H1: success with the controller < p0. Two p0: the "
         "no-controller success on these same scenarios (blocking changes nothing without commands), and the "
-        "paper's 0.383. McNemar's exact test pairs each controller with no controller on the same scenarios.",
+        f"paper's {num(p_paper)}. McNemar's exact test pairs each controller with no controller on the same "
+        "scenarios.",
         "",
         "| controller | success [95 % CI] | p0 (no controller, same scenarios) | Z | p-value | "
-        "Z vs 0.383 | p-value | McNemar p vs none |",
+        f"Z vs {num(p_paper)} | p-value | McNemar p vs none |",
         "|---|---|---|---|---|---|---|---|",
     ]
     if "none" in recs:
         p0 = summarize(recs["none"])["success_rate"]
     else:
-        p0 = PAPER["none"]["success_rate"]
+        p0 = p_paper
     for n in controllers:
         s = summarize(recs[n])
         n_ep = s["episodes"]
         z, pv = z_test_proportion(s["success_rate"], p0, n_ep) if 0 < p0 < 1 else (math.nan, math.nan)
-        z2, pv2 = z_test_proportion(s["success_rate"], 0.383, n_ep)
+        z2, pv2 = z_test_proportion(s["success_rate"], p_paper, n_ep)
         mc = (
             mcnemar_test([r["success"] for r in recs[n]], [r["success"] for r in recs["none"]])["p_value"]
             if "none" in recs
@@ -420,7 +654,9 @@ def _blocked_section(controllers, recs, plan, baseline) -> list[str]:
         )
     lines += [
         "",
-        "Paper: the PPO agent reached 0.30 on 100 episodes against p0 = 0.383, Z = -1.7, p = 0.0446: "
+        f"Paper: the PPO agent reached {paper.value('blocked_success_rate'):.2f} on "
+        f"{paper.value('blocked_episodes')} episodes against p0 = {num(p_paper)}, "
+        f"Z = {num(paper.value('blocked_z'))}, p = {num(paper.value('blocked_p_value'))}: "
         "with one aircraft not responding, the agent made the sector less safe than no controller.",
         "",
     ]

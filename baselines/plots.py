@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from uam.metrics import BIN_WIDTH
+from uam.params import SectorParams
 
 
 def _plt():
@@ -38,7 +39,13 @@ def color(name: str, i: int = 0) -> str:
     return COLORS.get(name, _OTHERS[i % len(_OTHERS)])
 
 
-def plot_comparison(summaries: dict, path: Path, paper: dict, label: Callable[[str], str]) -> None:
+def plot_comparison(summaries: dict, path: Path, paper: dict | None = None, label: Callable[[str], str] = str) -> None:
+    """Success, crossing time and commands per controller; black ticks at ``paper``'s figures
+    (by controller; default :func:`uam_baselines.paper.by_controller`)."""
+    if paper is None:
+        from uam_baselines.paper import by_controller
+
+        paper = by_controller()
     plt = _plt()
     names = list(summaries)
     y = np.arange(len(names))
@@ -94,7 +101,7 @@ def plot_action_distribution(
     for ax, t in zip(axes, ("speed-up", "slow-down")):
         ax.set_title(t)
         ax.set_xlabel("distance travelled from the entry point [m] (bin upper bound)")
-        ax.axvline(1800, color="k", lw=0.8, ls=":")
+        ax.axvline(SectorParams().route_length, color="k", lw=0.8, ls=":")  # the end of the entry route
     axes[0].set_ylabel("commands per episode")
     axes[1].legend(fontsize=8)
     fig.suptitle(title)

@@ -2,12 +2,14 @@
 
 uam-experiments --out out/report            # full report (~11 min on 2 cores)
 uam-experiments --out out/report --quick    # small samples, for a smoke test
+uam-experiments --recipe-log fast runs/fast/evaluations.csv --seeds-summary "Masked PPO" runs/seeds/seeds.json
 
 Ctrl-C stops the workers and exits with status 130.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from uam_baselines.cli import Parser, check_out_dir, cli_main, non_negative_int, positive_int
@@ -39,14 +41,48 @@ def main(argv=None) -> None:
         default=[],
         help="extra evaluations.csv (a run's) to plot as a training curve",
     )
+    p.add_argument(
+        "--recipe-log",
+        nargs=2,
+        action="append",
+        metavar=("LABEL", "CSV"),
+        default=[],
+        help="evaluations.csv of a training recipe for 'Training in minutes'; without any, the shipped "
+        "baselines/pretrained/recipes/{paper,fast}_masked.evaluations.csv where they exist",
+    )
+    p.add_argument(
+        "--seeds-summary",
+        nargs=2,
+        action="append",
+        metavar=("LABEL", "PATH"),
+        default=[],
+        help="seeds.json of a --seeds training run (or its folder) for 'Across training seeds'",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
-    for name, csv in a.training_log:
-        if not Path(csv).is_file():
-            p.error(f"--training-log {name}: {csv} is not a file")
-        head = Path(csv).read_text().split("\n", 1)[0]
-        if "timesteps" not in head or "success_rate" not in head:
-            p.error(f"--training-log {name}: {csv} is not a trainer's evaluations.csv (no timesteps/success_rate)")
+    for flag, logs in (("--training-log", a.training_log), ("--recipe-log", a.recipe_log)):
+        for name, csv in logs:
+            if not Path(csv).is_file():
+                p.error(f"{flag} {name}: {csv} is not a file")
+            head = Path(csv).read_text().split("\n", 1)[0]
+            if "timesteps" not in head or "success_rate" not in head:
+                p.error(f"{flag} {name}: {csv} is not a trainer's evaluations.csv (no timesteps/success_rate)")
+    for name, path in a.seeds_summary:
+        path = Path(path)
+        if not (path.is_file() or (path / "seeds.json").is_file() or any(path.glob("seed_*/evaluations.csv"))):
+            p.error(f"--seeds-summary {name}: {path} is neither a seeds.json nor a folder with one or seed_*/ runs")
+        file = path if path.is_file() else path / "seeds.json"
+        if file.is_file():
+            try:
+                json.loads(file.read_text())
+            except (ValueError, UnicodeDecodeError):
+                p.error(f"--seeds-summary {name}: {file} is not JSON")
+    labels = [n for n, _ in a.recipe_log]
+    if len(set(labels)) < len(labels):
+        p.error(f"--recipe-log: labels must be unique; got {labels}")
+    labels = [n for n, _ in a.seeds_summary]
+    if len(set(labels)) < len(labels):
+        p.error(f"--seeds-summary: labels must be unique; got {labels}")
     if a.backend == "ray":
         try:
             import ray  # noqa: F401
@@ -63,6 +99,8 @@ def main(argv=None) -> None:
         backend=a.backend,
         progress=not a.no_progress,
         training_logs={c: Path(f) for c, f in a.training_log},
+        recipe_logs={c: Path(f) for c, f in a.recipe_log} or None,
+        seed_summaries={c: Path(f) for c, f in a.seeds_summary},
     )
     print(f"report written to {out / 'report.md'} in {res['seconds']:.0f} s")
 

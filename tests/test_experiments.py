@@ -1,6 +1,6 @@
 """experiments writes one report with every figure it promises."""
 
-from uam_baselines.experiments import ExperimentPlan, run_experiments
+from uam_baselines.experiments import ExperimentPlan, plan_conditions, run_experiments
 
 FIGS = [
     "training_curves.png",
@@ -32,7 +32,9 @@ def test_experiments_report(tmp_path):
     text = (tmp_path / "report.md").read_text()
     for section in ("Figures 5-7", "Figures 8-10", "Figure 11", "Figures 12-14", "Experiment III", "Part III ch. 3"):
         assert section in text, section
+    assert "## Training in minutes" in text and "## Across training seeds" not in text  # no seeds given
     s = res["summary"]
+    assert list(s) == [c.label for c in plan_conditions(plan)]  # results.json's keys: the registry's labels
     assert s["baseline"]["fcfs"]["episodes"] == 100 and s["blocked"]["none"]["episodes"] == 40
     # blocking changes nothing without commands: the no-controller rate is the unblocked one on the same traffic
     assert 0.0 < s["blocked"]["none"]["success_rate"] < 1.0
