@@ -26,6 +26,7 @@ COLORS = {
     "mvp": "#17becf",
     "ppo": "#1f77b4",
     "masked": "#ff7f0e",
+    "fast": "#b8860b",
     "d2ma": "#9467bd",
     "d2mav-a": "#d62728",
 }

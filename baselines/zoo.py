@@ -45,10 +45,11 @@ CONTROLLERS = {
     "mvp": Entry("MVP", "rule", None),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
+    "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
-DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "ppo", "masked", "d2ma", "d2mav-a"]
+DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "ppo", "masked", "fast", "d2ma", "d2mav-a"]
 _RULES = {"none": NoAction, "fcfs": FCFS, "mvp": MVP}
 
 
