@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from uam_baselines.cli import json_object
-from uam_baselines.common import PPOConfig, _opt, run_training
+from uam_baselines.common import TARGET, PPOConfig, _opt, run_training
 
 from uam.centralized import CentralizedController
 from uam.params import check
@@ -28,7 +28,7 @@ RECIPES: dict[str, dict] = {
         eval_freq=65_536,
         eval_episodes=1000,
         checkpoint_freq=262_144,
-        stop_at_success=0.99,
+        stop_at_success=TARGET,
     ),
 }
 """Named recipes (``--recipe``): ``paper`` = Table 1 (the defaults); ``fast`` = many parallel

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from uam_baselines import paper
 from uam_baselines.evaluate import evaluate
 
 from uam.metrics import summarize
@@ -34,6 +35,9 @@ __all__ = [
     "save_atomic",
     "run_training",
 ]
+
+TARGET = paper.value("ppo_success_rate")
+"""The paper's success rate (99 %): the card's ``first_step_eval_success_99`` is the first evaluation at it."""
 
 EVAL_COLUMNS = [
     "timesteps",
@@ -105,7 +109,7 @@ class TrainEvalCallback(BaseCallback):
                 w.writerows(rows)
             if rows:
                 self.best_return = max(float(r["mean_return"]) for r in rows)
-                hit = [int(r["timesteps"]) for r in rows if float(r["success_rate"]) >= 0.99]
+                hit = [int(r["timesteps"]) for r in rows if float(r["success_rate"]) >= TARGET]
                 self.first_99 = hit[0] if hit else None
                 self._t0 = time.time() - float(rows[-1]["wall_time"])
                 last = rows[-1].get("train_time")
@@ -150,7 +154,7 @@ class TrainEvalCallback(BaseCallback):
             csv.DictWriter(f, fieldnames=EVAL_COLUMNS).writerow(row)
         for k in EVAL_COLUMNS[2:]:
             self.logger.record(f"eval/{k}", row[k])
-        if s["success_rate"] >= 0.99 and self.first_99 is None:
+        if s["success_rate"] >= TARGET and self.first_99 is None:
             self.first_99 = self.num_timesteps
         if s["mean_return"] > self.best_return:
             self.best_return = s["mean_return"]
