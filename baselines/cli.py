@@ -335,3 +335,35 @@ def cli_main(main: Callable[[], Any]) -> Callable[..., Any]:
 
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt(signum)
+
+
+class SignalScope:
+    """While inside ``with``: the first SIGINT/SIGTERM calls :meth:`first` (the work stops
+    cleanly), a second raises KeyboardInterrupt at once. Handlers are only installed in the
+    main thread, and the previous ones come back on exit."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self.old: dict = {}
+
+    def first(self, signum: int) -> None:
+        """What the first signal does (subclasses)."""
+
+    def _handle(self, signum, frame):
+        if self.signum is not None:
+            raise KeyboardInterrupt(signum)
+        self.signum = signum
+        self.first(signum)
+
+    def __enter__(self):
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                self.old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+        return False

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from uam_baselines import paper
+from uam_baselines.cli import SignalScope
 from uam_baselines.evaluate import evaluate
 
 from uam.metrics import summarize
@@ -451,29 +452,15 @@ def run_training(
     return card, model
 
 
-class _stop_on_signals:
+class _stop_on_signals(SignalScope):
     """While learning, SIGINT/SIGTERM ask the callback to stop at the next step;
     a second signal raises KeyboardInterrupt at once."""
 
     def __init__(self, cb: TrainEvalCallback, say: Callable[[str], None] | None):
-        self.cb, self.say, self.old = cb, say, {}
+        super().__init__()
+        self.cb, self.say = cb, say
 
-    def _handle(self, signum, frame):
-        if self.cb.stop_signal is not None:
-            raise KeyboardInterrupt(signum)
+    def first(self, signum: int) -> None:
         self.cb.stop_signal = signum
         if self.say:
             self.say(f"\n{signal.Signals(signum).name}: saving at the next step (again to abort without saving)")
-
-    def __enter__(self):
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self.old[s] = signal.signal(s, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        for s, h in self.old.items():
-            signal.signal(s, h)
-        return False

@@ -47,6 +47,8 @@ from typing import Any
 
 # no torch or SB3 at import (uam_baselines.common is imported where it is used): the
 # stop-flag actor's Ray worker imports this module and nothing heavy
+from uam_baselines.cli import SignalScope
+
 from uam.metrics import across_seeds
 
 __all__ = [
@@ -180,29 +182,9 @@ class _StopFlag:
         return self.signum
 
 
-class _DriverSignals:
-    """While the driver waits: the first SIGINT/SIGTERM is noted (and relayed to the
-    tasks), a second raises KeyboardInterrupt."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self.old: dict = {}
-
-    def _handle(self, signum, frame):
-        if self.signum is not None:
-            raise KeyboardInterrupt(signum)
-        self.signum = signum
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self.old[s] = signal.signal(s, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        for s, h in self.old.items():
-            signal.signal(s, h)
-        return False
+class _DriverSignals(SignalScope):
+    """While the driver waits: the first SIGINT/SIGTERM is noted in ``signum`` (and relayed
+    to the tasks), a second raises KeyboardInterrupt."""
 
 
 def _init_ray(n_tasks: int) -> bool:

@@ -56,6 +56,60 @@ def _live_row(b, bo, pair_i, pair_j, pair_live, ri):
 
 
 @_jit
+def _arrive_row(b, t, f, bo, status, next_arrival, arrival_pad, ri):
+    """Aircraft of row ``b`` whose arrival time has come appear at time ``t``; True if any."""
+    n = status.shape[1]
+    for i in range(n):
+        bo[B_ARRIVED, b, i] = False
+    if next_arrival[b] > t + 1e-9:
+        return False
+    tt = t + 1e-9
+    for i in range(n):
+        if status[b, i] == WAITING and f[F_ARRIVAL, b, i] <= tt:
+            status[b, i] = ACTIVE
+            bo[B_ACTIVE, b, i] = True
+            bo[B_ARRIVED, b, i] = True
+            f[F_PROGRESS, b, i] = f[F_START, b, i]
+            f[F_SPEED, b, i] = f[F_ENTRY_SPEED, b, i]
+            f[F_ENTERED, b, i] = t
+            ri[I_N_ARRIVED, b] += 1
+    next_arrival[b] = arrival_pad[b, ri[I_N_ARRIVED, b]]
+    return True
+
+
+@_jit
+def _positions_row(b, f, bo, L):
+    for i in range(bo.shape[2]):
+        before = L - f[F_PROGRESS, b, i]
+        f[F_BEFORE, b, i] = before
+        entry = before > 0.0
+        bo[B_ON_ENTRY, b, i] = entry
+        if entry:
+            f[F_X, b, i] = before * f[F_UX, b, i]
+            f[F_Y, b, i] = before * f[F_UY, b, i]
+        else:
+            f[F_X, b, i] = -before
+            f[F_Y, b, i] = 0.0
+
+
+@_jit
+def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner):
+    """Pair distances of row ``b``; marks aircraft in loss of separation; True if any."""
+    for i in range(bo.shape[2]):
+        bo[B_COLLIDED, b, i] = False
+    hit = False
+    for p in range(pair_i.size):
+        a, c = pair_i[p], pair_j[p]
+        d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
+        pair_d[b, p] = d
+        if d <= inner and pair_live[b, p]:
+            bo[B_COLLIDED, b, a] = True
+            bo[B_COLLIDED, b, c] = True
+            hit = True
+    return hit
+
+
+@_jit
 def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, arrival_pad, ri, rb,
          pair_i, pair_j, pair_d, pair_live, prm):  # fmt: skip
     """One step of every row with ``go[b]`` (see ``BatchSim.step``)."""
@@ -90,45 +144,11 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
                     bo[B_LEFT, b, i] = True
                     f[F_EXITED, b, i] = t
                     changed = True
-        for i in range(n):
-            bo[B_ARRIVED, b, i] = False
-        if next_arrival[b] <= t + 1e-9:
-            tt = t + 1e-9
-            for i in range(n):
-                if status[b, i] == WAITING and f[F_ARRIVAL, b, i] <= tt:
-                    status[b, i] = ACTIVE
-                    bo[B_ACTIVE, b, i] = True
-                    bo[B_ARRIVED, b, i] = True
-                    f[F_PROGRESS, b, i] = f[F_START, b, i]
-                    f[F_SPEED, b, i] = f[F_ENTRY_SPEED, b, i]
-                    f[F_ENTERED, b, i] = t
-                    ri[I_N_ARRIVED, b] += 1
-            next_arrival[b] = arrival_pad[b, ri[I_N_ARRIVED, b]]
-            changed = True
-        for i in range(n):
-            before = L - f[F_PROGRESS, b, i]
-            f[F_BEFORE, b, i] = before
-            entry = before > 0.0
-            bo[B_ON_ENTRY, b, i] = entry
-            if entry:
-                f[F_X, b, i] = before * f[F_UX, b, i]
-                f[F_Y, b, i] = before * f[F_UY, b, i]
-            else:
-                f[F_X, b, i] = -before
-                f[F_Y, b, i] = 0.0
+        changed |= _arrive_row(b, t, f, bo, status, next_arrival, arrival_pad, ri)
+        _positions_row(b, f, bo, L)
         if changed:
             _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        for i in range(n):
-            bo[B_COLLIDED, b, i] = False
-        hit = False
-        for p in range(pair_i.size):
-            a, c = pair_i[p], pair_j[p]
-            d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
-            pair_d[b, p] = d
-            if d <= inner and pair_live[b, p]:
-                bo[B_COLLIDED, b, a] = True
-                bo[B_COLLIDED, b, c] = True
-                hit = True
+        hit = _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner)
         if hit:
             for i in range(n):
                 if bo[B_COLLIDED, b, i]:
@@ -214,37 +234,8 @@ def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair
     """After ``BatchSim.load`` reset rows ``rows``: arrivals at t = 0, positions, pairs and
     losses of separation (marked in ``collided``), as ``load``'s numpy phases do."""
     L, inner = prm[4], prm[6]
-    n = status.shape[1]
     for b in rows:
-        t = time[b]
-        if next_arrival[b] <= t + 1e-9:
-            tt = t + 1e-9
-            for i in range(n):
-                if status[b, i] == WAITING and f[F_ARRIVAL, b, i] <= tt:
-                    status[b, i] = ACTIVE
-                    bo[B_ACTIVE, b, i] = True
-                    bo[B_ARRIVED, b, i] = True
-                    f[F_PROGRESS, b, i] = f[F_START, b, i]
-                    f[F_SPEED, b, i] = f[F_ENTRY_SPEED, b, i]
-                    f[F_ENTERED, b, i] = t
-                    ri[I_N_ARRIVED, b] += 1
-            next_arrival[b] = arrival_pad[b, ri[I_N_ARRIVED, b]]
-        for i in range(n):
-            before = L - f[F_PROGRESS, b, i]
-            f[F_BEFORE, b, i] = before
-            entry = before > 0.0
-            bo[B_ON_ENTRY, b, i] = entry
-            if entry:
-                f[F_X, b, i] = before * f[F_UX, b, i]
-                f[F_Y, b, i] = before * f[F_UY, b, i]
-            else:
-                f[F_X, b, i] = -before
-                f[F_Y, b, i] = 0.0
+        _arrive_row(b, time[b], f, bo, status, next_arrival, arrival_pad, ri)
+        _positions_row(b, f, bo, L)
         _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        for p in range(pair_i.size):
-            a, c = pair_i[p], pair_j[p]
-            d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
-            pair_d[b, p] = d
-            if d <= inner and pair_live[b, p]:
-                bo[B_COLLIDED, b, a] = True
-                bo[B_COLLIDED, b, c] = True
+        _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner)
