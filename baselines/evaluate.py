@@ -276,7 +276,8 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
         done = live & (sim.terminated | sim.active.any(axis=1)) if skip else live
         stepped = done & ~fresh
         if stepped.any():
-            np.logical_or(before, sim.arrived, out=members, where=stepped[:, None])  # the env reports these
+            # the env reports these (not an aircraft arriving as the episode ends)
+            np.logical_or(before, sim.arrived & ~sim.terminated[:, None], out=members, where=stepped[:, None])
             rep = members & stepped[:, None]
             if team:
                 r = local.team_rewards(sim, rep, commanded.any(axis=1), rp)

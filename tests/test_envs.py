@@ -333,3 +333,30 @@ def test_frames_carry_a_legend_and_a_scale_bar():
         env.step(2)
     f2 = env.render()
     np.testing.assert_array_equal(f2[top:bottom, left:right], frame[top:bottom, left:right])
+
+
+def test_aircraft_arriving_as_the_episode_ends_is_not_reported():
+    """A loss of separation on the step another aircraft arrives: the newcomer never acted, so it
+    is not in that step's dicts, and PettingZoo's parallel_to_aec steps through (it raised a
+    KeyError deleting the newcomer's action, about one api_test run in 30)."""
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    sc = uam.Scenario(
+        entry_angles=(165.0, 195.0),
+        routes=(165.0, 195.0, 165.0),
+        arrival_times=(0.0, 0.0, 1.0),
+        entry_speeds=(90.0, 90.0, 50.0),
+        start_progress=(1650.0, 1650.0, 0.0),
+    )
+    env = uam.MergeParallelEnv(n_aircraft=3)
+    env.reset(options={"scenario": sc})
+    assert env.agents == ["aircraft_0", "aircraft_1"]
+    _, rewards, terms, _, infos = env.step({a: 1 for a in env.agents})
+    assert env.sim.collision and env.sim.status[2] == 1  # aircraft 2 did arrive in the simulator
+    assert set(terms) == set(rewards) == set(infos) == {"aircraft_0", "aircraft_1"} and all(terms.values())
+    aec = parallel_to_aec(uam.MergeParallelEnv(n_aircraft=3))
+    aec.reset(options={"scenario": sc})
+    for _agent in aec.agent_iter(max_iter=20):
+        *_, term, trunc, _ = aec.last()
+        aec.step(None if term or trunc else 1)
+    assert not aec.agents

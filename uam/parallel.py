@@ -36,7 +36,8 @@ class MergeParallelEnv(ParallelEnv):
     ``possible_agents`` are ``"aircraft_0" .. "aircraft_{N-1}"`` in arrival order.
     An aircraft joins ``agents`` on the step it arrives (it is in all five dicts
     that step returns) and leaves when it exits the sector (terminated). A loss of
-    separation ends the episode for every aircraft in the sector.
+    separation ends the episode for every aircraft in the sector; an aircraft that
+    arrives on that very step is not reported (it never acted).
 
     Steps in which no aircraft is in the sector need no decision; with
     ``skip_idle=True`` (default) reset and step fly through them, so ``agents``
@@ -137,6 +138,10 @@ class MergeParallelEnv(ParallelEnv):
       agents from reset on (before: ``agents`` was empty in idle seconds, which
       broke ``parallel_to_aec``); bad actions, ``actions`` and ``options`` raise
       ``ValueError``.
+    * v0, reporting fix: an aircraft arriving on the step a loss of separation
+      ends the episode is no longer in that step's dicts (``parallel_to_aec``
+      raised a KeyError deleting the action it never had; about one run in 30 of
+      PettingZoo's ``api_test``).
     """
 
     metadata = {"name": "uam_merge_parallel_v0", "render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -328,7 +333,9 @@ class MergeParallelEnv(ParallelEnv):
         self.commanded = deltas != 0
         before = self._agent_idx
         ev = self.advance(deltas)
-        report = np.union1d(before, ev.arrived) if ev.arrived.size else before
+        # an aircraft arriving on the step the episode ends is not reported: it never acted, and
+        # an agent that is done before its first action breaks PettingZoo's parallel_to_aec
+        report = np.union1d(before, ev.arrived) if ev.arrived.size and not ev.terminated else before
         obs = self._observations(report)
         rewards = self._rewards(report, ev)
         names = [self.possible_agents[i] for i in report]
