@@ -266,6 +266,58 @@ def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed
     return traffic, label
 
 
+def add_condition_args(p: argparse.ArgumentParser) -> None:
+    """Perturbations of the evaluation traffic (the paper's Experiments II and III), for
+    commands that fly controllers (not the trainers)."""
+    g = p.add_argument_group("perturbations (the paper's experiments)")
+    g.add_argument(
+        "--blocked",
+        action="store_true",
+        help="one random aircraft per episode ignores every command, the same one for every controller "
+        "(the paper's Experiment III)",
+    )
+    g.add_argument(
+        "--entry-speed",
+        type=float,
+        default=None,
+        metavar="V",
+        help="aircraft --entry-aircraft enters at V m/s instead of the preset's speed (the paper's Figure 11)",
+    )
+    g.add_argument(
+        "--entry-aircraft",
+        type=int,
+        default=5,
+        metavar="K",
+        help="the aircraft ID (1 = first to arrive) --entry-speed applies to (default 5, as in Figure 11)",
+    )
+
+
+def condition_from_args(
+    p: argparse.ArgumentParser, a: argparse.Namespace, traffic: TrafficParams, label: str
+) -> tuple[dict[str, Any], str]:
+    """The ``Condition`` keywords (``blocked``, ``entry_speed``) of :func:`add_condition_args`'s
+    flags, checked (exit 2 naming the flag), and the label with them."""
+    from uam.params import SectorParams
+
+    kw: dict[str, Any] = {}
+    if a.blocked:
+        kw["blocked"] = "random"
+        label += ", one aircraft blocked"
+    if a.entry_speed is None:
+        if a.entry_aircraft != 5:
+            p.error("--entry-aircraft needs --entry-speed")
+        return kw, label
+    s = SectorParams()
+    n = traffic.n_aircraft
+    if not 1 <= a.entry_aircraft <= n:
+        p.error(f"--entry-aircraft must be an aircraft ID in 1..{n} (aircraft per episode); got {a.entry_aircraft}")
+    if not (s.v_min <= a.entry_speed <= s.v_max):
+        p.error(f"--entry-speed must be in [{s.v_min:g}, {s.v_max:g}] m/s (the speed envelope); got {a.entry_speed:g}")
+    kw["entry_speed"] = (a.entry_aircraft - 1, float(a.entry_speed))
+    label += f", aircraft {a.entry_aircraft} enters at {a.entry_speed:g} m/s"
+    return kw, label
+
+
 # -- files -----------------------------------------------------------------
 
 

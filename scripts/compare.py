@@ -4,6 +4,9 @@ uam-compare                              # all controllers, shipped policies, 20
 uam-compare --quick                      # 200 episodes -> out/compare_quick
 uam-compare --controllers fcfs masked --policy runs/ppo/best_model.zip --label my-ppo
 uam-compare --backend ray                # same results, on Ray (pip install 'uam-merge[ray]')
+uam-compare --blocked                    # Experiment III: one random aircraft per episode ignores commands
+uam-compare --preset figure2 --inter-arrival-mean 5                 # Experiment I: Figure 2 sector, lambda 5 s
+uam-compare --preset figure2 --entry-speed 80 --entry-aircraft 5    # Experiment II: aircraft 5 enters at 80 m/s
 
 Every value is checked (and every --policy loaded) before any episode is flown;
 Ctrl-C stops the workers and exits with status 130.
@@ -13,9 +16,11 @@ from __future__ import annotations
 
 from uam_baselines.cli import (
     Parser,
+    add_condition_args,
     add_traffic_args,
     check_out_dir,
     cli_main,
+    condition_from_args,
     non_negative_int,
     positive_int,
     preload_policies,
@@ -56,6 +61,7 @@ def main(argv=None) -> None:
     p.add_argument("--quick", action="store_true", help=f"{QUICK_EPISODES} episodes, written to out/compare_quick")
     p.add_argument("--seed", type=non_negative_int, default=2023, help="scenario k is drawn from [seed, k]")
     add_traffic_args(p)
+    add_condition_args(p)
     p.add_argument("--out", default=None, help="output folder (default: out/compare, or out/compare_quick)")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
@@ -90,8 +96,9 @@ def main(argv=None) -> None:
         except ImportError:
             p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
     traffic, label = traffic_from_args(p, a)
+    perturb, label = condition_from_args(p, a, traffic, label)
     check_out_dir(p, out)  # every check passed: now create it
-    cond = Condition(traffic=traffic, seed=a.seed, episodes=n, label=label)
+    cond = Condition(traffic=traffic, seed=a.seed, episodes=n, label=label, **perturb)
     res = compare(
         ctls,
         out,

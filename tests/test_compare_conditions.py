@@ -1,0 +1,53 @@
+"""uam-compare runs the paper's three experiments for any controller: --blocked, --entry-speed/--entry-aircraft."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+
+def _compare(tmp_path, name, *args):
+    out = tmp_path / name
+    r = subprocess.run(
+        [sys.executable, "-m", "uam_scripts.compare", "--controllers", "none", "fcfs", "--episodes", "60"]
+        + ["--out", str(out), "--no-progress", *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    return r, out
+
+
+def test_blocked_and_entry_speed_conditions(tmp_path):
+    r, plain = _compare(tmp_path, "plain")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r, blocked = _compare(tmp_path, "blocked", "--blocked")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r, fast = _compare(tmp_path, "fast", "--preset", "figure2", "--entry-speed", "80", "--entry-aircraft", "5")
+    assert r.returncode == 0, r.stderr[-2000:]
+    p, b, f = (json.loads((d / "summary.json").read_text()) for d in (plain, blocked, fast))
+    assert b["condition"].endswith("one aircraft blocked")
+    assert f["condition"] == "figure2 distribution, aircraft 5 enters at 80 m/s"
+    # a blocked aircraft ignores FCFS's commands: more commands per aircraft, different outcomes
+    assert b["summaries"]["fcfs"]["commands_per_aircraft"] > p["summaries"]["fcfs"]["commands_per_aircraft"]
+    # NoAction sends no command, so blocking changes nothing for it
+    assert b["summaries"]["none"]["success_rate"] == p["summaries"]["none"]["success_rate"]
+
+
+@pytest.mark.parametrize(
+    "args, flag",
+    [
+        (["--entry-speed", "95"], "--entry-speed"),
+        (["--entry-speed", "80", "--entry-aircraft", "0"], "--entry-aircraft"),
+        (["--entry-speed", "80", "--entry-aircraft", "11"], "--entry-aircraft"),
+        (["--entry-aircraft", "3"], "--entry-aircraft"),
+        (["--entry-speed", "fast"], "--entry-speed"),
+    ],
+)
+def test_bad_condition_flags_are_one_line_errors(tmp_path, args, flag):
+    r, out = _compare(tmp_path, "bad", *args)
+    assert r.returncode == 2 and flag in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()
