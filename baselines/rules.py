@@ -24,6 +24,19 @@ over where a rule is sequential); ``act_one`` is the same decision for one.
   the order numpy's default ``argsort`` gives them over the active slots).
   Without conflicts aircraft recover towards ``v_max``, earliest arrival first,
   unless the speed-up would create a conflict within the look-ahead.
+* :class:`FCFSBlockage`: FCFS that notices a non-responding aircraft and plans
+  around it. It remembers, per episode of the batch, the command it sent and
+  the speeds it saw; an aircraft whose speed did not change after a command
+  that should have changed it (:func:`uam.core.changes_speed`) is marked
+  blocked for the rest of the episode and never commanded again. Its merge
+  time ``distance / speed`` is then a fixed reservation: the others get the
+  first slot no earlier than FCFS would give them that is ``headway`` clear of
+  it (behind it when they follow it on its route); past the merge each follows
+  the nearest aircraft ahead on the exit. The memory follows the episodes, not
+  the batch rows: each row is matched to the previous call's rows by
+  continuity of the flight (:meth:`FCFSBlockage._align`), so rows that finish,
+  drop out or restart with a new episode (as :func:`uam_baselines.evaluate.evaluate`
+  passes only the live rows) are handled.
 """
 
 from __future__ import annotations
@@ -34,7 +47,7 @@ from uam.centralized import decode_observation
 from uam.core import changes_speed
 from uam.params import SectorParams, check
 
-__all__ = ["NoAction", "FCFS", "MVP", "RULES"]
+__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "RULES"]
 
 
 def _decode(obs: np.ndarray, sector: SectorParams) -> dict[str, np.ndarray]:
@@ -270,4 +283,164 @@ class MVP(_Rule):
         return slow & ~would_conflict
 
 
-RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP}
+class FCFSBlockage(FCFS):
+    """FCFS that detects blocked aircraft and schedules around them (see module docstring).
+
+    Stateful: :meth:`act` must be called once per step with the batch's current
+    observations; :meth:`reset` forgets every episode. Same arguments as :class:`FCFS`.
+    """
+
+    name = "FCFS-blockage"
+
+    def __init__(self, sector: SectorParams | None = None, headway: float = 2.5, min_gap: float = 200.0):
+        super().__init__(sector, headway, min_gap)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all episodes (the next call starts fresh)."""
+        self._prev: dict[str, np.ndarray] | None = None  # decoded state seen last call
+        self._cmd = np.zeros(0, dtype=np.int64)  # action sent last call, per row
+        self._seen = np.zeros((0, 0), dtype=bool)  # slots active at some step of the episode
+        self.blocked = np.zeros((0, 0), dtype=bool)  # slots detected as blocked, per row
+
+    # -- memory ------------------------------------------------------------
+    def _continues(self, old: dict[str, np.ndarray], seen: np.ndarray, new: dict[str, np.ndarray]) -> np.ndarray:
+        """Per pair of rows (old[k], new[k]): could ``new`` be the next step of ``old``'s episode?
+
+        Aircraft active in both moved by their new speed times ``dt`` (the speed
+        changing by at most one step); an aircraft that disappeared was within a
+        step of the end of the exit; an aircraft that appeared was never seen before
+        and is within a step of its entry point (an aircraft starting further along,
+        ``Scenario.start_progress``, reads as a new episode: the memory is lost).
+        A frame with nobody in the sector does not continue anything."""
+        s = self.sector
+        a0, a1 = old["active"], new["active"]
+        both = a0 & a1
+        moved = np.abs(new["progress"] - old["progress"] - new["speed"] * s.dt) < 0.5
+        dv_ok = np.abs(new["speed"] - old["speed"]) < s.v_step + 1e-3
+        ok = ~both | (moved & dv_ok)
+        left = ~(a0 & ~a1) | (old["progress"] + s.v_max * s.dt >= 2 * s.route_length - 1e-3)
+        arrived = ~(~a0 & a1) | (~seen & (new["progress"] <= s.v_max * s.dt + 1e-3))
+        # an empty sector has nothing to remember: start afresh (a new episode's first frames are empty)
+        return (ok & left & arrived).all(axis=1) & a1.any(axis=1)
+
+    def _align(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        """Index ``(B,)`` of each row's episode among the previous call's rows, -1 for a new episode.
+
+        Rows keep their relative order between calls (the live rows of a fixed
+        batch); some may be dropped and some replaced by new episodes in place."""
+        b = st["active"].shape[0]
+        old = self._prev
+        if old is None:
+            return np.full(b, -1)
+        m = old["active"].shape[0]
+        if m == b:
+            cont = self._continues(old, self._seen, st)
+            return np.where(cont, np.arange(b), -1)
+        if m < b:  # not the same batch: start afresh
+            return np.full(b, -1)
+        drop = m - b
+        # cont[j, d]: new row j continues old row j + d
+        cont = np.zeros((b, drop + 1), dtype=bool)
+        for d in range(drop + 1):
+            o = {k: v[d : d + b] for k, v in old.items()}
+            cont[:, d] = self._continues(o, self._seen[d : d + b], st)
+        out = np.full(b, -1)
+        off = 0
+        for j in range(b):
+            hit = np.flatnonzero(cont[j, off:])
+            if hit.size:
+                off += int(hit[0])
+                out[j] = j + off
+            # else: a new episode in old row j + off's place
+        return out
+
+    def _remember(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        """Update the memory for the batch ``st``; returns the blocked slots ``(B, N)``."""
+        b, n = st["active"].shape
+        src = self._align(st)
+        cont = src >= 0
+        k = np.where(cont, src, 0)
+        blocked = np.zeros((b, n), dtype=bool)
+        seen = st["active"].copy()
+        if self._prev is not None and cont.any():
+            old = self._prev
+            blocked[cont] = self.blocked[k[cont]]
+            seen[cont] |= self._seen[k[cont]]
+            # the command sent to this episode last step, and whether it took
+            a = self._cmd[k]
+            slot = np.where(a > 0, (a - 1) // 2, 0)
+            delta = np.where(a % 2 == 1, -1, 1)
+            r = np.arange(b)
+            v0 = old["speed"][k, slot]
+            should = cont & (a > 0) & changes_speed(old["active"][k, slot], v0, delta, self.sector)
+            should &= st["active"][r, slot]
+            ignored = should & (np.abs(st["speed"][r, slot] - v0) < 1e-3)
+            blocked[r[ignored], slot[ignored]] = True
+        self._prev = {key: v.copy() for key, v in st.items()}
+        self._seen = seen
+        self.blocked = blocked
+        return blocked
+
+    # -- plan --------------------------------------------------------------
+    def plan(self, st: dict[str, np.ndarray], blocked: np.ndarray) -> np.ndarray:
+        """Target speed ``(B, N)`` per slot with the ``blocked`` slots' merge times fixed."""
+        s = self.sector
+        h = self.headway
+        active, on_exit, dist, speed, progress = (st[k] for k in ("active", "on_exit", "distance", "speed", "progress"))
+        b, n = active.shape
+        target = speed.copy()
+        fixed = blocked & active & ~on_exit
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reserved = np.where(fixed, dist / np.maximum(speed, 1e-9), np.nan)  # (B, N) merge times
+        # a follower may merge at v_max behind the blocked one: leave room to slow down to its speed
+        # (one command a step, one step late) on top of the headway
+        slow_by = np.clip(s.v_max - speed, 0.0, None)
+        closing = sum(np.clip(slow_by - k * s.v_step, 0.0, None) for k in range(len(self.grid)))
+        after = reserved + h + closing / np.maximum(speed, 1e-9)  # (B, N) first slot behind a blocked one
+        t_prev = np.full(b, -np.inf)
+        for i in range(n):
+            act, ex, d = active[:, i], on_exit[:, i], dist[:, i]
+            t = np.maximum(d / s.v_max, t_prev + h)
+            # behind a blocked aircraft on the same route: after it
+            behind = fixed & (np.abs(st["angle"] - st["angle"][:, i : i + 1]) < 1e-6) & (dist < d[:, None])
+            t = np.maximum(t, np.where(behind, after, -np.inf).max(axis=1))
+            for _ in range(n):  # the first time clear of every reservation
+                clash = fixed & (t[:, None] > reserved - h + 1e-9) & (t[:, None] < after - 1e-9)
+                clash[:, i] = False
+                t = np.maximum(t, np.where(clash, after, -np.inf).max(axis=1))
+            later = t > 0
+            need = np.where(later, d / np.where(later, t, 1.0), s.v_max)
+            ok = self.grid <= (need + 1e-9)[:, None]
+            fastest = np.where(ok.any(axis=1), np.where(ok, self.grid, -np.inf).max(axis=1), s.v_min)
+            go = act & ~ex & ~fixed[:, i]
+            target[:, i] = np.where(go, fastest, target[:, i])
+            t_prev = np.where(go, t, np.where(act & ex, np.maximum(t_prev, -d / np.maximum(speed[:, i], 1e-9)), t_prev))
+        # past the merge: v_max unless closing on the nearest aircraft ahead on the exit
+        ex = active & on_exit
+        gap = progress[:, None, :] - progress[:, :, None]  # [b, i, j]: j ahead of i by
+        ahead = ex[:, None, :] & ex[:, :, None] & (gap > 0)
+        gap = np.where(ahead, gap, np.inf)
+        j = gap.argmin(axis=2)
+        near = gap.min(axis=2) < self.min_gap + s.inner_boundary
+        lead_v = np.take_along_axis(speed, j, axis=1)
+        want = np.where(near, np.minimum(s.v_max, lead_v), s.v_max)
+        return np.where(ex, want, target)
+
+    def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        blocked = self._remember(st)
+        active, speed, on_exit = st["active"], st["speed"], st["on_exit"]
+        free = active & ~blocked
+        target = self.plan(st, blocked)
+        down = free & (target < speed - 1e-9)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tte = np.where(on_exit, -1.0, st["distance"] / speed)
+        i_down = _first_argmin(tte, down)
+        up = free & (target > speed + 1e-9)
+        i_up = up.argmax(axis=1)
+        out = np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
+        self._cmd = out.astype(np.int64)
+        return out
+
+
+RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage}

@@ -12,7 +12,7 @@ import re
 from pathlib import Path
 from typing import NamedTuple
 
-from uam_baselines.rules import FCFS, MVP, NoAction
+from uam_baselines.rules import FCFS, MVP, FCFSBlockage, NoAction
 
 from uam.params import check
 
@@ -43,6 +43,7 @@ CONTROLLERS = {
     "none": Entry("NoAction", "rule", None),
     "fcfs": Entry("FCFS", "rule", None),
     "mvp": Entry("MVP", "rule", None),
+    "fcfs-blockage": Entry("FCFS-blockage", "rule", None),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
@@ -50,7 +51,7 @@ CONTROLLERS = {
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
 DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "ppo", "masked", "fast", "d2ma", "d2mav-a"]
-_RULES = {"none": NoAction, "fcfs": FCFS, "mvp": MVP}
+_RULES = {"none": NoAction, "fcfs": FCFS, "mvp": MVP, "fcfs-blockage": FCFSBlockage}
 
 
 def pretrained_path(stem: str) -> Path:
