@@ -246,7 +246,9 @@ def test_ppo_and_maskable_ppo_learn_on_the_sb3_vecenv():
     from uam_baselines.vec import MergeSB3VecEnv
 
     for algo in (PPO, MaskablePPO):
-        vec = VecMonitor(MergeSB3VecEnv(8, n_aircraft=3))
-        model = algo("MlpPolicy", vec, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
-        model.learn(256)
-        assert model.num_timesteps == 256 and len(model.ep_info_buffer) >= 0
+        vec = VecMonitor(MergeSB3VecEnv(8, n_aircraft=2))
+        model = algo("MlpPolicy", vec, n_steps=64, batch_size=128, n_epochs=1, seed=0, device="cpu")
+        model.learn(2048)
+        assert model.num_timesteps == 2048
+        # episodes ended and were reported through the VecEnv's dones (VecMonitor's episode records)
+        assert len(model.ep_info_buffer) > 0 and all(e["l"] > 0 for e in model.ep_info_buffer)
