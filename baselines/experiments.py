@@ -155,6 +155,13 @@ def run_experiments(
     return {"summary": summary, "figures": figures, "seconds": time.time() - t0}
 
 
+def _save(fig, path: Path) -> None:
+    """Lay out, write (110 dpi) and close a report figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+
+
 def _write_long_csv(path: Path, summary: dict) -> None:
     rows = []
     for cond, d in summary.items():
@@ -220,9 +227,7 @@ def _training_section(out, controllers, logs, figures) -> list[str]:
         ax.set_xlabel("training steps [millions]")
     axes[0].legend(fontsize=8)
     axes[2].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "training_curves.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "training_curves.png")
     figures["training"] = "training_curves.png"
     lines += [
         "![training curves](training_curves.png)",
@@ -289,9 +294,7 @@ def _training_speed_section(out, recipe_logs, figures) -> list[str]:
     ax.set_ylim(0, 102)
     ax.legend(fontsize=8)
     ax.set_title("Success against training time (star: first evaluation at the paper's rate)")
-    fig.tight_layout()
-    fig.savefig(out / "training_speed.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "training_speed.png")
     figures["training_speed"] = "training_speed.png"
     lines += [
         "![training speed](training_speed.png)",
@@ -447,9 +450,7 @@ def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
         ax.set_xlabel("episodes sampled")
         ax.set_ylabel("coefficient of variation sigma / mu")
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "cv_curves.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "cv_curves.png")
     figures["cv"] = "cv_curves.png"
     lines += [
         "### Coefficient of variation (Part III ch. 3)",
@@ -486,9 +487,7 @@ def _sweep_pair(out, controllers, by, xs, kind, xlabel, title, fname, baseline_t
         ax.set_xlabel(xlabel)
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(out / fname, dpi=110)
-    plt.close(fig)
+    _save(fig, out / fname)
 
 
 def _lambda_section(out, controllers, by, plan, figures) -> list[str]:
@@ -560,9 +559,7 @@ def _speed_section(out, controllers, by, plan, figures) -> list[str]:
     ax.legend(fontsize=8)
     lam = num(traffic_preset("figure2").inter_arrival_mean)
     ax.set_title(f"Experiment I: Figure 2 sector, lambda = {lam}, {plan.speed_episodes} episodes per point")
-    fig.tight_layout()
-    fig.savefig(out / "exp1_entry_speed.png", dpi=110)
-    plt.close(fig)
+    _save(fig, out / "exp1_entry_speed.png")
     figures["speed"] = "exp1_entry_speed.png"
     return [
         "### Entry speed of one aircraft (paper Figure 11)",
