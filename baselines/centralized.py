@@ -10,7 +10,7 @@ import numpy as np
 from uam_baselines.cli import json_object
 from uam_baselines.common import TARGET, PPOConfig, _opt, run_training
 
-from uam.centralized import CentralizedController
+from uam.centralized import CentralizedController, observation_size
 from uam.params import check
 from uam.scenario import sample_scenarios
 
@@ -53,8 +53,14 @@ class CentralizedConfig(PPOConfig):
     )
     env_kwargs: dict = _opt(
         {},
-        'extra keywords of uam/Merge-v0 as JSON, e.g. \'{"beta_u": 0}\' (not n_aircraft: use --n-aircraft)',
+        "extra keywords of uam/Merge-v0 as JSON, e.g. '{\"beta_u\": 0}' (not n_aircraft: use --n-aircraft)",
         type=json_object,
+    )
+    init_from: str = _opt(
+        "",
+        "start from the weights of this centralized policy file (e.g. a uam-train-imitation run's "
+        "best_model.zip): its card sets the network and the observation; the critic is trained from "
+        "there as well",
     )
 
     INT_FIELDS = PPOConfig.INT_FIELDS + ("n_envs",)
@@ -73,10 +79,47 @@ class CentralizedConfig(PPOConfig):
             make_env(self).close()
         except ValueError as e:  # a bad keyword or value fails here, before any work
             raise ValueError(f"CentralizedConfig.env_kwargs: {e}") from None
+        check(isinstance(self.init_from, str), "CentralizedConfig.init_from", "a path or ''", self.init_from)
+        self.initial_policy()  # a bad file fails here, before any work
 
     def env_arguments(self) -> dict:
         """Keywords of :class:`uam.CentralizedController` for this recipe."""
         return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
+
+    def initial_policy(self):
+        """``(spec, state_dict)`` of ``init_from`` (``None`` without it), checked against this recipe:
+        a centralized policy for ``n_aircraft`` with the observation of ``env_kwargs``."""
+        if not self.init_from:
+            return None
+        from uam_baselines.policy_io import policy_files, policy_spec, read_tensors
+
+        try:
+            zip_path, card_path, card = policy_files(self.init_from, "centralized")
+            spec = policy_spec(card, card_path)
+            state = read_tensors(zip_path)
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"CentralizedConfig.init_from: {e}") from None
+        check(
+            spec.n_aircraft == self.n_aircraft,
+            "CentralizedConfig.init_from",
+            f"a policy for N = {self.n_aircraft} (--n-aircraft)",
+            f"{self.init_from} (N = {spec.n_aircraft})",
+        )
+        mine = self.env_kwargs.get("observation", "paper")
+        theirs = spec.env_kwargs.get("observation", "paper")
+        check(
+            mine == theirs,
+            "CentralizedConfig.init_from",
+            f"a policy with the observation of --env-kwargs ({mine!r})",
+            f"{self.init_from} (observation {theirs!r})",
+        )
+        check(
+            spec.masked == self.masked,
+            "CentralizedConfig.init_from",
+            f"a {'MaskablePPO' if self.masked else 'PPO'} policy (--masked {'on' if self.masked else 'off'})",
+            f"{self.init_from} ({spec.algorithm})",
+        )
+        return spec, state
 
 
 def make_env(cfg: CentralizedConfig) -> CentralizedController:
@@ -115,7 +158,7 @@ class SB3Centralized:
         self.model = model
         self.masked = masked
         self.name = name
-        self.n_aircraft = (model.observation_space.shape[0]) // 3
+        self.n_aircraft = (model.action_space.n - 1) // 2
         self.env_kwargs = dict(env_kwargs or {})
 
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -147,16 +190,27 @@ def train_centralized(
     """Train (see :func:`uam_baselines.common.run_training` for the files written, resuming
     and interruption); returns the card (``status`` ``"done"`` or ``"interrupted"``)."""
     vec = make_vec_env(cfg)
+    init = cfg.initial_policy()
+    net_arch, activation, extra = {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)}, "tanh", {}
+    if init is not None:
+        import torch
+
+        spec, state = init
+        net_arch, activation = spec.net_arch, spec.activation
+        extra = {
+            "net_arch": dict(pi=list(net_arch["pi"]), vf=list(net_arch["vf"])),
+            "activation_fn": torch.nn.ReLU if activation == "relu" else torch.nn.Tanh,
+        }
     card = {
         "kind": "centralized",
         "algorithm": "MaskablePPO" if cfg.masked else "PPO",
         "env_id": "uam/Merge-v0",
         "n_aircraft": cfg.n_aircraft,
-        "observation_shape": [3 * cfg.n_aircraft],
+        "observation_shape": [observation_size(cfg.env_kwargs.get("observation", "paper"), cfg.n_aircraft)],
         "n_actions": 2 * cfg.n_aircraft + 1,
         "policy": {  # what a loader rebuilds the network from (uam_baselines.policy_io)
-            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-            "activation": "tanh",
+            "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])},
+            "activation": activation,
             "ortho_init": True,
             "features_extractor": None,
         },
@@ -167,7 +221,7 @@ def train_centralized(
         out_dir,
         _algo(cfg.masked),
         vec,
-        {},
+        extra,
         lambda m: SB3Centralized(m, cfg.masked),
         scen,
         card,
@@ -176,6 +230,7 @@ def train_centralized(
         verbose,
         env_kwargs=cfg.env_kwargs,
         say=say,
+        init_state=None if init is None else init[1],
     )
     return card
 
@@ -194,12 +249,13 @@ def load_centralized(path: str | Path, n_aircraft: int | None = None) -> SB3Cent
     model = load_policy_file(path, "centralized")
     zip_path, spec = model.path, model.spec
     n = n_aircraft if n_aircraft is not None else spec.n_aircraft
-    want = (3 * n,)
+    observation = spec.env_kwargs.get("observation", "paper")
+    want = (observation_size(observation, n),)
     got = tuple(model.observation_space.shape)
     check(
         got == want and model.action_space.n == 2 * n + 1,
         f"policy {zip_path.name}",
         f"a policy for N = {n} aircraft (observation {want}, {2 * n + 1} actions) to fly this env",
-        f"a policy for N = {got[0] // 3} (observation {got}, {model.action_space.n} actions)",
+        f"a policy for N = {(model.action_space.n - 1) // 2} (observation {got}, {model.action_space.n} actions)",
     )
     return SB3Centralized(model, spec.masked, name=zip_path.stem, env_kwargs=spec.env_kwargs)

@@ -250,6 +250,7 @@ def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed
     label = f"{a.preset} distribution"
     if a.inter_arrival_mean is not None:
         overrides["inter_arrival_mean"] = a.inter_arrival_mean
+        overrides["inter_arrival_range"] = None  # a fixed lambda replaces a preset's range
         label += f", lambda = {a.inter_arrival_mean:g} s"
     if a.n_routes is not None:
         n_angles = len(SectorParams().entry_angles)

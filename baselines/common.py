@@ -353,6 +353,7 @@ def run_training(
     verbose: int = 0,
     env_kwargs: dict | None = None,
     say: Callable[[str], None] | None = None,
+    init_state: dict | None = None,
 ) -> tuple[dict, Any]:
     """Create (or resume) a model, learn with evaluation and checkpoints, write the card.
 
@@ -366,7 +367,8 @@ def run_training(
     learning stops at the next step, saves a checkpoint, ``final_model.zip`` and
     the card with ``"status": "interrupted"``, and returns normally (a second
     signal aborts at once). ``wall_time_s`` adds up over resumed segments.
-    ``say`` (e.g. ``print``) is told where the files go.
+    ``say`` (e.g. ``print``) is told where the files go. ``init_state``: the policy's
+    starting weights (a state dict of the same network) for a fresh run.
     """
     from dataclasses import asdict
 
@@ -397,6 +399,8 @@ def run_training(
     else:
         out.mkdir(parents=True, exist_ok=True)
         model = algo("MlpPolicy", vec, verbose=verbose, **kw)
+        if init_state is not None:
+            model.policy.load_state_dict(init_state)
         wall_before = 0.0
     if ckpt is not None and (out / "progress.csv").exists():
         # SB3's CSV logger starts a fresh file: keep the interrupted run's log beside it

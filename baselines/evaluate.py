@@ -21,11 +21,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from uam import local
-from uam.centralized import CentralizedController, action_masks, fold_actions
-from uam.core import ACTIVE, BatchSim, changes_speed, global_observation, team_reward_terms
+from uam.centralized import CentralizedController, CommandMemory, action_masks, fold_actions
+from uam.core import ACTIVE, BatchSim, changes_speed, team_reward_terms
 from uam.metrics import BIN_WIDTH, ActionLog, episode_record
 from uam.parallel import MergeParallelEnv
-from uam.params import check
+from uam.params import OBJECTIVES, RewardParams, check
 from uam.scenario import Scenario
 
 __all__ = ["evaluate", "DEFAULT_BATCH"]
@@ -88,6 +88,28 @@ def evaluate(
     return sorted(recs, key=lambda r: r["episode"])
 
 
+class _ObjectiveReturns:
+    """Each episode's return under every objective of :data:`uam.params.OBJECTIVES` (their
+    default weights), whatever reward the env pays: ``return_paper``, ``return_delay`` in
+    the records. A step's action term counts once whatever the number of commands."""
+
+    def __init__(self, batch: int):
+        self.params = {name: RewardParams(objective=name) for name in OBJECTIVES}
+        self.ret = {name: np.zeros(batch) for name in OBJECTIVES}
+
+    def add(self, sim: BatchSim, commanded: np.ndarray, rows: np.ndarray) -> None:
+        for name, rp in self.params.items():
+            t = team_reward_terms(sim, commanded, rp)
+            np.add(self.ret[name], t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=self.ret[name], where=rows)
+
+    def clear(self, rows: np.ndarray) -> None:
+        for r in self.ret.values():
+            r[rows] = 0.0
+
+    def fields(self, b: int) -> dict[str, float]:
+        return {f"return_{name}": float(r[b]) for name, r in self.ret.items()}
+
+
 class _Row(NamedTuple):
     """One finished episode of a batch, as :func:`uam.metrics.episode_record` reads it."""
 
@@ -105,9 +127,11 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
     n = scenarios[0].n_aircraft
     kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}  # the env the policy was trained on
     one = CentralizedController(n_aircraft=n, **kw)  # resolves and checks the env's parameters
-    sector, rp = one.sector, one.reward_params
+    sector, rp, observation = one.sector, one.reward_params, one.observation
     one.close()
     sim = BatchSim(sector, n, batch)
+    memory = CommandMemory(batch, n)
+    returns = _ObjectiveReturns(batch)
     deltas = np.zeros((batch, n), dtype=np.int64)
     episode = np.full(batch, -1)
     ret = np.zeros(batch)
@@ -132,11 +156,13 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
                 arr[take] = 0
             up[take] = 0
             down[take] = 0
+            memory.clear(take)
+            returns.clear(take)
         episode[rest] = -1
 
     load(np.arange(batch))
     live = episode >= 0
-    obs = global_observation(sim)
+    obs = memory.observe(sim, observation)
     while live.any():
         rows = np.flatnonzero(live)
         masks = action_masks(sim, sector)
@@ -152,24 +178,27 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
             bins = np.minimum(sim.progress[good, slot[good]] // BIN_WIDTH, log0.n_bins - 1).astype(np.int64)
             np.add.at(up, (good[delta[good] > 0], bins[delta[good] > 0]), 1)
             np.add.at(down, (good[delta[good] < 0], bins[delta[good] < 0]), 1)
+        if observation == "compliance":
+            memory.before_step(sim, slot, delta, valid, rows=live)
         sim.step(deltas, rows=live)
+        memory.after_step(sim)
         t = team_reward_terms(sim, cmd, rp)
         np.add(ret, t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=ret, where=live)
+        returns.add(sim, cmd, live)
         ended = np.flatnonzero(live & sim.terminated)
         ct = sim.crossing_times
         for b in ended.tolist():
             log = ActionLog(sector.crossing_distance)
             log.up, log.down = up[b].copy(), down[b].copy()
             row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
-            records.append(
-                episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log, int(n_ina[b]))
-            )
+            rec = episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log, int(n_ina[b]))
+            records.append({**rec, **returns.fields(b)})
             if bar is not None:
                 bar.update(1)
         if ended.size:
             load(ended)
             live = episode >= 0
-        obs = global_observation(sim)
+        obs = memory.observe(sim, observation)
     return records
 
 
@@ -194,6 +223,7 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
     lp, rp = one.local_reward, one.reward_params
     one.close()
     sim = BatchSim(sector, n, batch)
+    returns = _ObjectiveReturns(batch)
     episode = np.full(batch, -1)
     ret = np.zeros(batch)
     n_act = np.zeros(batch, dtype=np.int64)
@@ -220,7 +250,8 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
             log = ActionLog(sector.crossing_distance)
             log.up, log.down = up[b].copy(), down[b].copy()
             row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
-            records.append(episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log))
+            rec = episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log)
+            records.append({**rec, **returns.fields(b)})
             if bar is not None:
                 bar.update(1)
 
@@ -239,6 +270,7 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
             arr[take] = 0
         up[take] = 0
         down[take] = 0
+        returns.clear(take)
         members[take] = agents()[take]
         fresh[take] = ~members[take].any(axis=1)  # with skip_idle, reset flies on to the first arrival
 
@@ -272,6 +304,7 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
         before[asking] = ask[asking]
         commanded[asking] = deltas[asking] != 0
         sim.step(deltas, rows=live)
+        returns.add(sim, (deltas != 0).any(axis=1), live)
         # rows whose env.step/reset returns now (with skip_idle, only once an aircraft is in the sector)
         done = live & (sim.terminated | sim.active.any(axis=1)) if skip else live
         stepped = done & ~fresh

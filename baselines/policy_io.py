@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uam.centralized import OBSERVATIONS, observation_size
+
 __all__ = [
     "POLICY_MEMBER",
     "OPTIMIZER_MEMBER",
@@ -338,15 +340,6 @@ def policy_spec(card: dict, card_path: str | Path) -> PolicySpec:
     if masked is not None and masked != (algorithm == "MaskablePPO"):
         raise _bad(card_path, "recipe.masked", f"{algorithm == 'MaskablePPO'} for algorithm {algo!r}", masked)
 
-    shape = card.get("observation_shape")
-    want = [3 * n] if kind == "centralized" else [4 + 5 * k]
-    if shape is not None and shape != want:
-        raise _bad(card_path, "observation_shape", f"{want} (from n_aircraft / k_intruders)", shape)
-    if kind == "centralized":
-        na = card.get("n_actions")
-        if na is not None and na != 2 * n + 1:
-            raise _bad(card_path, "n_actions", f"{2 * n + 1} (2 n_aircraft + 1)", na)
-
     env_kwargs: dict = {}
     if kind == "centralized":
         ek = card.get("env_kwargs", _get(card, "recipe.env_kwargs", card_path, required=False, default={}))
@@ -356,6 +349,21 @@ def policy_spec(card: dict, card_path: str | Path) -> PolicySpec:
             if key in ek:  # set by the card's other fields or by whoever flies the policy
                 raise _bad(card_path, "recipe.env_kwargs", f"keyword arguments other than {key!r}", ek)
         env_kwargs = {key: tuple(v) if isinstance(v, list) else v for key, v in ek.items()}
+        obs_kind = env_kwargs.get("observation", "paper")
+        if obs_kind not in OBSERVATIONS:
+            raise _bad(card_path, "recipe.env_kwargs.observation", f"one of {list(OBSERVATIONS)}", obs_kind)
+
+    shape = card.get("observation_shape")
+    if kind == "centralized":
+        want = [observation_size(env_kwargs.get("observation", "paper"), n)]
+    else:
+        want = [4 + 5 * k]
+    if shape is not None and shape != want:
+        raise _bad(card_path, "observation_shape", f"{want} (from n_aircraft / k_intruders and the observation)", shape)
+    if kind == "centralized":
+        na = card.get("n_actions")
+        if na is not None and na != 2 * n + 1:
+            raise _bad(card_path, "n_actions", f"{2 * n + 1} (2 n_aircraft + 1)", na)
     return PolicySpec(kind, algorithm, net_arch, activation, ortho, fe, n, k, env_kwargs)
 
 
@@ -384,7 +392,8 @@ def spaces_for(spec: PolicySpec):
 
     if spec.kind == "centralized":
         n = spec.n_aircraft
-        return gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32), gymnasium.spaces.Discrete(2 * n + 1)
+        d = observation_size(spec.env_kwargs.get("observation", "paper"), n)
+        return gymnasium.spaces.Box(-1.0, 1.0, (d,), dtype=np.float32), gymnasium.spaces.Discrete(2 * n + 1)
     from uam.parallel import MergeParallelEnv
 
     env = MergeParallelEnv(k_intruders=spec.k_intruders)

@@ -36,14 +36,18 @@ over where a rule is sequential); ``act_one`` is the same decision for one.
   the batch rows: each row is matched to the previous call's rows by
   continuity of the flight (:meth:`FCFSBlockage._align`), so rows that finish,
   drop out or restart with a new episode (as :func:`uam_baselines.evaluate.evaluate`
-  passes only the live rows) are handled.
+  passes only the live rows) are handled. With ``observation="compliance"`` it needs
+  no memory: an aircraft is blocked when its ``followed`` feature is -1.
+
+Every rule takes ``observation`` (``"paper"``, the default, or ``"compliance"``,
+:data:`uam.centralized.OBSERVATIONS`) and reads the first 3N values of either.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from uam.centralized import decode_observation
+from uam.centralized import OBSERVATIONS, decode_observation
 from uam.core import changes_speed
 from uam.params import SectorParams, check
 
@@ -70,13 +74,29 @@ class _Rule:
     kind = "centralized"
     name = "rule"
 
-    def __init__(self, sector: SectorParams | None = None):
+    def __init__(self, sector: SectorParams | None = None, observation: str = "paper"):
         self.sector = sector or SectorParams()
+        check(
+            observation in OBSERVATIONS,
+            f"{type(self).__name__}.observation",
+            f"one of {list(OBSERVATIONS)}",
+            observation,
+        )
+        self.observation = observation
+        # the env the rule reads (uam_baselines.evaluate builds it from env_kwargs)
+        self.env_kwargs = {} if observation == "paper" else {"observation": observation}
 
     def act(self, obs: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
-        """Actions ``(B,)`` (int64) for observations ``(B, 3N)`` (or one ``(3N,)``); ``masks`` is unused."""
+        """Actions ``(B,)`` (int64) for observations ``(B, D)`` (or one ``(D,)``) of the rule's
+        ``observation`` (``D = 3N`` or ``5N``); ``masks`` is unused. With ``"compliance"`` the
+        decoded state also holds ``last`` and ``followed`` ``(B, N)``."""
         obs = np.atleast_2d(np.asarray(obs))
-        return self._act(_decode(obs, self.sector)).astype(np.int64)
+        n = obs.shape[1] // (3 if self.observation == "paper" else 5)
+        st = _decode(obs[:, : 3 * n], self.sector)
+        if self.observation == "compliance":
+            st["last"] = obs[:, 3 * n : 4 * n]
+            st["followed"] = obs[:, 4 * n :]
+        return self._act(st).astype(np.int64)
 
     def act_one(self, obs: np.ndarray) -> int:
         """The action for one observation ``(3N,)``: :meth:`act` on a batch of one."""
@@ -106,8 +126,14 @@ class FCFS(_Rule):
 
     name = "FCFS"
 
-    def __init__(self, sector: SectorParams | None = None, headway: float = 2.5, min_gap: float = 200.0):
-        super().__init__(sector)
+    def __init__(
+        self,
+        sector: SectorParams | None = None,
+        headway: float = 2.5,
+        min_gap: float = 200.0,
+        observation: str = "paper",
+    ):
+        super().__init__(sector, observation)
         check(headway > 0, "FCFS.headway", "> 0 s", headway)
         check(min_gap >= 0, "FCFS.min_gap", ">= 0 m", min_gap)
         self.headway = float(headway)
@@ -292,8 +318,14 @@ class FCFSBlockage(FCFS):
 
     name = "FCFS-blockage"
 
-    def __init__(self, sector: SectorParams | None = None, headway: float = 2.5, min_gap: float = 200.0):
-        super().__init__(sector, headway, min_gap)
+    def __init__(
+        self,
+        sector: SectorParams | None = None,
+        headway: float = 2.5,
+        min_gap: float = 200.0,
+        observation: str = "paper",
+    ):
+        super().__init__(sector, headway, min_gap, observation)
         self.reset()
 
     def reset(self) -> None:
@@ -428,7 +460,8 @@ class FCFSBlockage(FCFS):
         return np.where(ex, want, target)
 
     def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
-        blocked = self._remember(st)
+        # the "compliance" observation shows what the memory reconstructs: no memory needed
+        blocked = st["followed"] < -0.5 if "followed" in st else self._remember(st)
         active, speed, on_exit = st["active"], st["speed"], st["on_exit"]
         free = active & ~blocked
         target = self.plan(st, blocked)

@@ -28,6 +28,7 @@ __all__ = [
 
 PRETRAINED = Path(__file__).resolve().parent / "pretrained"
 
+
 class Entry(NamedTuple):
     """A controller of the registry."""
 

@@ -74,6 +74,8 @@ def same(x, y) -> bool:
 def assert_records_equal(got, want):
     assert len(got) == len(want)
     for g, w in zip(got, want):
+        # the returns under every objective are the evaluator's own (tests/test_objectives.py)
+        g = {k: v for k, v in g.items() if not k.startswith("return_")}
         assert g.keys() == w.keys()
         assert abs(g["return"] - w["return"]) <= 1e-9, (g["episode"], g["return"], w["return"])
         bad = [k for k in g if k != "return" and not same(g[k], w[k])]

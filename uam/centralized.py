@@ -9,13 +9,16 @@ import gymnasium
 import numpy as np
 
 from uam import _kernels as K
-from uam.core import REWARD_TERMS, RewardComponents, changes_speed, global_observation, team_reward_terms
+from uam.core import RewardComponents, changes_speed, global_observation, team_reward_terms
 from uam.parallel import MergeParallelEnv
 from uam.params import RewardParams, SectorParams, TrafficParams, as_action, check, with_overrides
 
 __all__ = [
     "CentralizedController",
+    "CommandMemory",
     "NO_COMMAND",
+    "OBSERVATIONS",
+    "observation_size",
     "action_masks",
     "decode_action",
     "decode_observation",
@@ -78,6 +81,82 @@ def action_masks(sim, sector: SectorParams) -> np.ndarray:
     return m
 
 
+# -- the observations ------------------------------------------------------------
+
+OBSERVATIONS = ("paper", "compliance")
+"""The centralized observations: ``"paper"`` (Eq. 20, ``3N``) and ``"compliance"``
+(Eq. 20 followed by, per slot, the last command and whether the speed followed: ``5N``)."""
+
+
+def observation_size(observation: str, n_aircraft: int) -> int:
+    """Length of the centralized observation ``observation`` for ``n_aircraft`` slots."""
+    check(observation in OBSERVATIONS, "observation", f"one of {list(OBSERVATIONS)}", observation)
+    return (3 if observation == "paper" else 5) * n_aircraft
+
+
+class CommandMemory:
+    """What the controller has seen of its own commands, per episode and slot: the state
+    behind the ``"compliance"`` observation.
+
+    ``last`` ``(B, N)`` int8: the last command that should have changed the aircraft's
+    speed (-1 slow down, +1 speed up, 0 none yet); ``followed`` ``(B, N)`` int8: +1 if the
+    speed changed on that step, -1 if it did not (the aircraft ignores commands), 0
+    none yet. Commands that cannot change a speed (to an aircraft outside the sector or
+    at the envelope limit) are not recorded. Everything here is observable from the
+    controller's side: its own commands and the speeds before and after.
+    """
+
+    def __init__(self, batch_size: int, n_aircraft: int):
+        self.last = np.zeros((batch_size, n_aircraft), dtype=np.int8)
+        self.followed = np.zeros((batch_size, n_aircraft), dtype=np.int8)
+        self._rows = np.zeros(0, dtype=np.int64)
+        self._slots = np.zeros(0, dtype=np.int64)
+        self._delta = np.zeros(0, dtype=np.int64)
+        self._v0 = np.zeros(0)
+
+    def clear(self, rows) -> None:
+        """Forget the episodes in ``rows`` (new episodes start there)."""
+        self.last[rows] = 0
+        self.followed[rows] = 0
+
+    def before_step(self, sim, slot: np.ndarray, delta: np.ndarray, valid: np.ndarray, rows=None) -> None:
+        """Note the step's commands (:func:`fold_actions`' ``slot``, ``delta``, ``valid``)
+        and the speeds they should change, before ``sim.step``; ``rows`` (bool ``(B,)``)
+        are the episodes that step."""
+        go = (slot >= 0) & valid
+        if rows is not None:
+            go &= rows
+        r = np.flatnonzero(go)
+        self._rows, self._slots, self._delta = r, slot[r], delta[r]
+        self._v0 = sim.speed[r, self._slots].copy()
+
+    def after_step(self, sim) -> None:
+        """Record, after ``sim.step``, whether each noted command's speed followed."""
+        r, k = self._rows, self._slots
+        if r.size:
+            self.last[r, k] = self._delta
+            self.followed[r, k] = np.where(np.abs(sim.speed[r, k] - self._v0) > 1e-9, 1, -1)
+        self._rows = self._rows[:0]
+
+    def observe(self, sim, observation: str, out: np.ndarray | None = None) -> np.ndarray:
+        """The observation ``observation`` of every episode of ``sim`` (a BatchSim), ``(B, D)``
+        float32: Eq. 20 (:func:`uam.core.global_observation`), then for ``"compliance"``
+        ``last`` and ``followed`` of each slot (0 for slots not in the sector)."""
+        paper = global_observation(sim)
+        if observation == "paper":
+            if out is None:
+                return paper
+            out[...] = paper
+            return out
+        n = sim.n
+        if out is None:
+            out = np.empty((sim.batch_size, 5 * n), dtype=np.float32)
+        out[:, : 3 * n] = paper
+        np.multiply(self.last, sim.active, out=out[:, 3 * n : 4 * n], casting="unsafe")
+        np.multiply(self.followed, sim.active, out=out[:, 4 * n :], casting="unsafe")
+        return out
+
+
 class CentralizedController(gymnasium.Env):
     """Centralized merging-point controller of Santana (2023), ``uam/Merge-v0``.
 
@@ -100,7 +179,11 @@ class CentralizedController(gymnasium.Env):
     changes nothing (no counter, no time, no speed).
 
     ## Observation Space
-    ``Box(-1, 1, (3N,), float32)`` (Eq. 20). Slot i = aircraft i:
+    ``Box(-1, 1, (3N,), float32)`` (Eq. 20), or with ``observation="compliance"``
+    ``(5N,)``: the same 3N values, then for each slot the last command that should
+    have changed its speed (-1, 0 none, +1) and whether the speed followed it (+1,
+    -1 ignored, 0 none): a blocked aircraft becomes visible after one command
+    (:class:`CommandMemory`). Slot i = aircraft i:
 
     | index | feature | range mapped to [-1, 1] |
     |---|---|---|
@@ -114,7 +197,10 @@ class CentralizedController(gymnasium.Env):
     Eq. 26 with ``RewardParams`` (Table 2: L = 10, beta_s = -0.005, beta_v = 0.01,
     beta_u = -0.1): on the terminal step +L (success) or -L (collision); otherwise
     separation + speed + action terms. ``info["reward_components"]`` holds the
-    named terms; they sum to the reward.
+    named terms; they sum to the reward. ``objective="delay"`` (a field of
+    ``RewardParams``, :data:`uam.params.OBJECTIVES`) pays ``beta_t`` per
+    aircraft-second in the sector instead of the speed term, and ``-loss_penalty``
+    on a collision; its terms are ``episode``, ``separation``, ``delay``, ``action``.
 
     ## Episode End
     Terminated on the first pair at <= 75 m (collision) or when all N aircraft
@@ -146,7 +232,8 @@ class CentralizedController(gymnasium.Env):
     ## Arguments
     ``n_aircraft``; ``sector``, ``traffic``, ``reward`` dataclasses; any field of
     them as a keyword (``inter_arrival_mean=10``, ``n_routes_choices=(4,)``,
-    ``entry_angles=(165, 195)``, ``beta_u=0``, ...); ``render_mode``. Numbers may
+    ``entry_angles=(165, 195)``, ``beta_u=0``, ``objective="delay"``, ...);
+    ``observation`` (:data:`OBSERVATIONS`); ``render_mode``. Numbers may
     be Python or numpy scalars (stored as Python int/float); bools are refused
     where a number is expected. The traffic must fit the sector (``entry_speed``
     in ``[v_min, v_max]``, ``dt <= min_inter_arrival``), else ``ValueError`` at
@@ -157,6 +244,8 @@ class CentralizedController(gymnasium.Env):
 
     ## Version History
     * v0: initial version.
+    * v0, options (defaults unchanged): ``observation="compliance"``,
+      ``objective="delay"`` and the traffic fields of the ``randomized`` preset.
     * v0, info update (same id: dynamics, observations and rewards are
       unchanged): ``info["commanded"]`` is ``-1`` after action 0 (was ``None``,
       which crashed ``gymnasium.make_vec``); reset's info has every per-step key
@@ -174,8 +263,16 @@ class CentralizedController(gymnasium.Env):
         traffic: TrafficParams | None = None,
         reward: RewardParams | None = None,
         render_mode: str | None = None,
+        observation: str = "paper",
         **overrides: Any,
     ):
+        check(
+            isinstance(observation, str) and observation in OBSERVATIONS,
+            "observation",
+            f"one of {list(OBSERVATIONS)}",
+            observation,
+        )
+        self.observation = observation
         p = with_overrides(
             overrides,
             sector=sector or SectorParams(),
@@ -196,11 +293,13 @@ class CentralizedController(gymnasium.Env):
         self.reward_params = self.parallel.reward_params
         self.render_mode = render_mode
         n = self.n_aircraft = self.parallel.n_aircraft
-        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32)
+        d = observation_size(observation, n)
+        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (d,), dtype=np.float32)
         self.action_space = gymnasium.spaces.Discrete(2 * n + 1)
         self._deltas = np.zeros((1, n), dtype=np.int64)
         self._action = np.zeros(1, dtype=np.int64)
-        self._obs = np.zeros(3 * n, dtype=np.float32)
+        self._obs = np.zeros(d, dtype=np.float32)
+        self.memory = CommandMemory(1, n)
         self.n_actions = 0
         self.n_invalid = 0
         self.n_inactive = 0
@@ -213,10 +312,11 @@ class CentralizedController(gymnasium.Env):
         self.parallel.begin(options=options, rng=self.np_random)
         self.n_actions = self.n_invalid = self.n_inactive = 0
         self.last_commanded = None
-        obs = global_observation(self.sim, self._obs).copy()
+        self.memory.clear(0)
+        obs = self._observe()
         info = {
             "active": self.sim.active.copy(),
-            "reward_components": RewardComponents(dict.fromkeys(REWARD_TERMS, 0.0)),
+            "reward_components": RewardComponents(dict.fromkeys(self.reward_params.terms, 0.0)),
             "commanded": NO_COMMAND,
             "valid_action": True,
         }
@@ -245,9 +345,12 @@ class CentralizedController(gymnasium.Env):
         else:
             a = self._parse_action(action)
         self._action[0] = a
-        slot, _, ok, inactive = fold_actions(sim.batch, self._action, self._deltas)
+        slot, delta, ok, inactive = fold_actions(sim.batch, self._action, self._deltas)
         i = int(slot[0])
         valid = bool(ok[0])
+        compliance = self.observation == "compliance"
+        if compliance:
+            self.memory.before_step(sim.batch, slot, delta, ok)
         if i >= 0:
             self.n_actions += 1
             self.n_invalid += not valid
@@ -255,11 +358,13 @@ class CentralizedController(gymnasium.Env):
             ev = self.parallel.advance(self._deltas[0])
         else:
             ev = self.parallel.advance(None)
+        if compliance:
+            self.memory.after_step(sim.batch)
         self.last_commanded = None if i < 0 else i
         terms = team_reward_terms(sim.batch, slot >= 0, self.reward_params)[0].tolist()
-        comps = RewardComponents(zip(REWARD_TERMS, terms))
+        comps = RewardComponents(zip(self.reward_params.terms, terms))
         reward = terms[0] + terms[1] + terms[2] + terms[3]
-        obs = global_observation(sim, self._obs).copy()
+        obs = self._observe()
         info: dict[str, Any] = {
             "active": sim.active.copy(),
             "reward_components": comps,
@@ -279,6 +384,11 @@ class CentralizedController(gymnasium.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), bool(ev.terminated), False, info
+
+    def _observe(self) -> np.ndarray:
+        if self.observation == "paper":
+            return global_observation(self.sim, self._obs).copy()
+        return self.memory.observe(self.sim.batch, self.observation)[0]
 
     def render(self):
         i = self.last_commanded

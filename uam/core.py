@@ -413,14 +413,26 @@ def global_observation(sim, out: np.ndarray | None = None) -> np.ndarray:
 
 
 def team_reward_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams) -> np.ndarray:
-    """The paper's reward (Eqs. 22-26) after a step, per episode: ``(B, 4)`` columns
-    :data:`REWARD_TERMS` (episode, separation, speed, action); their sum is the reward.
+    """The team reward after a step, per episode: ``(B, 4)`` columns ``params.terms``
+    (:data:`uam.params.OBJECTIVES`); their sum is the reward.
 
-    On the terminal step only the episode term ``+-L``; otherwise the separation
-    term (mean over active pairs of ``beta_s (delta_o - d)`` for pairs in
-    ``[delta_i, delta_o)``), the speed term (mean of ``beta_v v`` over active
-    aircraft) and the action term (``beta_u`` where ``commanded``).
+    The paper's (Eqs. 22-26, columns :data:`REWARD_TERMS`): on the terminal step only
+    the episode term ``+-L``; otherwise the separation term (mean over active pairs of
+    ``beta_s (delta_o - d)`` for pairs in ``[delta_i, delta_o)``), the speed term (mean
+    of ``beta_v v`` over active aircraft) and the action term (``beta_u`` where
+    ``commanded``). The ``"delay"`` objective weights the separation term by ``beta_sd``
+    and replaces the speed term by ``beta_t n_active dt`` and the collision's ``-L`` by
+    ``-loss_penalty``.
     """
+    out = _paper_terms(sim, commanded, params._separation_params)
+    if params.objective == "delay":
+        live = ~sim.terminated
+        out[:, 2] = np.where(live, params.beta_t * sim.sector.dt * sim.n_active, 0.0)
+        out[:, 0] = np.where(live, 0.0, np.where(sim.success, params.terminal, -params.loss_penalty))
+    return out
+
+
+def _paper_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams) -> np.ndarray:
     sp = sim.sector
     out = np.zeros((sim.batch_size, 4))
     if sim.backend == "numba":

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -19,6 +19,7 @@ __all__ = [
     "TrafficParams",
     "RewardParams",
     "LocalRewardParams",
+    "OBJECTIVES",
     "ACTION_TYPES",
     "as_action",
     "as_float",
@@ -220,6 +221,17 @@ class TrafficParams:
             [deg] (e.g. the paper's Figure 2 sector, ``(165.0, 195.0)``) and
             ``n_routes_choices`` is ignored; if ``None`` the routes are drawn
             without replacement from the sector's angle grid.
+        inter_arrival_range: if given, ``(low, high)`` [s]: each episode draws its
+            lambda uniformly from it (``inter_arrival_mean`` is then ignored).
+        perturbed_entry_speeds: the speeds [m/s] a perturbed aircraft may enter at
+            (one drawn uniformly); used with ``perturbed_share``.
+        perturbed_share: share of episodes in which one aircraft (uniform over the
+            N) enters at one of ``perturbed_entry_speeds`` instead of ``entry_speed``.
+        blocked_share: share of episodes in which one aircraft (uniform over the N)
+            ignores every command (the paper's experiment III).
+
+    With the last four at their defaults the sampler draws exactly the paper's
+    scenarios (no extra random numbers are drawn).
     """
 
     n_aircraft: int = 10
@@ -229,10 +241,35 @@ class TrafficParams:
     entry_speed: float = 50.0
     arrival_process: str = "poisson"
     entry_angles: tuple[float, ...] | None = None
+    inter_arrival_range: tuple[float, float] | None = None
+    perturbed_entry_speeds: tuple[float, ...] | None = None
+    perturbed_share: float = 0.0
+    blocked_share: float = 0.0
 
     def __post_init__(self) -> None:
         _normalize_numbers(self)
         n = "TrafficParams"
+        rng = self.inter_arrival_range
+        if rng is not None:
+            ok = isinstance(rng, (tuple, list, np.ndarray)) and np.ndim(rng) == 1 and len(rng) == 2
+            ok = ok and all(_finite(x) for x in rng) and 0 < rng[0] <= rng[1]
+            check(ok, f"{n}.inter_arrival_range", "None or (low, high) with 0 < low <= high [s]", rng)
+            object.__setattr__(self, "inter_arrival_range", (float(rng[0]), float(rng[1])))
+        speeds = self.perturbed_entry_speeds
+        if speeds is not None:
+            ok = isinstance(speeds, (tuple, list, np.ndarray)) and np.ndim(speeds) == 1 and len(speeds) > 0
+            ok = ok and all(_finite(x) and x > 0 for x in speeds)
+            check(ok, f"{n}.perturbed_entry_speeds", "None or a non-empty tuple of speeds > 0 [m/s]", speeds)
+            object.__setattr__(self, "perturbed_entry_speeds", tuple(float(x) for x in speeds))
+        for name in ("perturbed_share", "blocked_share"):
+            v = getattr(self, name)
+            check(0.0 <= v <= 1.0, f"{n}.{name}", "in [0, 1]", v)
+        check(
+            self.perturbed_share == 0.0 or speeds is not None,
+            f"{n}.perturbed_share",
+            "0 unless perturbed_entry_speeds is given",
+            self.perturbed_share,
+        )
         angles = self.entry_angles
         if angles is not None:
             seq = isinstance(angles, (tuple, list, np.ndarray)) and np.ndim(angles) == 1
@@ -276,25 +313,70 @@ class TrafficParams:
         )
 
 
+OBJECTIVES: dict[str, tuple[str, ...]] = {
+    "paper": ("episode", "separation", "speed", "action"),
+    "delay": ("episode", "separation", "delay", "action"),
+}
+"""The team objectives and the names of their four reward terms (``info["reward_components"]``).
+
+* ``"paper"`` (Eq. 26, the default): ``+-L`` on the terminal step; otherwise
+  ``beta_s mean_pairs(delta_o - d) + beta_v mean(v) + beta_u [command]``. Its speed term is
+  positive every step, so a longer episode earns more (docs/design.md, "Objectives").
+* ``"delay"``: what an operator pays, the time every aircraft spends in the sector.
+  ``+L`` on success, ``-loss_penalty`` on a loss of separation (terminal step only);
+  otherwise ``beta_sd mean_pairs(delta_o - d) + beta_t n_active dt + beta_u [command]``.
+  Summed over a successful episode, the delay term is ``beta_t`` times the total
+  crossing time of the N aircraft (``beta_t = -0.02``: about -8.3 for 10 aircraft of
+  41.4 s). The separation term is off by default (``beta_sd = 0``): with the paper's
+  weight it sums to about -60 over an episode and outweighs everything else, so that
+  an early collision would cost less than a long safe episode.
+"""
+
+
 @dataclass(frozen=True)
 class RewardParams:
-    """The paper's team reward (Eqs. 22-26, Table 2).
+    """The team reward: the paper's (Eqs. 22-26, Table 2) or another of :data:`OBJECTIVES`.
 
     Attributes:
-        terminal: L, given as +L on success and -L on collision (terminal step only).
+        terminal: L, given as +L on success and (``"paper"``) -L on collision (terminal step only).
         beta_s: separation weight, multiplies ``outer_boundary - d`` for pairs in conflict.
-        beta_v: speed weight, multiplies each active aircraft's speed [per m/s].
+        beta_v: speed weight, multiplies each active aircraft's speed [per m/s] (``"paper"``).
         beta_u: action weight, added on any step with a command.
+        objective: one of :data:`OBJECTIVES`; ``"paper"`` is Eq. 26.
+        beta_t: cost per aircraft-second in the sector (``"delay"``; <= 0).
+        loss_penalty: penalty of a loss of separation, given as -loss_penalty (``"delay"``; >= 0).
+        beta_sd: separation weight of ``"delay"`` (as ``beta_s``; 0 = no separation term).
     """
 
     terminal: float = 10.0
     beta_s: float = -0.005
     beta_v: float = 0.01
     beta_u: float = -0.1
+    objective: str = "paper"
+    beta_t: float = -0.02
+    loss_penalty: float = 50.0
+    beta_sd: float = 0.0
 
     def __post_init__(self) -> None:
         _normalize_numbers(self)
         check(self.terminal >= 0, "RewardParams.terminal", ">= 0", self.terminal)
+        check(
+            isinstance(self.objective, str) and self.objective in OBJECTIVES,
+            "RewardParams.objective",
+            f"one of {sorted(OBJECTIVES)}",
+            self.objective,
+        )
+        check(self.beta_t <= 0, "RewardParams.beta_t", "<= 0 (a cost per aircraft-second)", self.beta_t)
+        check(self.loss_penalty >= 0, "RewardParams.loss_penalty", ">= 0", self.loss_penalty)
+        check(self.beta_sd <= 0, "RewardParams.beta_sd", "<= 0 (a penalty)", self.beta_sd)
+        # the paper's terms with the separation weight this objective uses (uam.core.team_reward_terms)
+        base = self if self.objective == "paper" else replace(self, objective="paper", beta_s=self.beta_sd)
+        object.__setattr__(self, "_separation_params", base)
+
+    @property
+    def terms(self) -> tuple[str, ...]:
+        """Names of the four reward terms of this objective (``info["reward_components"]``)."""
+        return OBJECTIVES[self.objective]
 
 
 @dataclass(frozen=True)
@@ -337,6 +419,13 @@ def check_compatible(sector: SectorParams, traffic: TrafficParams) -> None:
         f"in the speed envelope [SectorParams.v_min, SectorParams.v_max] = [{sector.v_min}, {sector.v_max}] m/s",
         traffic.entry_speed,
     )
+    for v in traffic.perturbed_entry_speeds or ():
+        check(
+            sector.v_min <= v <= sector.v_max,
+            "TrafficParams.perturbed_entry_speeds",
+            f"speeds in the envelope [SectorParams.v_min, SectorParams.v_max] = [{sector.v_min}, {sector.v_max}] m/s",
+            traffic.perturbed_entry_speeds,
+        )
     check(
         sector.dt <= traffic.min_inter_arrival,
         "SectorParams.dt",

@@ -235,10 +235,11 @@ def sample_scenario(
     """
     traffic = traffic or TrafficParams()
     sector = sector or SectorParams()
+    slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
     check(
-        traffic.min_inter_arrival * traffic.entry_speed > sector.inner_boundary,
+        traffic.min_inter_arrival * slowest > sector.inner_boundary,
         "TrafficParams.min_inter_arrival",
-        f"> inner_boundary / entry_speed = {sector.inner_boundary / traffic.entry_speed:g} s "
+        f"> inner_boundary / slowest entry speed = {sector.inner_boundary / slowest:g} s "
         "(so that two aircraft never appear inside the inner boundary of each other)",
         traffic.min_inter_arrival,
     )
@@ -256,22 +257,35 @@ def sample_scenario(
         angles = np.sort(rng.choice(grid, size=k, replace=False))
     n = traffic.n_aircraft
     route_idx = rng.integers(len(angles), size=n)
+    lam = traffic.inter_arrival_mean
+    if traffic.inter_arrival_range is not None:
+        lam = float(rng.uniform(*traffic.inter_arrival_range))
     if traffic.arrival_process == "poisson":
-        gaps = rng.poisson(traffic.inter_arrival_mean, size=n).astype(float)
+        gaps = rng.poisson(lam, size=n).astype(float)
     else:
-        gaps = rng.exponential(traffic.inter_arrival_mean, size=n)
+        gaps = rng.exponential(lam, size=n)
     gaps = np.maximum(gaps, traffic.min_inter_arrival)
     times = np.empty(n)
     for r in range(len(angles)):
         sel = route_idx == r
         times[sel] = np.cumsum(gaps[sel])
     order = np.argsort(times, kind="stable")
+    speeds = [float(traffic.entry_speed)] * n
+    blocked = None
+    # the options beyond the paper draw only when they are on, so the paper's scenarios are unchanged
+    if traffic.perturbed_share > 0 and rng.random() < traffic.perturbed_share:
+        i = int(rng.integers(n))
+        speeds[i] = float(traffic.perturbed_entry_speeds[int(rng.integers(len(traffic.perturbed_entry_speeds)))])
+    if traffic.blocked_share > 0 and rng.random() < traffic.blocked_share:
+        j = int(rng.integers(n))
+        blocked = tuple(k == j for k in range(n))
     # built from plain floats that satisfy every Scenario check (tests/test_sector.py compares)
     return Scenario._checked_elsewhere(
         entry_angles=tuple(angles.astype(float).tolist()),
         routes=tuple(angles[route_idx[order]].astype(float).tolist()),
         arrival_times=tuple(times[order].tolist()),
-        entry_speeds=(float(traffic.entry_speed),) * n,
+        entry_speeds=tuple(speeds),
+        blocked=blocked,
     )
 
 
@@ -292,9 +306,20 @@ def sample_scenarios(
 TRAFFIC_PRESETS: dict[str, TrafficParams] = {
     "training": TrafficParams(),
     "figure2": TrafficParams(entry_angles=(165.0, 195.0)),
+    "randomized": TrafficParams(
+        n_routes_choices=(2, 3, 4, 5, 6),
+        inter_arrival_range=(5.0, 25.0),
+        perturbed_entry_speeds=(30.0, 40.0, 60.0, 70.0, 80.0, 90.0),
+        perturbed_share=0.25,
+        blocked_share=0.25,
+    ),
 }
-"""Named traffic distributions: the paper's training distribution and its
-Figure 2 sector (entry routes 7 and 9, used in experiment I)."""
+"""Named traffic distributions: the paper's training distribution, its Figure 2
+sector (entry routes 7 and 9, used in experiment I), and ``randomized``, the
+paper's future-work proposal for training across conditions: lambda uniform on
+5-25 s, 2-6 entry routes, in a quarter of the episodes one aircraft entering at
+another speed of the grid (experiment II), in a quarter one aircraft ignoring
+every command (experiment III), independently."""
 
 
 def traffic_preset(name: str, **overrides: object) -> TrafficParams:

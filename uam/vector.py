@@ -20,8 +20,8 @@ from gymnasium.utils.seeding import np_random
 from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 
-from uam.centralized import NO_COMMAND, CentralizedController, action_masks, fold_actions
-from uam.core import REWARD_TERMS, BatchSim, global_observation, team_reward_terms
+from uam.centralized import NO_COMMAND, CentralizedController, CommandMemory, action_masks, fold_actions
+from uam.core import BatchSim, team_reward_terms
 from uam.params import check
 from uam.scenario import Scenario, sample_scenario
 
@@ -90,6 +90,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         check(render_mode is None, "render_mode", "None (a vector env does not render; use a single env)", render_mode)
         one = CentralizedController(**kwargs)  # checks every argument exactly as the single env does
         self.sector, self.traffic, self.reward_params = one.sector, one.traffic, one.reward_params
+        self.observation = one.observation
         n = self.n_aircraft = one.n_aircraft
         self.num_envs = b = int(num_envs)
         self.autoreset_mode = AutoresetMode(autoreset_mode)
@@ -103,7 +104,8 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         self.sim = BatchSim(self.sector, n, b, backend=backend)
         self._rngs: list[np.random.Generator | None] = [None] * b
         self._deltas = np.zeros((b, n), dtype=np.int64)
-        self._obs = np.zeros((b, 3 * n), dtype=np.float32)
+        self._obs = np.zeros((b, one.observation_space.shape[0]), dtype=np.float32)
+        self.memory = CommandMemory(b, n)
         self.n_actions = np.zeros(b, dtype=np.int64)
         self.n_invalid = np.zeros(b, dtype=np.int64)
         self.n_inactive = np.zeros(b, dtype=np.int64)
@@ -133,6 +135,10 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         self.n_actions[rows] = 0
         self.n_invalid[rows] = 0
         self.n_inactive[rows] = 0
+        self.memory.clear(rows)
+
+    def _observe(self) -> np.ndarray:
+        return self.memory.observe(self.sim, self.observation, self._obs)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
@@ -175,7 +181,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         self._load(rows, scenarios)
         self._autoreset[rows] = False
         self._started = True
-        obs = global_observation(self.sim, self._obs)
+        obs = self._observe()
         return obs.copy(), self._reset_infos(rows)
 
     def _reset_infos(self, rows: np.ndarray) -> dict[str, Any]:
@@ -185,7 +191,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         active = np.zeros((b, n), dtype=bool)
         active[rows] = self.sim.active[rows]
         comps: dict[str, Any] = {}
-        for k in REWARD_TERMS:
+        for k in self.reward_params.terms:
             comps[k] = np.zeros(b)
             comps[f"_{k}"] = mask.copy()
         commanded = np.zeros(b, dtype=np.int64)
@@ -223,17 +229,22 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
             a = np.where(fresh, 0, a)
             self._load(np.flatnonzero(fresh), None)
         go = ~fresh
-        slot, _, valid, inactive = fold_actions(sim, a, self._deltas)
+        slot, delta, valid, inactive = fold_actions(sim, a, self._deltas)
         cmd = slot >= 0
         self.n_actions += cmd
         self.n_invalid += cmd & ~valid
         self.n_inactive += inactive
+        compliance = self.observation == "compliance"
+        if compliance:
+            self.memory.before_step(sim, slot, delta, valid, rows=go)
         sim.step(self._deltas, rows=go)
+        if compliance:
+            self.memory.after_step(sim)
         terms = team_reward_terms(sim, cmd, self.reward_params)
         terms[fresh] = 0.0
         rewards = terms[:, 0] + terms[:, 1] + terms[:, 2] + terms[:, 3]
         terminated = sim.terminated & go
-        obs = global_observation(sim, self._obs)
+        obs = self._observe()
         return fresh, slot, valid, terms, rewards, terminated, obs
 
     def step_arrays(self, actions) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -259,7 +270,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
                 n_inactive=self.n_inactive[rows].copy(),
             )
             self._load(rows, None)
-            obs = global_observation(sim, self._obs)
+            obs = self._observe()
         self._autoreset[...] = False
         return obs.copy(), rewards, terminated, final
 
@@ -269,7 +280,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         truncated = np.zeros(b, dtype=bool)
         every = np.ones(b, dtype=bool)
         comps: dict[str, Any] = {}
-        for k, col in zip(REWARD_TERMS, terms.T):
+        for k, col in zip(self.reward_params.terms, terms.T):
             comps[k] = col.copy()
             comps[f"_{k}"] = every.copy()
         infos: dict[str, Any] = {
@@ -293,7 +304,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
                     final_obs[r] = obs[r].copy()
                 final_info = _restrict(infos, terminated)
                 self._load(rows, None)
-                obs = global_observation(sim, self._obs)
+                obs = self._observe()
                 infos = _merge_rows({k: v for k, v in infos.items() if k in _STEP_KEYS}, self._reset_infos(rows), rows)
                 infos.update(final_obs=final_obs, _final_obs=terminated.copy())
                 infos.update(final_info=final_info, _final_info=terminated.copy())

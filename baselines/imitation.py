@@ -1,0 +1,363 @@
+"""A centralized policy taught by a rule: DAgger (Ross, Gordon & Bagnell 2011) on the batched core.
+
+Each round flies ``n_envs`` episodes for ``steps_per_round`` steps. On every step the
+expert (a rule of :mod:`uam_baselines.rules`) says what it would do; the action flown is
+the expert's with probability ``expert_share ** round`` (round 0 = the expert only),
+else the policy's own. Every visited state is kept with the expert's action (the
+aggregated data set, at most ``max_samples``, oldest dropped first), and the policy is
+fitted to it by masked cross-entropy. So the policy learns what to do in the states
+*it* reaches, not only in the expert's.
+
+The policy is a sb3-contrib ``MaskablePPO`` model (its actor; the critic is left as
+initialised), saved as any trained policy is, with a card, so every loader and
+``uam-train-centralized --init-from`` (PPO fine-tuning) read it. It flies the env of
+``env_kwargs`` in its card: by default the ``"compliance"`` observation (with which a
+memoryless network can see a blocked aircraft) and the ``"delay"`` objective (the
+returns logged in ``evaluations.csv``).
+
+Files in the run folder: ``card.json``, ``evaluations.csv`` (one row per round: the
+columns of the PPO trainers plus ``accuracy``, the share of the round's new states
+where the policy already chose the expert's action, and ``expert_share``),
+``best_model.zip`` (highest mean return), ``final_model.zip``, ``checkpoints/``
+(every round). Ctrl-C stops after the current step, saves and marks the card
+``"interrupted"``; ``resume`` continues from the newest checkpoint with a fresh data
+set (the aggregated states are not saved).
+"""
+
+from __future__ import annotations
+
+import csv
+import signal
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from uam_baselines.cli import SignalScope
+from uam_baselines.common import EVAL_COLUMNS, TARGET, _opt, checkpoints, read_card, save_atomic, write_card
+
+from uam.centralized import OBSERVATIONS, CentralizedController
+from uam.metrics import summarize
+from uam.params import OBJECTIVES, TrafficParams, check
+from uam.scenario import sample_scenarios
+
+__all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
+
+EXPERTS = ("fcfs", "fcfs-blockage", "mvp")
+"""The rules a policy can imitate (registry names of :mod:`uam_baselines.zoo`)."""
+
+IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
+
+EVAL_SEED = 1_000_003
+"""Seed of the held-out scenarios of the evaluations (the centralized trainer's)."""
+
+
+@dataclass
+class ImitationConfig:
+    """Recipe of a DAgger run (see the module docstring)."""
+
+    total_timesteps: int = _opt(
+        3_000_000,
+        "environment steps collected over all rounds (rounds = this / (n_envs * steps_per_round))",
+        flag="--steps",
+    )
+    seed: int = _opt(0, "seeds the network, the minibatches, the mixing and the training traffic (>= 0)")
+    n_aircraft: int = _opt(10, "aircraft per episode (N)")
+    expert: str = _opt("fcfs-blockage", "the rule imitated", choices=EXPERTS)
+    observation: str = _opt("compliance", "the policy's observation (uam/Merge-v0 observation=)", choices=OBSERVATIONS)
+    objective: str = _opt("delay", "the reward of the env, logged as mean_return", choices=tuple(OBJECTIVES))
+    n_envs: int = _opt(256, "episodes flown at once on the batched core")
+    steps_per_round: int = _opt(512, "steps per episode slot per round")
+    expert_share: float = _opt(0.5, "round k flies the expert's action with probability expert_share**k, in [0, 1)")
+    n_epochs: int = _opt(2, "passes over the aggregated data set per round")
+    batch_size: int = _opt(4096, "minibatch size")
+    learning_rate: float = _opt(1e-3, "Adam learning rate", flag="--lr")
+    max_samples: int = _opt(4_000_000, "size of the aggregated data set (oldest states dropped first)")
+    net_arch: list[int] = _opt([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
+    activation: str = _opt("relu", "activation of the hidden layers", choices=("tanh", "relu"))
+    eval_episodes: int = _opt(1000, "held-out seeded episodes evaluated after every round")
+    traffic: TrafficParams = field(default_factory=TrafficParams)
+    """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
+
+    INT_FIELDS = (
+        "total_timesteps",
+        "n_aircraft",
+        "n_envs",
+        "steps_per_round",
+        "n_epochs",
+        "batch_size",
+        "max_samples",
+        "eval_episodes",
+    )
+
+    def __post_init__(self) -> None:
+        n = "ImitationConfig"
+        for name in self.INT_FIELDS:
+            v = getattr(self, name)
+            check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
+        check(
+            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
+            f"{n}.seed",
+            "an integer >= 0",
+            self.seed,
+        )
+        check(self.expert in EXPERTS, f"{n}.expert", f"one of {list(EXPERTS)}", self.expert)
+        check(self.observation in OBSERVATIONS, f"{n}.observation", f"one of {list(OBSERVATIONS)}", self.observation)
+        check(self.objective in OBJECTIVES, f"{n}.objective", f"one of {sorted(OBJECTIVES)}", self.objective)
+        check(0 <= self.expert_share < 1, f"{n}.expert_share", "in [0, 1)", self.expert_share)
+        check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
+        check(
+            len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
+            f"{n}.net_arch",
+            "one or more integers >= 1",
+            self.net_arch,
+        )
+        check(self.activation in ("tanh", "relu"), f"{n}.activation", "'tanh' or 'relu'", self.activation)
+        check(isinstance(self.traffic, TrafficParams), f"{n}.traffic", "a uam.TrafficParams", self.traffic)
+        if self.traffic.n_aircraft != self.n_aircraft:
+            self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
+        CentralizedController(**self.env_arguments()).close()  # the traffic must fit the sector
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The ``uam/Merge-v0`` options the policy flies (written to its card)."""
+        return {"observation": self.observation, "objective": self.objective}
+
+    def env_arguments(self) -> dict[str, Any]:
+        return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
+
+    @property
+    def rounds(self) -> int:
+        return max(1, -(-self.total_timesteps // (self.n_envs * self.steps_per_round)))
+
+
+def make_expert(name: str, observation: str):
+    """The rule ``name`` reading ``observation``."""
+    from uam_baselines.rules import FCFS, MVP, FCFSBlockage
+
+    cls = {"fcfs": FCFS, "fcfs-blockage": FCFSBlockage, "mvp": MVP}[name]
+    return cls(observation=observation)
+
+
+class _Stop(SignalScope):
+    def __init__(self, say):
+        super().__init__()
+        self.say = say
+
+    def first(self, signum: int) -> None:
+        if self.say:
+            self.say(f"\n{signal.Signals(signum).name}: saving at the next step (again to abort without saving)")
+
+
+def _new_model(cfg: ImitationConfig):
+    import torch
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    spaces = DummyVecEnv([lambda: CentralizedController(**cfg.env_arguments())])
+    act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
+    kw = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), activation_fn=act, ortho_init=True)
+    model = MaskablePPO("MlpPolicy", spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
+    return model
+
+
+def train_imitation(
+    cfg: ImitationConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress_bar: bool = True,
+    verbose: int = 0,
+    say=None,
+) -> dict:
+    """Run DAgger (module docstring); returns the card (``status`` ``"done"`` or ``"interrupted"``)."""
+    import torch
+    from uam_baselines.centralized import SB3Centralized
+    from uam_baselines.common import set_torch_threads
+    from uam_baselines.evaluate import evaluate
+
+    from uam.vector import MergeVectorEnv
+
+    set_torch_threads(1)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    model = _new_model(cfg)
+    policy = model.policy
+    start_round, wall_before = 0, 0.0
+    if resume:
+        found = checkpoints(out)
+        check(bool(found), "resume", f"a run folder with checkpoints under {out / 'checkpoints'}", str(out))
+        from uam_baselines.policy_io import read_tensors
+
+        policy.load_state_dict(read_tensors(found[0]))
+        old = read_card(out / "card.json") if (out / "card.json").exists() else {}
+        start_round = int(old.get("rounds_done") or 0)
+        wall_before = float(old.get("wall_time_s") or 0.0)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
+    expert = make_expert(cfg.expert, cfg.observation)
+    env_kwargs = cfg.env_kwargs
+    venv = MergeVectorEnv(num_envs=cfg.n_envs, **cfg.env_arguments())
+    dim = venv.single_observation_space.shape[0]
+    n_act = venv.single_action_space.n
+    cap = cfg.max_samples
+    d_obs = np.zeros((0, dim), dtype=np.float32)  # grown as needed, up to cap rows
+    d_mask = np.zeros((0, n_act), dtype=bool)
+    d_act = np.zeros(0, dtype=np.int64)
+    size = ptr = 0
+    rng = np.random.default_rng([cfg.seed, 17])
+    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
+    card: dict[str, Any] = {
+        "kind": "centralized",
+        "algorithm": "MaskablePPO",
+        "trainer": "imitation (DAgger)",
+        "env_id": "uam/Merge-v0",
+        "n_aircraft": cfg.n_aircraft,
+        "observation_shape": [dim],
+        "n_actions": n_act,
+        "policy": {
+            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
+            "activation": cfg.activation,
+            "ortho_init": True,
+            "features_extractor": None,
+        },
+        "env_kwargs": env_kwargs,
+        "recipe": {**asdict(cfg), "masked": True},
+        "status": "training",
+    }
+    csv_path = out / "evaluations.csv"
+    rows: list[dict] = []
+    if resume and csv_path.exists():
+        with open(csv_path) as f:
+            rows = list(csv.DictReader(f))
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=IMITATION_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    best = max((float(r["mean_return"]) for r in rows), default=-np.inf)
+    first_99 = next((int(r["timesteps"]) for r in rows if float(r["success_rate"]) >= TARGET), None)
+    write_card(out / "card.json", card)
+    if say:
+        say(
+            f"imitating {cfg.expert} into {out}/ for {cfg.rounds} rounds of {cfg.n_envs} x {cfg.steps_per_round} "
+            "steps: card.json, evaluations.csv every round, best_model.zip, checkpoints/, final_model.zip; "
+            "Ctrl-C saves and stops"
+        )
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.rounds * cfg.n_envs * cfg.steps_per_round, unit="step", desc="DAgger")
+        bar.update(start_round * cfg.n_envs * cfg.steps_per_round)
+    obs, _ = venv.reset(seed=[cfg.seed * 100_003 + i for i in range(cfg.n_envs)])
+    t0 = time.time()
+    eval_s = 0.0
+    done_rounds = start_round
+    steps = start_round * cfg.n_envs * cfg.steps_per_round
+    stop = _Stop(say)
+
+    def learner_actions(o: np.ndarray, m: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            dist = policy.get_distribution(torch.as_tensor(o), action_masks=m)
+            return dist.distribution.probs.argmax(dim=1).numpy()
+
+    with stop:
+        for k in range(start_round, cfg.rounds):
+            share = cfg.expert_share**k
+            agree = 0
+            for _ in range(cfg.steps_per_round):
+                if stop.signum is not None:
+                    break
+                masks = venv.action_masks()
+                a_e = expert.act(obs, masks)
+                a = a_e
+                if share < 1:
+                    a_l = learner_actions(obs, masks)
+                    agree += int((a_l == a_e).sum())
+                    a = np.where(rng.random(cfg.n_envs) < share, a_e, a_l)
+                b = cfg.n_envs
+                if size < cap and d_obs.shape[0] < min(cap, size + b):
+                    grow = min(cap, max(2 * d_obs.shape[0], size + b))
+                    d_obs = np.resize(d_obs, (grow, dim)) if d_obs.size else np.zeros((grow, dim), np.float32)
+                    d_mask = np.resize(d_mask, (grow, n_act)) if d_mask.size else np.zeros((grow, n_act), bool)
+                    d_act = np.resize(d_act, grow) if d_act.size else np.zeros(grow, np.int64)
+                idx = (ptr + np.arange(b)) % cap
+                d_obs[idx], d_mask[idx], d_act[idx] = obs, masks, a_e
+                ptr = (ptr + b) % cap
+                size = min(cap, size + b)
+                obs, _, _, _ = venv.step_arrays(a.astype(np.int64))
+                steps += b
+                if bar is not None:
+                    bar.update(b)
+            if stop.signum is not None:
+                break
+            # fit the actor to the aggregated data set
+            policy.set_training_mode(True)
+            n_batches = max(1, cfg.n_epochs * size // cfg.batch_size)
+            for _ in range(n_batches):
+                j = rng.integers(size, size=cfg.batch_size)
+                dist = policy.get_distribution(torch.as_tensor(d_obs[j]), action_masks=d_mask[j])
+                loss = -dist.log_prob(torch.as_tensor(d_act[j])).mean()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            policy.set_training_mode(False)
+            done_rounds = k + 1
+            te = time.time()
+            recs = evaluate(SB3Centralized(model, True, env_kwargs=env_kwargs), scen, env_kwargs, batch=len(scen))
+            s = summarize(recs)
+            eval_s += time.time() - te
+            row = {
+                "timesteps": steps,
+                "wall_time": round(wall_before + time.time() - t0, 2),
+                "train_time": round(wall_before + time.time() - t0 - eval_s, 2),
+                "success_rate": s["success_rate"],
+                "mean_return": s["mean_return"],
+                "mean_length": s["mean_length"],
+                "mean_crossing_time": s["mean_crossing_time"],
+                "invalid_share": s["invalid_share"],
+                "commands_per_aircraft": s["commands_per_aircraft"],
+                "accuracy": agree / (cfg.n_envs * cfg.steps_per_round) if share < 1 else float("nan"),
+                "expert_share": share,
+                "samples": size,
+            }
+            with open(csv_path, "a", newline="") as f:
+                csv.DictWriter(f, fieldnames=IMITATION_COLUMNS).writerow(row)
+            if say and verbose:
+                say(f"round {k}: {row}")
+            model.num_timesteps = steps
+            save_atomic(model, out / "checkpoints" / f"ckpt_{steps}_steps.zip")
+            if s["mean_return"] > best:
+                best = s["mean_return"]
+                save_atomic(model, out / "best_model.zip")
+            if s["success_rate"] >= TARGET and first_99 is None:
+                first_99 = steps
+            write_card(out / "card.json", {**card, "timesteps": steps, "rounds_done": done_rounds})
+    if bar is not None:
+        bar.close()
+    interrupted = stop.signum is not None
+    model.num_timesteps = steps
+    if interrupted:
+        save_atomic(model, out / "checkpoints" / f"ckpt_{steps}_steps.zip")
+    save_atomic(model, out / "final_model.zip")
+    if not (out / "best_model.zip").exists():
+        save_atomic(model, out / "best_model.zip")
+    wall = time.time() - t0
+    card.update(
+        status="interrupted" if interrupted else "done",
+        timesteps=int(steps),
+        rounds_done=done_rounds,
+        wall_time_s=round(wall_before + wall, 1),
+        steps_per_s=round(steps / max(wall_before + wall, 1e-9), 1),
+        best_eval_mean_return=float(best),
+        first_step_eval_success_99=first_99,
+        interrupted_by=signal.Signals(stop.signum).name if interrupted else None,
+        stopped_at_success=False,
+    )
+    write_card(out / "card.json", card)
+    if interrupted and say:
+        say(
+            f"interrupted at step {steps:,}: saved {out / 'final_model.zip'} and {out / 'card.json'} "
+            "(status 'interrupted'); continue with the same command and --resume"
+        )
+    return card
