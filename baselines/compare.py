@@ -31,6 +31,8 @@ COLUMNS = [
     "inactive_share",
     "mean_length",
     "mean_return",
+    "mean_return_paper",
+    "mean_return_delay",
 ]
 
 
@@ -78,6 +80,7 @@ def summary_table(summaries: dict[str, dict], name=display_name) -> list[list[st
             "invalid share",
             "to inactive aircraft",
             "episode length [s]",
+            "return: paper / delay",
         ]
     ]
     for c, s in summaries.items():
@@ -91,6 +94,7 @@ def summary_table(summaries: dict[str, dict], name=display_name) -> list[list[st
                 _fmt(s["invalid_share"], True),
                 _fmt(s.get("inactive_share", 0.0), True),
                 _fmt(s["mean_length"]),
+                f"{_fmt(s.get('mean_return_paper', math.nan))} / {_fmt(s.get('mean_return_delay', math.nan), nd=2)}",
             ]
         )
     return rows
@@ -181,6 +185,8 @@ def compare(
         "collision",
         "length",
         "return",
+        "return_paper",
+        "return_delay",
         "mean_crossing_time",
         "n_actions",
         "n_invalid",
@@ -228,7 +234,10 @@ def _markdown(summaries, paired, rows, cond, ref, name=display_name) -> str:
         f"{cond.episodes} seeded scenarios (seed {cond.seed}), identical for every controller; "
         "deterministic policies. Crossing time: mean over the aircraft of successful episodes. "
         "Invalid: commands that change nothing (aircraft not in the sector or at the speed limit); "
-        "'to inactive aircraft' counts only the former, which is what the paper calls invalid actions.",
+        "'to inactive aircraft' counts only the former, which is what the paper calls invalid actions. "
+        "Return: the mean episode return under the paper's objective (Eq. 26; its speed term pays for "
+        "every second in the sector) and under the delay objective (-0.02 per aircraft-second, +10 on "
+        "success, -50 on a loss of separation, -0.1 per command; `uam.params.OBJECTIVES`).",
         "",
         _md_table(rows),
         "",

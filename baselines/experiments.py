@@ -147,6 +147,7 @@ def run_experiments(
     report += _speed_section(out, controllers, by, plan, figures)
     report += _routes_section(out, controllers, by, plan, figures)
     report += _blocked_section(controllers, _at(by, "blocked"), plan)
+    report += _scheduler_section(controllers, conds, by)
     report += [f"_Generated in {time.time() - t0:.0f} s with {workers or 'all'} workers._", ""]
     (out / "report.md").write_text("\n".join(report))
     summary = {label: {n: summarize(v) for n, v in d.items() if v} for label, d in by.items()}
@@ -434,6 +435,11 @@ def _baseline_section(out, controllers, recs, plan, figures) -> list[str]:
         f"steps; no controller ~{pct(round(paper.value('none_success_rate'), 2))} %, "
         f"{num(paper.value('none_crossing_time'))} s.",
         "",
+        "The last column is each controller's mean return under the two objectives of `uam.params.OBJECTIVES`: "
+        "the paper's Eq. 26, whose speed term pays for every second an aircraft stays in the sector, and "
+        "`delay` (-0.02 per aircraft-second, +10 on success, -50 on a loss of separation, -0.1 per command). "
+        "A controller that ranks higher under the first and lower under the second is being paid for delay.",
+        "",
     ]
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
@@ -657,4 +663,42 @@ def _blocked_section(controllers, recs, plan) -> list[str]:
         "with one aircraft not responding, the agent made the sector less safe than no controller.",
         "",
     ]
+    return lines
+
+
+SCHEDULERS = ("fcfs", "mvp", "fcfs-blockage")
+"""The rules every learned controller is paired against in "Against the rules"."""
+
+
+def _scheduler_section(controllers, conds, by) -> list[str]:
+    """The robust policy (and any policy file flown) against the rules of :data:`SCHEDULERS` that were
+    flown, in every condition: success of both and McNemar's exact test on the same scenarios."""
+    rules = [r for r in SCHEDULERS if r in controllers]
+    learned = [c for c in controllers if c == "robust" or str(c).endswith(".zip")]
+    if not rules or not learned:
+        return []
+    lines = [
+        "## Against the rules",
+        "",
+        "The robust policy (and any policy file given) against "
+        + ", ".join(display_name(r) for r in rules)
+        + " in every condition "
+        "above, on the same scenarios: success rates, and McNemar's exact test (p) on the episodes only one "
+        "of the two won (+: the learned controller won more of them).",
+        "",
+        "| condition | controller | success | " + " | ".join(f"vs {display_name(r)}" for r in rules) + " |",
+        "|---|---|---|" + "---|" * len(rules),
+    ]
+    for c in conds:
+        recs = by[c.label]
+        for n in learned:
+            s = summarize(recs[n])["success_rate"]
+            cells = []
+            for r in rules:
+                m = mcnemar_test([x["success"] for x in recs[n]], [x["success"] for x in recs[r]])
+                sr = summarize(recs[r])["success_rate"]
+                sign = "+" if m["a_only"] > m["b_only"] else ("-" if m["a_only"] < m["b_only"] else "=")
+                cells.append(f"{100 * sr:.1f} %, {sign} p = {m['p_value']:.2g}")
+            lines.append(f"| {c.label} | {display_name(n)} | {100 * s:.1f} % | " + " | ".join(cells) + " |")
+    lines.append("")
     return lines
