@@ -1,0 +1,229 @@
+"""uam-train-imitation (DAgger on the batched core) and uam-train-centralized --init-from, tiny runs."""
+
+import csv
+import importlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("sb3_contrib")
+
+from uam_baselines.evaluate import evaluate  # noqa: E402
+from uam_baselines.imitation import IMITATION_COLUMNS, make_expert  # noqa: E402
+from uam_baselines.policy_io import read_tensors  # noqa: E402
+from uam_baselines.zoo import make_controller  # noqa: E402
+
+import uam  # noqa: E402
+
+TINY = [
+    "--steps",
+    "4096",
+    "--n-envs",
+    "16",
+    "--steps-per-round",
+    "128",
+    "--eval-episodes",
+    "20",
+    "--n-epochs",
+    "1",
+    "--batch-size",
+    "256",
+    "--net-arch",
+    "32",
+    "32",
+    "--seed",
+    "3",
+    "--no-progress",
+]
+COMPLIANCE_DELAY = '{"observation": "compliance", "objective": "delay"}'
+
+
+def cli(module, *args, timeout=180):
+    return subprocess.run(
+        [sys.executable, "-m", f"uam_scripts.{module}", *args], capture_output=True, text=True, timeout=timeout
+    )
+
+
+def strict_json(path: Path) -> dict:
+    def refuse(c):
+        raise ValueError(f"{path} holds {c}, which is not JSON")
+
+    return json.loads(Path(path).read_text(), parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def dagger(tmp_path_factory):
+    out = tmp_path_factory.mktemp("imitation") / "run"
+    r = cli("train_imitation", "--out", str(out), *TINY)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr
+    return out
+
+
+def test_tiny_run_writes_card_log_and_policies(dagger):
+    card = strict_json(dagger / "card.json")
+    assert card["status"] == "done" and card["kind"] == "centralized" and card["algorithm"] == "MaskablePPO"
+    assert card["env_kwargs"] == {"observation": "compliance", "objective": "delay"}
+    assert card["observation_shape"] == [50] and card["n_actions"] == 21
+    assert card["policy"]["net_arch"] == {"pi": [32, 32], "vf": [32, 32]} and card["policy"]["activation"] == "relu"
+    assert card["timesteps"] == 4096 and card["rounds_done"] == 2  # 4096 / (16 x 128)
+    assert card["recipe"]["expert"] == "fcfs-blockage" and card["recipe"]["seed"] == 3
+    with open(dagger / "evaluations.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == IMITATION_COLUMNS
+    assert [int(r["timesteps"]) for r in rows] == [2048, 4096]
+    assert [float(r["expert_share"]) for r in rows] == [1.0, 0.5]  # round 0 flies the expert only
+    assert [int(r["samples"]) for r in rows] == [2048, 4096]
+    for r in rows:
+        assert 0.0 <= float(r["success_rate"]) <= 1.0 and float(r["invalid_share"]) == 0.0
+    assert 0.0 <= float(rows[1]["accuracy"]) <= 1.0
+    assert card["best_eval_mean_return"] == max(float(r["mean_return"]) for r in rows)
+    for name in (
+        "best_model.zip",
+        "final_model.zip",
+        "checkpoints/ckpt_2048_steps.zip",
+        "checkpoints/ckpt_4096_steps.zip",
+    ):
+        assert (dagger / name).is_file(), name
+
+
+def test_the_policy_loads_and_flies_the_compliance_env(dagger):
+    ctl = make_controller(str(dagger / "best_model.zip"))
+    assert ctl.kind == "centralized" and ctl.n_aircraft == 10 and ctl.masked
+    assert ctl.env_kwargs == {"observation": "compliance", "objective": "delay"}
+    scs = uam.sample_scenarios(8, 24, uam.traffic_preset("randomized"))
+    assert any(s.blocked is not None for s in scs)
+    recs = evaluate(ctl, scs)
+    assert len(recs) == 24
+    for r in recs:
+        assert r["n_invalid"] == 0  # masked
+        assert r["return"] == r["return_delay"]  # the card's env pays the delay objective
+    # the same weights as what the card's last evaluation flew: the best round's return, reproduced
+    with open(dagger / "evaluations.csv") as f:
+        rows = list(csv.DictReader(f))
+    from uam_baselines.imitation import EVAL_SEED
+
+    held_out = uam.sample_scenarios(EVAL_SEED, 20)
+    again = np.mean([r["return"] for r in evaluate(ctl, held_out)])
+    assert min(abs(again - float(r["mean_return"])) for r in rows) < 1e-9
+
+
+@pytest.mark.parametrize(
+    "args, flag",
+    [
+        (["--expert", "nope"], "--expert"),
+        (["--expert-share", "1.0"], "--expert-share"),
+        (["--expert-share", "-0.5"], "--expert-share"),
+        (["--observation", "x"], "--observation"),
+        (["--objective", "x"], "--objective"),
+        (["--n-envs", "0"], "--n-envs"),
+        (["--steps", "0"], "--steps"),
+        (["--net-arch", "0"], "--net-arch"),
+        (["--lr", "0"], "--lr"),
+        (["--preset", "moon"], "--preset"),
+    ],
+)
+def test_bad_imitation_flags_exit_2_naming_the_flag(tmp_path, capsys, monkeypatch, args, flag):
+    main = importlib.import_module("uam_scripts.train_imitation").main
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(tmp_path / "r"), *args, "--no-progress"])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert e.value.code == 2, err[-2000:]
+    assert len(lines) == 1 and flag in lines[0], err
+    assert not (tmp_path / "r").exists(), "created files before failing"
+
+
+@pytest.mark.xfail(
+    strict=True, raises=TypeError, reason="library bug: MVP takes no observation=, so --expert mvp crashes"
+)
+@pytest.mark.parametrize("observation", ["paper", "compliance"])
+def test_every_listed_expert_can_be_built(observation):
+    from uam_baselines.imitation import EXPERTS
+
+    for name in EXPERTS:
+        assert make_expert(name, observation).observation == observation
+
+
+def test_fine_tune_from_the_imitation_policy(dagger, tmp_path):
+    out = tmp_path / "ft"
+    r = cli(
+        "train_centralized",
+        "--init-from",
+        str(dagger / "best_model.zip"),
+        "--masked",
+        "--env-kwargs",
+        COMPLIANCE_DELAY,
+        "--recipe",
+        "fast",
+        "--steps",
+        "2048",
+        "--n-envs",
+        "8",
+        "--n-steps",
+        "64",
+        "--batch-size",
+        "64",
+        "--eval-freq",
+        "1024",
+        "--eval-episodes",
+        "10",
+        "--no-progress",
+        "--out",
+        str(out),
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    init = strict_json(dagger / "card.json")
+    card = strict_json(out / "card.json")
+    assert card["status"] == "done" and card["algorithm"] == "MaskablePPO"
+    assert card["policy"]["net_arch"] == init["policy"]["net_arch"] == {"pi": [32, 32], "vf": [32, 32]}
+    assert card["policy"]["activation"] == init["policy"]["activation"] == "relu"
+    assert card["observation_shape"] == [50]
+    assert card["recipe"]["init_from"] == str(dagger / "best_model.zip")
+    assert card["recipe"]["env_kwargs"] == {"observation": "compliance", "objective": "delay"}
+    with open(out / "evaluations.csv") as f:
+        assert [int(x["timesteps"]) for x in csv.DictReader(f)] == [1024, 2048]
+    # the network started from the imitation's weights: same layers, trained a little
+    before, after = read_tensors(dagger / "best_model.zip"), read_tensors(out / "final_model.zip")
+    assert {k: tuple(v.shape) for k, v in before.items()} == {k: tuple(v.shape) for k, v in after.items()}
+    for k in ("mlp_extractor.policy_net.0.weight", "mlp_extractor.policy_net.2.weight"):
+        rel = float((after[k] - before[k]).norm() / before[k].norm())
+        # a fresh orthogonal init would be ~sqrt(2) away; 2048 steps of PPO move it a few per cent
+        assert 0.0 < rel < 0.3, (k, rel)
+    # the fine-tuned policy loads and flies as any policy file
+    ctl = make_controller(str(out / "best_model.zip"))
+    assert ctl.env_kwargs == {"observation": "compliance", "objective": "delay"}
+    recs = evaluate(ctl, uam.sample_scenarios(1, 8))
+    assert all(x["return"] == x["return_delay"] for x in recs)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--masked"],  # the paper's observation: the policy reads the compliance one
+        ["--masked", "--env-kwargs", '{"observation": "paper"}'],
+        ["--env-kwargs", COMPLIANCE_DELAY],  # PPO, not MaskablePPO
+        ["--masked", "--env-kwargs", COMPLIANCE_DELAY, "--n-aircraft", "5"],
+        ["--masked", "--env-kwargs", COMPLIANCE_DELAY, "--init-from-missing"],
+    ],
+    ids=["paper-obs", "paper-obs-explicit", "not-masked", "n-aircraft", "missing-file"],
+)
+def test_init_from_mismatch_exits_2_naming_the_flag(dagger, tmp_path, capsys, monkeypatch, args):
+    main = importlib.import_module("uam_scripts.train_centralized").main
+    monkeypatch.chdir(tmp_path)
+    policy = str(dagger / "best_model.zip")
+    if "--init-from-missing" in args:
+        args = [a for a in args if a != "--init-from-missing"]
+        policy = str(tmp_path / "nowhere.zip")
+    with pytest.raises(SystemExit) as e:
+        main(["--out", str(tmp_path / "r"), "--init-from", policy, *args, "--no-progress"])
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert e.value.code == 2, err[-2000:]
+    assert len(lines) == 1 and "--init-from" in lines[0], err
+    assert not (tmp_path / "r").exists(), "created files before failing"
