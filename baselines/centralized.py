@@ -3,7 +3,7 @@ and its invalid-action-masked variant (sb3-contrib MaskablePPO)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -197,6 +197,7 @@ def train_centralized(
 
         spec, state = init
         net_arch, activation = spec.net_arch, spec.activation
+        cfg = replace(cfg, net_arch=list(net_arch["pi"]))  # the card's recipe names the network flown
         extra = {
             "net_arch": dict(pi=list(net_arch["pi"]), vf=list(net_arch["vf"])),
             "activation_fn": torch.nn.ReLU if activation == "relu" else torch.nn.Tanh,

@@ -199,8 +199,14 @@ class MVP(_Rule):
 
     name = "MVP"
 
-    def __init__(self, sector: SectorParams | None = None, r_protect: float = 150.0, t_lookahead: float = 30.0):
-        super().__init__(sector)
+    def __init__(
+        self,
+        sector: SectorParams | None = None,
+        r_protect: float = 150.0,
+        t_lookahead: float = 30.0,
+        observation: str = "paper",
+    ):
+        super().__init__(sector, observation)
         check(r_protect > 0, "MVP.r_protect", "> 0 m", r_protect)
         check(t_lookahead > 0, "MVP.t_lookahead", "> 0 s", t_lookahead)
         self.r_protect = float(r_protect)

@@ -238,7 +238,6 @@ def test_fcfs_reads_the_first_3n_values_of_the_compliance_observation(blocked_sc
     assert _records(evaluate(FCFS(), sc)) == _records(evaluate(rule, sc))
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason="library bug: MVP.__init__ takes no observation=")
 def test_mvp_takes_the_observation_like_every_rule(blocked_scenarios):
     sc = blocked_scenarios[:30]
     assert _records(evaluate(MVP(), sc)) == _records(evaluate(MVP(observation="compliance"), sc))

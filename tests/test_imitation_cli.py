@@ -139,9 +139,6 @@ def test_bad_imitation_flags_exit_2_naming_the_flag(tmp_path, capsys, monkeypatc
     assert not (tmp_path / "r").exists(), "created files before failing"
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError, reason="library bug: MVP takes no observation=, so --expert mvp crashes"
-)
 @pytest.mark.parametrize("observation", ["paper", "compliance"])
 def test_every_listed_expert_can_be_built(observation):
     from uam_baselines.imitation import EXPERTS

@@ -303,9 +303,6 @@ def test_bad_objective_message_lists_the_objectives():
     assert "'delay'" in str(e.value) and "'paper'" in str(e.value) and "'speed'" in str(e.value)
 
 
-@pytest.mark.xfail(
-    strict=True, reason="library bug: uam.team_reward labels the terms with REWARD_TERMS whatever the objective"
-)
 def test_team_reward_names_the_terms_of_its_objective():
     sim = uam.MergeSim()
     sim.reset(uam.sample_scenarios(0, 1)[0])

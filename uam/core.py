@@ -615,7 +615,7 @@ class MergeSim:
 
 
 def team_reward(sim: MergeSim, commanded: bool, params: RewardParams) -> RewardComponents:
-    """The paper's reward (Eqs. 22-26) after a step of one episode, as named components
+    """The team reward after a step of one episode, as the named components of ``params.terms``
     (:func:`team_reward_terms` for B = 1)."""
     t = team_reward_terms(sim.batch, np.array([commanded]), params)[0]
-    return RewardComponents(zip(REWARD_TERMS, t.tolist()))
+    return RewardComponents(zip(params.terms, t.tolist()))
