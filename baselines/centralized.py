@@ -197,11 +197,16 @@ def train_centralized(
 
         spec, state = init
         net_arch, activation = spec.net_arch, spec.activation
-        cfg = replace(cfg, net_arch=list(net_arch["pi"]))  # the card's recipe names the network flown
+        cfg = replace(cfg, net_arch=list(net_arch["pi"]) or list(net_arch["vf"]))  # the network flown
         extra = {
             "net_arch": dict(pi=list(net_arch["pi"]), vf=list(net_arch["vf"])),
             "activation_fn": torch.nn.ReLU if activation == "relu" else torch.nn.Tanh,
         }
+        if spec.features_extractor:
+            from uam_baselines.policy_io import _extractor_class
+
+            fe = dict(spec.features_extractor)
+            extra.update(features_extractor_class=_extractor_class(fe.pop("class")), features_extractor_kwargs=fe)
     card = {
         "kind": "centralized",
         "algorithm": "MaskablePPO" if cfg.masked else "PPO",
@@ -213,7 +218,7 @@ def train_centralized(
             "net_arch": {"pi": list(net_arch["pi"]), "vf": list(net_arch["vf"])},
             "activation": activation,
             "ortho_init": True,
-            "features_extractor": None,
+            "features_extractor": dict(init[0].features_extractor) if init and init[0].features_extractor else None,
         },
     }
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, make_env(cfg).traffic)

@@ -240,6 +240,13 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--n-routes", type=int, nargs="+", default=None, help="override the preset's entry-route counts (1..13)"
     )
+    g.add_argument(
+        "--blocked-share",
+        type=float,
+        default=None,
+        metavar="P",
+        help="override the preset's share of episodes with one aircraft ignoring every command (0..1)",
+    )
 
 
 def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed: Any) -> tuple[TrafficParams, str]:
@@ -259,10 +266,14 @@ def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed
             p.error(f"--n-routes must be integers in 1..{n_angles} (the sector's entry routes); got {bad}")
         overrides["n_routes_choices"] = tuple(a.n_routes)
         label += f", {'/'.join(map(str, a.n_routes))} entry routes"
+    if getattr(a, "blocked_share", None) is not None:
+        overrides["blocked_share"] = a.blocked_share
+        label += f", {100 * a.blocked_share:g} % of episodes with a blocked aircraft"
     try:
         traffic = traffic_preset(a.preset, **overrides)
     except ValueError as e:
         msg = str(e).replace("TrafficParams.inter_arrival_mean", "--inter-arrival-mean")
+        msg = msg.replace("TrafficParams.blocked_share", "--blocked-share")
         p.error(msg.replace("TrafficParams.n_routes_choices", "--n-routes"))
     return traffic, label
 

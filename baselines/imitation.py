@@ -73,9 +73,24 @@ class ImitationConfig:
     n_epochs: int = _opt(2, "passes over the aggregated data set per round")
     batch_size: int = _opt(4096, "minibatch size")
     learning_rate: float = _opt(1e-3, "Adam learning rate", flag="--lr")
+    blocked_weight: float = _opt(
+        4.0,
+        "loss weight of the states in which an aircraft has been seen ignoring a command (compliance "
+        "observation; they are few and the plan around that aircraft is the hard part), >= 1",
+    )
     max_samples: int = _opt(4_000_000, "size of the aggregated data set (oldest states dropped first)")
     net_arch: list[int] = _opt([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
     activation: str = _opt("relu", "activation of the hidden layers", choices=("tanh", "relu"))
+    encoder: str = _opt(
+        "attention",
+        "'attention': self-attention over the aircraft slots (uam_baselines.slots.SlotAttention), the actor "
+        "a linear head on the slot embeddings and the critic --net-arch on them; 'mlp': --net-arch for both",
+        choices=("attention", "mlp"),
+    )
+    embed: int = _opt(64, "slot embedding width (attention)")
+    heads: int = _opt(4, "attention heads (attention; divides --embed)")
+    layers: int = _opt(2, "self-attention blocks (attention)")
+    max_updates: int = _opt(400, "at most this many minibatches per round (0: n_epochs passes over the data set)")
     eval_episodes: int = _opt(1000, "held-out seeded episodes evaluated after every round")
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
@@ -89,6 +104,9 @@ class ImitationConfig:
         "batch_size",
         "max_samples",
         "eval_episodes",
+        "embed",
+        "heads",
+        "layers",
     )
 
     def __post_init__(self) -> None:
@@ -107,6 +125,7 @@ class ImitationConfig:
         check(self.objective in OBJECTIVES, f"{n}.objective", f"one of {sorted(OBJECTIVES)}", self.objective)
         check(0 <= self.expert_share < 1, f"{n}.expert_share", "in [0, 1)", self.expert_share)
         check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
+        check(self.blocked_weight >= 1, f"{n}.blocked_weight", ">= 1", self.blocked_weight)
         check(
             len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
             f"{n}.net_arch",
@@ -114,6 +133,14 @@ class ImitationConfig:
             self.net_arch,
         )
         check(self.activation in ("tanh", "relu"), f"{n}.activation", "'tanh' or 'relu'", self.activation)
+        check(self.encoder in ("attention", "mlp"), f"{n}.encoder", "'attention' or 'mlp'", self.encoder)
+        check(self.embed % self.heads == 0, f"{n}.embed", f"a multiple of heads ({self.heads})", self.embed)
+        check(
+            isinstance(self.max_updates, int) and not isinstance(self.max_updates, bool) and self.max_updates >= 0,
+            f"{n}.max_updates",
+            "an integer >= 0",
+            self.max_updates,
+        )
         check(isinstance(self.traffic, TrafficParams), f"{n}.traffic", "a uam.TrafficParams", self.traffic)
         if self.traffic.n_aircraft != self.n_aircraft:
             self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
@@ -126,6 +153,20 @@ class ImitationConfig:
 
     def env_arguments(self) -> dict[str, Any]:
         return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
+
+    def policy_entry(self) -> dict[str, Any]:
+        """The card's ``"policy"`` entry (what a loader rebuilds the network from)."""
+        attention = self.encoder == "attention"
+        fe = None
+        if attention:
+            fe = {"class": "SlotAttention", "slots": self.n_aircraft, "embed": self.embed}
+            fe.update(heads=self.heads, layers=self.layers)
+        return {
+            "net_arch": {"pi": [] if attention else list(self.net_arch), "vf": list(self.net_arch)},
+            "activation": self.activation,
+            "ortho_init": True,
+            "features_extractor": fe,
+        }
 
     @property
     def rounds(self) -> int:
@@ -156,8 +197,15 @@ def _new_model(cfg: ImitationConfig):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     spaces = DummyVecEnv([lambda: CentralizedController(**cfg.env_arguments())])
+    entry = cfg.policy_entry()
     act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
-    kw = dict(net_arch=dict(pi=list(cfg.net_arch), vf=list(cfg.net_arch)), activation_fn=act, ortho_init=True)
+    kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)
+    if entry["features_extractor"]:
+        from uam_baselines.slots import SlotAttention
+
+        fe = dict(entry["features_extractor"])
+        fe.pop("class")
+        kw.update(features_extractor_class=SlotAttention, features_extractor_kwargs=fe)
     model = MaskablePPO("MlpPolicy", spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
     return model
 
@@ -215,12 +263,7 @@ def train_imitation(
         "n_aircraft": cfg.n_aircraft,
         "observation_shape": [dim],
         "n_actions": n_act,
-        "policy": {
-            "net_arch": {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)},
-            "activation": cfg.activation,
-            "ortho_init": True,
-            "features_extractor": None,
-        },
+        "policy": cfg.policy_entry(),
         "env_kwargs": env_kwargs,
         "recipe": {**asdict(cfg), "masked": True},
         "status": "training",
@@ -255,6 +298,13 @@ def train_imitation(
     done_rounds = start_round
     steps = start_round * cfg.n_envs * cfg.steps_per_round
     stop = _Stop(say)
+
+    def weight(o: np.ndarray) -> np.ndarray:
+        """Loss weight per state: ``blocked_weight`` where a ``followed`` feature is -1."""
+        if cfg.observation != "compliance":
+            return np.ones(o.shape[0], dtype=np.float32)
+        seen = (o[:, 4 * cfg.n_aircraft :] < -0.5).any(axis=1)
+        return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
 
     def learner_actions(o: np.ndarray, m: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -294,10 +344,13 @@ def train_imitation(
             # fit the actor to the aggregated data set
             policy.set_training_mode(True)
             n_batches = max(1, cfg.n_epochs * size // cfg.batch_size)
+            if cfg.max_updates:
+                n_batches = min(n_batches, cfg.max_updates)
             for _ in range(n_batches):
                 j = rng.integers(size, size=cfg.batch_size)
                 dist = policy.get_distribution(torch.as_tensor(d_obs[j]), action_masks=d_mask[j])
-                loss = -dist.log_prob(torch.as_tensor(d_act[j])).mean()
+                w = torch.as_tensor(weight(d_obs[j]))
+                loss = -(w * dist.log_prob(torch.as_tensor(d_act[j]))).sum() / w.sum()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()

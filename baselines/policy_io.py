@@ -77,7 +77,10 @@ MAX_LAYERS, MAX_WIDTH, MAX_COUNT = 16, 4096, 1000
 ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU"}
 """Card name -> ``torch.nn`` class name."""
 
-FEATURES_EXTRACTORS = {"IntruderAttention": ("uam_baselines.decentralized", "IntruderAttention")}
+FEATURES_EXTRACTORS = {
+    "IntruderAttention": ("uam_baselines.decentralized", "IntruderAttention"),
+    "SlotAttention": ("uam_baselines.slots", "SlotAttention"),
+}
 """The features extractors a card may name (class name -> module, attribute); nothing else is imported."""
 
 CENTRALIZED_ALGORITHMS = ("PPO", "MaskablePPO")
@@ -284,6 +287,17 @@ def _features_extractor(card_path, name: str, v) -> dict | None:
         if extra:
             raise _bad(card_path, name, "an object with keys class, embed, heads", v)
         return {"class": "IntruderAttention", "embed": embed, "heads": heads}
+    if v["class"] == "SlotAttention":
+        slots = _pos_int(card_path, f"{name}.slots", v.get("slots"))
+        embed = _pos_int(card_path, f"{name}.embed", v.get("embed"), MAX_WIDTH)
+        heads = _pos_int(card_path, f"{name}.heads", v.get("heads"), 64)
+        layers = _pos_int(card_path, f"{name}.layers", v.get("layers"), MAX_LAYERS)
+        if embed % heads:
+            raise _bad(card_path, f"{name}.embed", f"a multiple of heads ({heads})", embed)
+        extra = sorted(set(v) - {"class", "slots", "embed", "heads", "layers"})
+        if extra:
+            raise _bad(card_path, name, "an object with keys class, slots, embed, heads, layers", v)
+        return {"class": "SlotAttention", "slots": slots, "embed": embed, "heads": heads, "layers": layers}
     raise _bad(card_path, name, "a known features extractor", v)  # pragma: no cover
 
 
@@ -331,8 +345,12 @@ def policy_spec(card: dict, card_path: str | Path) -> PolicySpec:
         fe = dict(DEFAULT_ATTENTION) if attention else None
     if activation not in ACTIVATIONS:
         raise _bad(card_path, "policy.activation", f"one of {sorted(ACTIVATIONS)}", activation)
-    if kind == "centralized" and fe is not None:
-        raise _bad(card_path, "policy.features_extractor", "null for a centralized policy", fe)
+    if kind == "centralized" and fe is not None and fe["class"] != "SlotAttention":
+        raise _bad(card_path, "policy.features_extractor", "null or SlotAttention for a centralized policy", fe)
+    if kind == "decentralized" and fe is not None and fe["class"] != "IntruderAttention":
+        raise _bad(card_path, "policy.features_extractor", "null or IntruderAttention for a decentralized policy", fe)
+    if fe is not None and fe["class"] == "SlotAttention" and fe["slots"] != n:
+        raise _bad(card_path, "policy.features_extractor.slots", f"{n} (n_aircraft)", fe["slots"])
     if attention is not None and attention != (fe is not None):
         raise _bad(card_path, "attention", f"{fe is not None} (the card's features extractor is {fe})", attention)
 
