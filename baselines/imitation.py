@@ -27,6 +27,7 @@ set (the aggregated states are not saved).
 from __future__ import annotations
 
 import csv
+import json
 import signal
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -233,6 +234,7 @@ def train_imitation(
     model = _new_model(cfg)
     policy = model.policy
     start_round, wall_before = 0, 0.0
+    old: dict = {}
     if resume:
         found = checkpoints(out)
         check(bool(found), "resume", f"a run folder with checkpoints under {out / 'checkpoints'}", str(out))
@@ -268,6 +270,9 @@ def train_imitation(
         "recipe": {**asdict(cfg), "masked": True},
         "status": "training",
     }
+    if resume and old.get("recipe") and json.loads(json.dumps(old["recipe"])) != json.loads(json.dumps(card["recipe"])):
+        # a resumed run with other flags: keep what the earlier segments were trained with
+        card["earlier_recipes"] = [*old.get("earlier_recipes", []), {**old["recipe"], "rounds_done": start_round}]
     csv_path = out / "evaluations.csv"
     rows: list[dict] = []
     if resume and csv_path.exists():
@@ -278,6 +283,11 @@ def train_imitation(
         w.writeheader()
         w.writerows(rows)
     best = max((float(r["mean_return"]) for r in rows), default=-np.inf)
+    if resume and rows and old.get("recipe", {}).get("traffic") != json.loads(json.dumps(asdict(cfg.traffic))):
+        # another traffic: the held-out scenarios change, so earlier returns do not compare
+        best = -np.inf
+        if say:
+            say("resumed with another traffic distribution: the best model is chosen among the new rounds")
     first_99 = next((int(r["timesteps"]) for r in rows if float(r["success_rate"]) >= TARGET), None)
     write_card(out / "card.json", card)
     if say:

@@ -29,6 +29,11 @@ def main(argv=None) -> None:
     p.add_argument("--episodes", type=int, default=6000)
     p.add_argument("--seed", type=int, default=2023)
     p.add_argument("--workers", type=int, default=None)
+    p.add_argument(
+        "--targets",
+        action="store_true",
+        help="also measure the robust controller's targets (uam_baselines.targets) into the card's 'targets'",
+    )
     a = p.parse_args(argv)
     run = Path(a.run)
     card = read_card(run / "card.json")
@@ -51,6 +56,13 @@ def main(argv=None) -> None:
         **s,
     }
     write_card(PRETRAINED / f"{a.name}.json", card)
+    if a.targets:
+        from uam_baselines.targets import measure_targets
+
+        card["targets"] = measure_targets(str(dst), workers=a.workers, progress=True)
+        write_card(PRETRAINED / f"{a.name}.json", card)
+        for row in card["targets"]:
+            print(row["condition"], row["episodes"], f"{100 * row['success_rate']:.2f} %", row["met"])
     print(
         {
             k: s[k]
