@@ -29,6 +29,8 @@ COLORS = {
     "fast": "#b8860b",
     "d2ma": "#9467bd",
     "d2mav-a": "#d62728",
+    "fcfs-blockage": "#006400",
+    "robust": "#c71585",
 }
 
 

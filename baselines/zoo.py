@@ -48,10 +48,11 @@ CONTROLLERS = {
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
+    "robust": Entry("Robust (DAgger, attention)", "policy", "robust"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
-DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "ppo", "masked", "fast", "d2ma", "d2mav-a"]
+DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "fcfs-blockage", "ppo", "masked", "fast", "robust", "d2ma", "d2mav-a"]
 _RULES = {"none": NoAction, "fcfs": FCFS, "mvp": MVP, "fcfs-blockage": FCFSBlockage}
 
 
