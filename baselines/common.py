@@ -246,6 +246,21 @@ def _like(base: type, name: str, default):
     return _opt(default, **base.__dataclass_fields__[name].metadata)
 
 
+def check_counts(cfg) -> None:
+    """A recipe's ``INT_FIELDS`` are integers >= 1 and its ``seed`` an integer >= 0 (``ValueError``
+    naming ``<Config>.<field>``; bools are refused)."""
+    n = type(cfg).__name__
+    for name in cfg.INT_FIELDS:
+        v = getattr(cfg, name)
+        check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
+    check(
+        isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool) and cfg.seed >= 0,
+        f"{n}.seed",
+        "an integer >= 0",
+        cfg.seed,
+    )
+
+
 @dataclass
 class PPOConfig:
     """What every PPO recipe here shares (defaults: the paper's Table 1)."""
@@ -290,15 +305,7 @@ class PPOConfig:
 
     def __post_init__(self) -> None:
         n = type(self).__name__
-        for name in self.INT_FIELDS:
-            v = getattr(self, name)
-            check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
-        check(
-            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
-            f"{n}.seed",
-            "an integer >= 0",
-            self.seed,
-        )
+        check_counts(self)
         check(0 < self.gamma <= 1, f"{n}.gamma", "in (0, 1]", self.gamma)
         check(0 <= self.gae_lambda <= 1, f"{n}.gae_lambda", "in [0, 1]", self.gae_lambda)
         check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)

@@ -36,9 +36,18 @@ from typing import Any
 
 import numpy as np
 from uam_baselines.cli import SignalScope
-from uam_baselines.common import EVAL_COLUMNS, TARGET, _opt, checkpoints, read_card, save_atomic, write_card
+from uam_baselines.common import (
+    EVAL_COLUMNS,
+    TARGET,
+    _opt,
+    check_counts,
+    checkpoints,
+    read_card,
+    save_atomic,
+    write_card,
+)
 
-from uam.centralized import OBSERVATIONS, CentralizedController
+from uam.centralized import OBSERVATIONS, CentralizedController, observation_size
 from uam.metrics import summarize
 from uam.params import OBJECTIVES, TrafficParams, check
 from uam.scenario import sample_scenarios
@@ -112,15 +121,7 @@ class ImitationConfig:
 
     def __post_init__(self) -> None:
         n = "ImitationConfig"
-        for name in self.INT_FIELDS:
-            v = getattr(self, name)
-            check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{n}.{name}", "an integer >= 1", v)
-        check(
-            isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
-            f"{n}.seed",
-            "an integer >= 0",
-            self.seed,
-        )
+        check_counts(self)
         check(self.expert in EXPERTS, f"{n}.expert", f"one of {list(EXPERTS)}", self.expert)
         check(self.observation in OBSERVATIONS, f"{n}.observation", f"one of {list(OBSERVATIONS)}", self.observation)
         check(self.objective in OBJECTIVES, f"{n}.objective", f"one of {sorted(OBJECTIVES)}", self.objective)
@@ -245,15 +246,19 @@ def train_imitation(
         start_round = int(old.get("rounds_done") or 0)
         wall_before = float(old.get("wall_time_s") or 0.0)
     opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
-    expert = make_expert(cfg.expert, cfg.observation)
+    # FCFS-blockage reads the compliance features; a policy on the paper's observation learns from
+    # it all the same (a privileged expert): the env keeps them, the policy gets the first 3N values
+    expert_obs = "compliance" if cfg.expert == "fcfs-blockage" else cfg.observation
+    expert = make_expert(cfg.expert, expert_obs)
     env_kwargs = cfg.env_kwargs
-    venv = MergeVectorEnv(num_envs=cfg.n_envs, **cfg.env_arguments())
-    dim = venv.single_observation_space.shape[0]
+    venv = MergeVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+    dim = observation_size(cfg.observation, cfg.n_aircraft)
     n_act = venv.single_action_space.n
     cap = cfg.max_samples
     d_obs = np.zeros((0, dim), dtype=np.float32)  # grown as needed, up to cap rows
     d_mask = np.zeros((0, n_act), dtype=bool)
     d_act = np.zeros(0, dtype=np.int64)
+    d_w = np.zeros(0, dtype=np.float32)
     size = ptr = 0
     rng = np.random.default_rng([cfg.seed, 17])
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
@@ -267,6 +272,7 @@ def train_imitation(
         "n_actions": n_act,
         "policy": cfg.policy_entry(),
         "env_kwargs": env_kwargs,
+        "expert_observation": expert_obs,
         "recipe": {**asdict(cfg), "masked": True},
         "status": "training",
     }
@@ -310,8 +316,9 @@ def train_imitation(
     stop = _Stop(say)
 
     def weight(o: np.ndarray) -> np.ndarray:
-        """Loss weight per state: ``blocked_weight`` where a ``followed`` feature is -1."""
-        if cfg.observation != "compliance":
+        """Loss weight per state (of the env's observation): ``blocked_weight`` where a ``followed``
+        feature is -1."""
+        if expert_obs != "compliance":
             return np.ones(o.shape[0], dtype=np.float32)
         seen = (o[:, 4 * cfg.n_aircraft :] < -0.5).any(axis=1)
         return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
@@ -330,9 +337,10 @@ def train_imitation(
                     break
                 masks = venv.action_masks()
                 a_e = expert.act(obs, masks)
+                mine = obs[:, :dim]  # what the policy sees
                 a = a_e
                 if share < 1:
-                    a_l = learner_actions(obs, masks)
+                    a_l = learner_actions(mine, masks)
                     agree += int((a_l == a_e).sum())
                     a = np.where(rng.random(cfg.n_envs) < share, a_e, a_l)
                 b = cfg.n_envs
@@ -341,8 +349,9 @@ def train_imitation(
                     d_obs = np.resize(d_obs, (grow, dim)) if d_obs.size else np.zeros((grow, dim), np.float32)
                     d_mask = np.resize(d_mask, (grow, n_act)) if d_mask.size else np.zeros((grow, n_act), bool)
                     d_act = np.resize(d_act, grow) if d_act.size else np.zeros(grow, np.int64)
+                    d_w = np.resize(d_w, grow) if d_w.size else np.zeros(grow, np.float32)
                 idx = (ptr + np.arange(b)) % cap
-                d_obs[idx], d_mask[idx], d_act[idx] = obs, masks, a_e
+                d_obs[idx], d_mask[idx], d_act[idx], d_w[idx] = mine, masks, a_e, weight(obs)
                 ptr = (ptr + b) % cap
                 size = min(cap, size + b)
                 obs, _, _, _ = venv.step_arrays(a.astype(np.int64))
@@ -359,7 +368,7 @@ def train_imitation(
             for _ in range(n_batches):
                 j = rng.integers(size, size=cfg.batch_size)
                 dist = policy.get_distribution(torch.as_tensor(d_obs[j]), action_masks=d_mask[j])
-                w = torch.as_tensor(weight(d_obs[j]))
+                w = torch.as_tensor(d_w[j])
                 loss = -(w * dist.log_prob(torch.as_tensor(d_act[j]))).sum() / w.sum()
                 opt.zero_grad()
                 loss.backward()
