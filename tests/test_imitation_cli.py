@@ -35,6 +35,12 @@ TINY = [
     "--net-arch",
     "32",
     "32",
+    "--embed",
+    "16",
+    "--heads",
+    "2",
+    "--layers",
+    "1",
     "--seed",
     "3",
     "--no-progress",
@@ -69,7 +75,9 @@ def test_tiny_run_writes_card_log_and_policies(dagger):
     assert card["status"] == "done" and card["kind"] == "centralized" and card["algorithm"] == "MaskablePPO"
     assert card["env_kwargs"] == {"observation": "compliance", "objective": "delay"}
     assert card["observation_shape"] == [50] and card["n_actions"] == 21
-    assert card["policy"]["net_arch"] == {"pi": [32, 32], "vf": [32, 32]} and card["policy"]["activation"] == "relu"
+    assert card["policy"]["net_arch"] == {"pi": [], "vf": [32, 32]} and card["policy"]["activation"] == "relu"
+    fe = {"class": "SlotAttention", "slots": 10, "embed": 16, "heads": 2, "layers": 1}
+    assert card["policy"]["features_extractor"] == fe
     assert card["timesteps"] == 4096 and card["rounds_done"] == 2  # 4096 / (16 x 128)
     assert card["recipe"]["expert"] == "fcfs-blockage" and card["recipe"]["seed"] == 3
     with open(dagger / "evaluations.csv") as f:
@@ -178,7 +186,8 @@ def test_fine_tune_from_the_imitation_policy(dagger, tmp_path):
     init = strict_json(dagger / "card.json")
     card = strict_json(out / "card.json")
     assert card["status"] == "done" and card["algorithm"] == "MaskablePPO"
-    assert card["policy"]["net_arch"] == init["policy"]["net_arch"] == {"pi": [32, 32], "vf": [32, 32]}
+    assert card["policy"]["net_arch"] == init["policy"]["net_arch"] == {"pi": [], "vf": [32, 32]}
+    assert card["policy"]["features_extractor"] == init["policy"]["features_extractor"]
     assert card["policy"]["activation"] == init["policy"]["activation"] == "relu"
     assert card["observation_shape"] == [50]
     assert card["recipe"]["init_from"] == str(dagger / "best_model.zip")
@@ -188,7 +197,7 @@ def test_fine_tune_from_the_imitation_policy(dagger, tmp_path):
     # the network started from the imitation's weights: same layers, trained a little
     before, after = read_tensors(dagger / "best_model.zip"), read_tensors(out / "final_model.zip")
     assert {k: tuple(v.shape) for k, v in before.items()} == {k: tuple(v.shape) for k, v in after.items()}
-    for k in ("mlp_extractor.policy_net.0.weight", "mlp_extractor.policy_net.2.weight"):
+    for k in ("features_extractor.embed_in.weight", "mlp_extractor.value_net.0.weight"):
         rel = float((after[k] - before[k]).norm() / before[k].norm())
         # a fresh orthogonal init would be ~sqrt(2) away; 2048 steps of PPO move it a few per cent
         assert 0.0 < rel < 0.3, (k, rel)

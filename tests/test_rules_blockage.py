@@ -67,7 +67,8 @@ def test_memory_follows_episodes_not_rows(blocked_scenarios):
         assert [json.dumps(r, sort_keys=True) for r in evaluate(FCFSBlockage(), sc, batch=batch)] == whole
 
 
-def test_registered_but_not_in_the_default_comparison():
+def test_registered_and_in_the_default_comparison():
+    # reported beside the robust policy it is the rival of (issue 10)
     assert isinstance(make_controller("fcfs-blockage"), FCFSBlockage)
     assert CONTROLLERS["fcfs-blockage"].kind == "rule"
-    assert "fcfs-blockage" not in DEFAULT_COMPARISON
+    assert "fcfs-blockage" in DEFAULT_COMPARISON
