@@ -51,7 +51,12 @@ from uam.centralized import OBSERVATIONS, decode_observation
 from uam.core import changes_speed
 from uam.params import SectorParams, check
 
-__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "RULES"]
+__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "RULES", "ORDERS"]
+
+ORDERS = ("slot", "merge")
+"""How a rule orders the slots: ``"slot"`` (slot = arrival order, the paper's episodes)
+or ``"merge"`` (by position along the path, nearest the exit first: once slots are
+recycled, as in the stream, slot order is no longer arrival order)."""
 
 
 def _decode(obs: np.ndarray, sector: SectorParams) -> dict[str, np.ndarray]:
@@ -74,7 +79,7 @@ class _Rule:
     kind = "centralized"
     name = "rule"
 
-    def __init__(self, sector: SectorParams | None = None, observation: str = "paper"):
+    def __init__(self, sector: SectorParams | None = None, observation: str = "paper", order: str = "slot"):
         self.sector = sector or SectorParams()
         check(
             observation in OBSERVATIONS,
@@ -82,7 +87,9 @@ class _Rule:
             f"one of {list(OBSERVATIONS)}",
             observation,
         )
+        check(order in ORDERS, f"{type(self).__name__}.order", f"one of {list(ORDERS)}", order)
         self.observation = observation
+        self.order = order
         # the env the rule reads (uam_baselines.evaluate builds it from env_kwargs)
         self.env_kwargs = {} if observation == "paper" else {"observation": observation}
 
@@ -96,7 +103,17 @@ class _Rule:
         if self.observation == "compliance":
             st["last"] = obs[:, 3 * n : 4 * n]
             st["followed"] = obs[:, 4 * n :]
-        return self._act(st).astype(np.int64)
+        if self.order == "slot":
+            return self._act(st).astype(np.int64)
+        # "merge": the slots sorted by position along the path (furthest past the merge
+        # first, then nearest to it), free slots last; the actions mapped back to the slots
+        key = np.where(st["active"], np.where(st["on_exit"], -st["distance"], st["distance"]), np.inf)
+        perm = np.argsort(key, axis=1, kind="stable")
+        a = self._act({k: np.take_along_axis(v, perm, axis=1) for k, v in st.items()}).astype(np.int64)
+        cmd = a > 0
+        i = np.where(cmd, (a - 1) >> 1, 0)
+        slot = np.take_along_axis(perm, i[:, None], axis=1)[:, 0]
+        return np.where(cmd, 2 * slot + 1 + ((a - 1) & 1), 0)
 
     def act_one(self, obs: np.ndarray) -> int:
         """The action for one observation ``(3N,)``: :meth:`act` on a batch of one."""
@@ -132,8 +149,9 @@ class FCFS(_Rule):
         headway: float = 2.5,
         min_gap: float = 200.0,
         observation: str = "paper",
+        order: str = "slot",
     ):
-        super().__init__(sector, observation)
+        super().__init__(sector, observation, order)
         check(headway > 0, "FCFS.headway", "> 0 s", headway)
         check(min_gap >= 0, "FCFS.min_gap", ">= 0 m", min_gap)
         self.headway = float(headway)
@@ -205,8 +223,9 @@ class MVP(_Rule):
         r_protect: float = 150.0,
         t_lookahead: float = 30.0,
         observation: str = "paper",
+        order: str = "slot",
     ):
-        super().__init__(sector, observation)
+        super().__init__(sector, observation, order)
         check(r_protect > 0, "MVP.r_protect", "> 0 m", r_protect)
         check(t_lookahead > 0, "MVP.t_lookahead", "> 0 s", t_lookahead)
         self.r_protect = float(r_protect)
@@ -330,8 +349,15 @@ class FCFSBlockage(FCFS):
         headway: float = 2.5,
         min_gap: float = 200.0,
         observation: str = "paper",
+        order: str = "slot",
     ):
-        super().__init__(sector, headway, min_gap, observation)
+        super().__init__(sector, headway, min_gap, observation, order)
+        check(
+            order == "slot" or observation == "compliance",
+            "FCFSBlockage.order",
+            "'slot' unless observation='compliance' (its memory follows the slots)",
+            order,
+        )
         self.reset()
 
     def reset(self) -> None:

@@ -1,14 +1,16 @@
 """uam: learning and evaluating speed-advisory controllers at an urban-air-mobility merging point.
 
 After ``import uam``, ``gymnasium.make("uam/Merge-v0")`` builds the paper's
-centralized environment (:class:`uam.CentralizedController`);
+centralized environment (:class:`uam.CentralizedController`),
+``gymnasium.make("uam/MergeStream-v0")`` the same controller in continuous operations
+(:mod:`uam.stream_env`);
 :class:`uam.MergeParallelEnv` is the PettingZoo view with one agent per aircraft.
 """
 
 from uam.centralized import CentralizedController, decode_action
 from uam.core import BatchSim, MergeSim, StepEvents, global_observation, team_reward
 from uam.parallel import MergeParallelEnv
-from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficParams
+from uam.params import LocalRewardParams, RewardParams, SectorParams, StreamParams, TrafficParams
 from uam.scenario import (
     EXIT,
     Scenario,
@@ -17,6 +19,7 @@ from uam.scenario import (
     scenario_preset,
     traffic_preset,
 )
+from uam.stream import StreamSim, sample_stream, sample_streams
 
 __version__ = "0.1.0"
 
@@ -31,11 +34,15 @@ __all__ = [
     "Scenario",
     "SectorParams",
     "StepEvents",
+    "StreamParams",
+    "StreamSim",
     "TrafficParams",
     "decode_action",
     "global_observation",
     "sample_scenario",
     "sample_scenarios",
+    "sample_stream",
+    "sample_streams",
     "scenario_preset",
     "team_reward",
     "traffic_preset",
@@ -50,6 +57,12 @@ def _register() -> None:
             id="uam/Merge-v0",
             entry_point="uam.centralized:CentralizedController",
             vector_entry_point="uam.vector:MergeVectorEnv",
+        )
+    if "uam/MergeStream-v0" not in gymnasium.registry:
+        gymnasium.register(
+            id="uam/MergeStream-v0",
+            entry_point="uam.stream_env:MergeStreamEnv",
+            vector_entry_point="uam.stream_env:MergeStreamVectorEnv",
         )
 
 

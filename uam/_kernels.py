@@ -239,3 +239,179 @@ def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair
         _positions_row(b, f, bo, L)
         _live_row(b, bo, pair_i, pair_j, pair_live, ri)
         _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner)
+
+
+# -- the stream (uam.stream.StreamSim): slots recycled, arrivals queued -----------------
+
+# stream queue arrays: floats (8, B, M), ints (4, B, M), counters (10, B)
+Q_TIME, Q_ANORM, Q_UX, Q_UY, Q_SPEED, Q_ENTERED, Q_EXITED, Q_ANGLE = 0, 1, 2, 3, 4, 5, 6, 7
+Q_ROUTE, Q_SLOT, Q_COMMANDS, Q_LOS = 0, 1, 2, 3
+C_COUNT, C_FIRST, C_DUE, C_IN, C_OUT, C_LOS, C_NEW_LOS, C_OCC, C_FULL, C_WAIT = range(10)
+
+
+@_jit
+def _place(b, i, k, t, f, bo, status, n_commands, route_angle, qf, qi, qb, owner, qc, last_entry, los_prev,
+           pair_i, pair_j):  # fmt: skip
+    """Aircraft ``k`` of row ``b``'s stream takes slot ``i`` at its entry point at time ``t``."""
+    status[b, i] = ACTIVE
+    bo[B_ACTIVE, b, i] = True
+    bo[B_ARRIVED, b, i] = True
+    bo[B_BLOCKED, b, i] = qb[b, k]
+    f[F_ANGLE_NORM, b, i] = qf[Q_ANORM, b, k]
+    f[F_UX, b, i] = qf[Q_UX, b, k]
+    f[F_UY, b, i] = qf[Q_UY, b, k]
+    f[F_ARRIVAL, b, i] = qf[Q_TIME, b, k]
+    f[F_ENTRY_SPEED, b, i] = qf[Q_SPEED, b, k]
+    f[F_START, b, i] = 0.0
+    f[F_PROGRESS, b, i] = 0.0
+    f[F_SPEED, b, i] = qf[Q_SPEED, b, k]
+    f[F_ENTERED, b, i] = t
+    f[F_EXITED, b, i] = np.nan
+    route_angle[b, i] = qf[Q_ANGLE, b, k]
+    n_commands[b, i] = 0
+    owner[b, i] = k
+    qi[Q_SLOT, b, k] = i
+    qf[Q_ENTERED, b, k] = t
+    last_entry[b, qi[Q_ROUTE, b, k]] = t
+    qc[C_IN, b] += 1
+    for p in range(pair_i.size):  # a new pair of aircraft: not in an encounter yet
+        if pair_i[p] == i or pair_j[p] == i:
+            los_prev[b, p] = False
+
+
+@_jit
+def _admit_row(b, t, floor, f, bo, status, n_commands, route_angle, qf, qi, qb, owner, qc, last_entry, los_prev,
+               pair_i, pair_j, route_held):  # fmt: skip
+    """Due aircraft of row ``b`` take the lowest free slots, earliest scheduled first, each no
+    sooner than ``floor`` s after the last entry on its route (and never before an earlier
+    aircraft of its route); True if any entered."""
+    n = status.shape[1]
+    cnt = qc[C_COUNT, b]
+    due = qc[C_DUE, b]
+    while due < cnt and qf[Q_TIME, b, due] <= t + 1e-9:
+        due += 1
+    qc[C_DUE, b] = due
+    k = qc[C_FIRST, b]
+    if k >= due:
+        return False
+    for g in range(route_held.size):
+        route_held[g] = False
+    placed = False
+    i = 0
+    while k < due:
+        if qi[Q_SLOT, b, k] < 0:
+            while i < n and status[b, i] == ACTIVE:
+                i += 1
+            if i == n:
+                break  # every slot is taken: the rest wait
+            r = qi[Q_ROUTE, b, k]
+            if not route_held[r] and t - last_entry[b, r] >= floor - 1e-9:
+                _place(b, i, k, t, f, bo, status, n_commands, route_angle, qf, qi, qb, owner, qc, last_entry,
+                       los_prev, pair_i, pair_j)  # fmt: skip
+                placed = True
+            else:
+                route_held[r] = True  # later aircraft of this route queue behind it
+        k += 1
+    first = qc[C_FIRST, b]
+    while first < due and qi[Q_SLOT, b, first] >= 0:
+        first += 1
+    qc[C_FIRST, b] = first
+    return placed
+
+
+@_jit
+def _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner, qi, qc, los_prev):
+    """Pair distances of row ``b``; marks aircraft in loss of separation now; counts the pairs
+    that came within ``inner`` this step (an encounter is counted once, when it starts)."""
+    for i in range(bo.shape[2]):
+        bo[B_COLLIDED, b, i] = False
+    new = 0
+    for p in range(pair_i.size):
+        a, c = pair_i[p], pair_j[p]
+        d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
+        pair_d[b, p] = d
+        close = d <= inner and pair_live[b, p]
+        if close:
+            bo[B_COLLIDED, b, a] = True
+            bo[B_COLLIDED, b, c] = True
+            if not los_prev[b, p]:
+                new += 1
+                qi[Q_LOS, b, owner[b, a]] += 1
+                qi[Q_LOS, b, owner[b, c]] += 1
+        los_prev[b, p] = close
+    qc[C_LOS, b] += new
+    qc[C_NEW_LOS, b] = new
+    return new
+
+
+@_jit
+def stream_start(rows, f, bo, status, n_commands, route_angle, time, ri, pair_i, pair_j, pair_d, pair_live, prm,
+                 sprm, qf, qi, qb, owner, qc, last_entry, los_prev, route_held):  # fmt: skip
+    """After ``StreamSim.load``: the aircraft due at t = 0 enter; positions, pairs, encounters."""
+    L, inner, floor = prm[4], prm[6], sprm[0]
+    for b in rows:
+        _admit_row(b, time[b], floor, f, bo, status, n_commands, route_angle, qf, qi, qb, owner, qc, last_entry,
+                   los_prev, pair_i, pair_j, route_held)  # fmt: skip
+        _positions_row(b, f, bo, L)
+        _live_row(b, bo, pair_i, pair_j, pair_live, ri)
+        _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner, qi, qc, los_prev)
+
+
+@_jit
+def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb, truncated, pair_i, pair_j, pair_d,
+                pair_live, prm, sprm, route_angle, qf, qi, qb, owner, qc, last_entry, los_prev,
+                route_held):  # fmt: skip
+    """One step of every stream row with ``go[b]`` (see ``StreamSim.step``)."""
+    v_step, v_min, v_max, dt, L, L2, inner = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    floor, end_on_loss, horizon = sprm[0], sprm[1] > 0.5, sprm[2]
+    nb, n = status.shape
+    for b in range(nb):
+        for i in range(n):
+            bo[B_ARRIVED, b, i] = False
+            bo[B_LEFT, b, i] = False
+        if not go[b]:
+            for i in range(n):
+                bo[B_COLLIDED, b, i] = False
+            qc[C_NEW_LOS, b] = 0
+            continue
+        if has_deltas:
+            for i in range(n):
+                d = deltas[b, i]
+                if d != 0:
+                    n_commands[b, i] += 1
+                    if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
+                        v = f[F_SPEED, b, i] + d * v_step
+                        f[F_SPEED, b, i] = min(max(v, v_min), v_max)
+        time[b] += dt
+        ri[I_STEPS, b] += 1
+        t = time[b]
+        changed = False
+        for i in range(n):
+            if bo[B_ACTIVE, b, i]:
+                f[F_PROGRESS, b, i] += f[F_SPEED, b, i] * dt
+                if f[F_PROGRESS, b, i] >= L2:
+                    status[b, i] = LEFT
+                    bo[B_ACTIVE, b, i] = False
+                    bo[B_LEFT, b, i] = True
+                    f[F_EXITED, b, i] = t
+                    k = owner[b, i]
+                    qf[Q_EXITED, b, k] = t
+                    qi[Q_COMMANDS, b, k] = n_commands[b, i]
+                    owner[b, i] = -1
+                    qc[C_OUT, b] += 1
+                    changed = True
+        changed |= _admit_row(b, t, floor, f, bo, status, n_commands, route_angle, qf, qi, qb, owner, qc,
+                              last_entry, los_prev, pair_i, pair_j, route_held)  # fmt: skip
+        _positions_row(b, f, bo, L)
+        if changed:
+            _live_row(b, bo, pair_i, pair_j, pair_live, ri)
+        new = _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner, qi, qc, los_prev)
+        if new > 0 and end_on_loss:
+            rb[R_TERMINATED, b] = True
+            rb[R_COLLISION, b] = True
+        m = ri[I_N_ACTIVE, b]
+        qc[C_OCC, b] += m
+        qc[C_FULL, b] += m == n
+        qc[C_WAIT, b] += qc[C_DUE, b] - qc[C_IN, b]
+        if t >= horizon - 1e-9:
+            truncated[b] = True

@@ -31,6 +31,8 @@ __all__ = [
     "normal_cdf",
     "interquartile_mean",
     "across_seeds",
+    "poisson_interval",
+    "stream_metrics",
 ]
 
 BIN_WIDTH = 300.0
@@ -237,4 +239,114 @@ def summarize(records: Iterable[dict]) -> dict:
             for k in sorted(recs[0])
             if k.startswith("return_") and all(k in r for r in recs)
         },
+    }
+
+
+def poisson_interval(k: int, exposure: float = 1.0, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Garwood) interval for a Poisson rate: ``k`` events over ``exposure`` (95 % by default).
+
+    The bounds solve ``P(X >= k; mu) = (1 - level) / 2`` and ``P(X <= k; mu) = (1 - level) / 2``
+    by bisection on the Poisson distribution function (numpy only); the lower bound is 0
+    for ``k = 0``.
+    """
+    if exposure <= 0:
+        return (math.nan, math.nan)
+    a = (1.0 - level) / 2.0
+
+    def cdf(x: int, mu: float) -> float:  # P(X <= x)
+        if mu <= 0:
+            return 1.0
+        i = np.arange(x + 1)
+        logs = i * math.log(mu) - mu - np.array([math.lgamma(j + 1.0) for j in i])
+        return float(np.exp(logs).sum())
+
+    def solve(f, lo: float, hi: float) -> float:
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if f(mid):
+                hi = mid
+            else:
+                lo = mid
+        return 0.5 * (lo + hi)
+
+    top = k + 10.0 * math.sqrt(k + 1.0) + 10.0
+    upper = solve(lambda mu: cdf(k, mu) <= a, float(k), top)
+    lower = 0.0 if k == 0 else solve(lambda mu: 1.0 - cdf(k - 1, mu) >= a, 0.0, float(k))
+    return (lower / exposure, upper / exposure)
+
+
+def stream_metrics(records, sector, stream=None) -> dict[str, float]:
+    """The operational figures of one or more stream episodes (:func:`uam.stream.stream_records`),
+    pooled over their aircraft and hours.
+
+    * ``losses``: encounters within the inner boundary; ``los_per_flight_hour`` (per aircraft
+      flight hour in the sector, with its 95 % exact Poisson interval ``los_ci_low`` /
+      ``los_ci_high``) and ``los_per_sector_hour`` (per simulated hour);
+    * ``arrivals_per_hour`` (aircraft scheduled to arrive before the end, per hour: the
+      realized demand) and ``throughput_per_hour`` (aircraft out per hour);
+    * ``mean_delay``, ``p95_delay`` [s]: over the aircraft that left, time from the scheduled
+      arrival to the exit (the entry wait included) minus the unimpeded crossing at the
+      entry speed (:func:`uam.stream.unimpeded_crossing`); negative when a controller flies
+      an aircraft faster than its entry speed. ``mean_entry_wait`` [s], ``mean_crossing_time``;
+    * ``commands_per_aircraft`` (over the aircraft that entered);
+    * ``slot_occupancy`` (mean share of the slots taken), ``all_slots_full`` (share of the
+      steps with every slot taken), ``mean_waiting`` (aircraft waiting, averaged over steps),
+      ``waiting_at_end``, ``in_sector_at_end``;
+    * ``hours``, ``flight_hours``, ``aircraft`` (entered), ``episodes``.
+    """
+    recs = [records] if isinstance(records, dict) else list(records)
+    if not recs:
+        raise ValueError("records must be one stream record or a non-empty list of them; got none")
+    flight = waits = cross = 0.0
+    d_all, n_in, n_out, n_sched, cmds, los, secs = [], 0, 0, 0, 0, 0, 0.0
+    occ = full = wait_steps = steps = 0
+    waiting_end = in_sector_end = 0
+    for r in recs:
+        t = r["time"]
+        entered = np.isfinite(r["entered"])
+        exited = np.isfinite(r["exited"])
+        due = r["scheduled"] <= t + 1e-9
+        flight += float(np.sum(np.where(exited, r["exited"], t)[entered] - r["entered"][entered]))
+        unimpeded = sector.crossing_distance / r["entry_speed"][exited]
+        d_all.append(r["exited"][exited] - r["scheduled"][exited] - unimpeded)
+        waits += float(np.sum(r["entered"][entered] - r["scheduled"][entered]))
+        cross += float(np.sum(r["exited"][exited] - r["entered"][exited]))
+        n_in += int(entered.sum())
+        n_out += int(exited.sum())
+        n_sched += int(due.sum())
+        cmds += int(r["commands"][entered].sum())
+        los += int(r["n_los"])
+        secs += t
+        occ += r["occupancy_steps"] * 1.0 / max(r["slots"], 1)
+        full += r["full_steps"]
+        wait_steps += r["waiting_steps"]
+        steps += r["steps"]
+        waiting_end += int((due & ~entered).sum())
+        in_sector_end += int((entered & ~exited).sum())
+    d = np.concatenate(d_all) if d_all else np.zeros(0)
+    hours = secs / 3600.0
+    fh = flight / 3600.0
+    lo, hi = poisson_interval(los, fh)
+    return {
+        "episodes": len(recs),
+        "hours": hours,
+        "flight_hours": fh,
+        "aircraft": n_in,
+        "losses": los,
+        "los_per_flight_hour": los / fh if fh > 0 else math.nan,
+        "los_ci_low": lo,
+        "los_ci_high": hi,
+        "los_per_sector_hour": los / hours if hours > 0 else math.nan,
+        "arrivals_per_hour": n_sched / hours if hours > 0 else math.nan,
+        "throughput_per_hour": n_out / hours if hours > 0 else math.nan,
+        "mean_delay": float(d.mean()) if d.size else math.nan,
+        "p95_delay": float(np.percentile(d, 95)) if d.size else math.nan,
+        "mean_entry_wait": waits / n_in if n_in else math.nan,
+        "mean_crossing_time": cross / n_out if n_out else math.nan,
+        "commands_per_aircraft": cmds / n_in if n_in else math.nan,
+        "slot_occupancy": occ / steps if steps else math.nan,
+        "all_slots_full": full / steps if steps else math.nan,
+        "mean_waiting": wait_steps / steps if steps else math.nan,
+        "waiting_at_end": waiting_end,
+        "in_sector_at_end": in_sector_end,
     }

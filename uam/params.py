@@ -19,6 +19,7 @@ __all__ = [
     "TrafficParams",
     "RewardParams",
     "LocalRewardParams",
+    "StreamParams",
     "OBJECTIVES",
     "ACTION_TYPES",
     "as_action",
@@ -403,6 +404,45 @@ class LocalRewardParams:
         check(self.collision <= 0, "LocalRewardParams.collision", "<= 0", self.collision)
         check(self.conflict <= 0, "LocalRewardParams.conflict", "<= 0", self.conflict)
         check(self.command <= 0, "LocalRewardParams.command", "<= 0", self.command)
+
+
+@dataclass(frozen=True)
+class StreamParams:
+    """Continuous operations (``uam/MergeStream-v0``, :mod:`uam.stream`).
+
+    Attributes:
+        demand: aircraft per hour over the whole sector, split evenly over its
+            entry routes (per route Poisson inter-arrivals of mean
+            ``3600 * routes / demand`` s, floored at ``TrafficParams.min_inter_arrival``).
+        demand_range: if given, ``(low, high)`` aircraft per hour: each episode draws
+            its demand uniformly from it (``demand`` is then ignored).
+        horizon: traffic arrives for this long [s]; then the episode is truncated.
+        slots: observation slots S, the most aircraft in the sector at once; an
+            arrival with no free slot waits at its entry point.
+        end_on_loss: end the episode (terminated) at the first loss of separation,
+            as the paper's episode does (for training); by default the hour goes on.
+    """
+
+    demand: float = 600.0
+    demand_range: tuple[float, float] | None = None
+    horizon: float = 3600.0
+    slots: int = 10
+    end_on_loss: bool = False
+
+    def __post_init__(self) -> None:
+        _normalize_numbers(self)
+        n = "StreamParams"
+        check(self.demand > 0, f"{n}.demand", "> 0 aircraft per hour", self.demand)
+        rng = self.demand_range
+        if rng is not None:
+            ok = isinstance(rng, (tuple, list, np.ndarray)) and np.ndim(rng) == 1 and len(rng) == 2
+            ok = ok and all(_finite(x) for x in rng) and 0 < rng[0] <= rng[1]
+            check(ok, f"{n}.demand_range", "None or (low, high) with 0 < low <= high [aircraft per hour]", rng)
+            object.__setattr__(self, "demand_range", (float(rng[0]), float(rng[1])))
+        check(self.horizon > 0, f"{n}.horizon", "> 0 s", self.horizon)
+        check(self.slots >= 1, f"{n}.slots", "an integer >= 1", self.slots)
+        check(_is_bool(self.end_on_loss), f"{n}.end_on_loss", "True or False", self.end_on_loss)
+        object.__setattr__(self, "end_on_loss", bool(self.end_on_loss))
 
 
 def check_compatible(sector: SectorParams, traffic: TrafficParams) -> None:

@@ -220,6 +220,22 @@ class Scenario:
         )
 
 
+def _draw_angles(rng: np.random.Generator, traffic: TrafficParams, sector: SectorParams) -> np.ndarray:
+    """The episode's entry routes [deg], sorted: ``traffic.entry_angles``, or a route count
+    uniform on ``n_routes_choices`` and that many routes without replacement from the grid."""
+    grid = np.asarray(sector.entry_angles)
+    if traffic.entry_angles is not None:
+        return np.asarray(traffic.entry_angles, dtype=float)
+    k = int(rng.choice(np.asarray(traffic.n_routes_choices)))
+    check(
+        k <= len(grid),
+        "TrafficParams.n_routes_choices",
+        f"route counts <= {len(grid)} (the size of the angle grid)",
+        traffic.n_routes_choices,
+    )
+    return np.sort(rng.choice(grid, size=k, replace=False))
+
+
 def sample_scenario(
     rng: np.random.Generator,
     traffic: TrafficParams | None = None,
@@ -243,18 +259,7 @@ def sample_scenario(
         "(so that two aircraft never appear inside the inner boundary of each other)",
         traffic.min_inter_arrival,
     )
-    grid = np.asarray(sector.entry_angles)
-    if traffic.entry_angles is not None:
-        angles = np.asarray(traffic.entry_angles, dtype=float)
-    else:
-        k = int(rng.choice(np.asarray(traffic.n_routes_choices)))
-        check(
-            k <= len(grid),
-            "TrafficParams.n_routes_choices",
-            f"route counts <= {len(grid)} (the size of the angle grid)",
-            traffic.n_routes_choices,
-        )
-        angles = np.sort(rng.choice(grid, size=k, replace=False))
+    angles = _draw_angles(rng, traffic, sector)
     n = traffic.n_aircraft
     route_idx = rng.integers(len(angles), size=n)
     lam = traffic.inter_arrival_mean

@@ -1,0 +1,474 @@
+"""``uam/MergeStream-v0``: the centralized controller in continuous operations.
+
+:class:`MergeStreamVectorEnv` flies B streams at once on :class:`uam.stream.StreamSim`
+(what ``gymnasium.make_vec("uam/MergeStream-v0", num_envs=B)`` builds);
+:class:`MergeStreamEnv` is one of them (``gymnasium.make("uam/MergeStream-v0")``). Both
+fold the paper's action space over the S slots (:func:`uam.centralized.fold_actions`),
+observe as the paper does over the slots (:func:`uam.core.global_observation`, or the
+``"compliance"`` observation; a slot's command memory is forgotten when a new aircraft
+takes it) and pay :func:`uam.stream.stream_reward_terms`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils.seeding import np_random
+from gymnasium.vector.utils import batch_space
+from gymnasium.vector.vector_env import AutoresetMode
+
+from uam.centralized import NO_COMMAND, OBSERVATIONS, CommandMemory, action_masks, fold_actions, observation_size
+from uam.core import MergeSim, RewardComponents
+from uam.metrics import stream_metrics
+from uam.params import (
+    ACTION_TYPES,
+    RewardParams,
+    SectorParams,
+    StreamParams,
+    TrafficParams,
+    as_action,
+    check,
+    check_compatible,
+    with_overrides,
+)
+from uam.scenario import Scenario
+from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
+
+__all__ = ["MergeStreamEnv", "MergeStreamVectorEnv", "stream_arguments"]
+
+_NOT_STREAM = {
+    "n_aircraft": "the stream has no fixed aircraft count (set demand and horizon; slots = the observation size)",
+    "inter_arrival_mean": "the demand sets the arrival rate in the stream (demand=..., aircraft per hour)",
+    "inter_arrival_range": "the demand sets the arrival rate in the stream (demand_range=(low, high))",
+}
+
+
+def stream_arguments(
+    sector: SectorParams | None = None,
+    traffic: TrafficParams | None = None,
+    reward: RewardParams | None = None,
+    stream: StreamParams | None = None,
+    observation: str = "paper",
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Check the stream env's arguments (as ``uam/Merge-v0`` checks its own) and return the
+    dataclasses ``sector``, ``traffic``, ``reward``, ``stream`` and ``observation``."""
+    check(
+        isinstance(observation, str) and observation in OBSERVATIONS,
+        "observation",
+        f"one of {list(OBSERVATIONS)}",
+        observation,
+    )
+    for k, why in _NOT_STREAM.items():
+        check(k not in overrides, k, f"not given to uam/MergeStream-v0 ({why})", overrides.get(k))
+    for name, obj, cls in (
+        ("sector", sector, SectorParams),
+        ("traffic", traffic, TrafficParams),
+        ("reward", reward, RewardParams),
+        ("stream", stream, StreamParams),
+    ):
+        check(obj is None or isinstance(obj, cls), name, f"None or a uam.{cls.__name__}", type(obj).__name__)
+    p = with_overrides(
+        overrides,
+        sector=sector or SectorParams(),
+        traffic=traffic or TrafficParams(),
+        reward=reward or RewardParams(),
+        stream=stream or StreamParams(),
+    )
+    check_compatible(p["sector"], p["traffic"])
+    check_stream_traffic(p["traffic"], p["sector"])
+    return {**p, "observation": observation}
+
+
+class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` streams of ``uam/MergeStream-v0`` advanced together.
+
+    ## Action Space
+    Per sub-env ``Discrete(2S + 1)``: 0 no command, ``2i + 1`` slow the aircraft in slot
+    i, ``2i + 2`` speed it up; :meth:`action_masks` ``(num_envs, 2S + 1)``.
+
+    ## Observation Space
+    Per sub-env ``Box(-1, 1, (3S,))`` (Eq. 20 over the slots; a free slot is zeros) or
+    ``(5S,)`` with ``observation="compliance"``. A slot that takes a new aircraft shows it
+    at its entry point, with no command memory.
+
+    ## Rewards
+    :func:`uam.stream.stream_reward_terms` (any of :data:`uam.params.OBJECTIVES`):
+    the paper's terms over the slots, each loss of separation costing the episode term.
+
+    ## Episode End
+    Truncated once ``StreamParams.horizon`` has passed (default one hour); terminated at
+    the first loss of separation only with ``end_on_loss=True``. Autoreset as
+    :class:`uam.vector.MergeVectorEnv` (``"NextStep"`` default, or ``"SameStep"``).
+
+    ## Info
+    Every step: ``active`` (S,), ``reward_components``, ``commanded``, ``valid_action``,
+    ``waiting`` (aircraft waiting for a slot), ``losses`` (encounters begun this step).
+    At the episode's end also ``operations``: :func:`uam.metrics.stream_metrics` of the
+    episode (losses per flight hour, throughput, delay, commands, occupancy).
+
+    ## Arguments
+    ``num_envs``, ``autoreset_mode``, ``backend``, ``observation``, the dataclasses
+    ``sector``, ``traffic``, ``reward``, ``stream`` (:class:`uam.StreamParams`) and any
+    of their fields as keywords (``demand=900``, ``slots=20``, ``horizon=600``,
+    ``end_on_loss=True``, ``objective="delay"``, ``entry_angles=(165, 195)``, ...);
+    ``n_aircraft``, ``inter_arrival_mean`` and ``inter_arrival_range`` are refused (the
+    demand sets the traffic). ``reset(options={"scenario": Scenario})`` flies an explicit
+    stream (:func:`uam.stream.sample_stream`), ``{"scenarios": [...]}`` one per sub-env,
+    ``{"reset_mask": ...}`` resets only some.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
+        backend: str = "auto",
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ):
+        check(
+            isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1,
+            "num_envs",
+            "an integer >= 1",
+            num_envs,
+        )
+        modes = [m.value for m in AutoresetMode if m is not AutoresetMode.DISABLED]
+        check(
+            autoreset_mode in modes or autoreset_mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP),
+            "autoreset_mode",
+            f"one of {modes}",
+            autoreset_mode,
+        )
+        check(render_mode is None, "render_mode", "None (a vector env does not render; use a single env)", render_mode)
+        p = stream_arguments(**kwargs)
+        self.sector, self.traffic, self.reward_params = p["sector"], p["traffic"], p["reward"]
+        self.stream, self.observation = p["stream"], p["observation"]
+        s = self.slots = self.stream.slots
+        self.num_envs = b = int(num_envs)
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = None
+        d = observation_size(self.observation, s)
+        self.single_observation_space = gymnasium.spaces.Box(-1.0, 1.0, (d,), dtype=np.float32)
+        self.single_action_space = gymnasium.spaces.Discrete(2 * s + 1)
+        self.observation_space = batch_space(self.single_observation_space, b)
+        self.action_space = batch_space(self.single_action_space, b)
+        self.sim = StreamSim(self.sector, self.stream, self.traffic, b, backend=backend)
+        self._rngs: list[np.random.Generator | None] = [None] * b
+        self._deltas = np.zeros((b, s), dtype=np.int64)
+        self._obs = np.zeros((b, d), dtype=np.float32)
+        self.memory = CommandMemory(b, s)
+        self.n_actions = np.zeros(b, dtype=np.int64)
+        self.n_invalid = np.zeros(b, dtype=np.int64)
+        self._autoreset = np.zeros(b, dtype=bool)
+        self._started = False
+
+    # -- episodes ----------------------------------------------------------
+    def _seeds(self, seed) -> list[int | None]:
+        b = self.num_envs
+        if seed is None:
+            return [None] * b
+        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            return [int(seed) + i for i in range(b)]
+        ok = isinstance(seed, Sequence) and len(seed) == b
+        check(ok, "seed", f"None, an int or a list of {b} ints or None (one per sub-env)", seed)
+        return list(seed)
+
+    def _load(self, rows: np.ndarray, scenarios: list[Scenario] | None) -> None:
+        drawn = scenarios is None
+        if drawn:
+            scenarios = []
+            for r in rows.tolist():
+                if self._rngs[r] is None:
+                    self._rngs[r], _ = np_random()
+                scenarios.append(sample_stream(self._rngs[r], self.stream, self.traffic, self.sector))
+        self.sim.load(rows, scenarios, validate=not drawn)
+        self.n_actions[rows] = 0
+        self.n_invalid[rows] = 0
+        self.memory.clear(rows)
+
+    def _observe(self) -> np.ndarray:
+        return self.memory.observe(self.sim, self.observation, self._obs)
+
+    def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
+        check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
+        options = dict(options or {})
+        b = self.num_envs
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(b, dtype=bool)
+        else:
+            check(
+                isinstance(mask, np.ndarray) and mask.shape == (b,) and mask.dtype == np.bool_ and mask.any(),
+                "options['reset_mask']",
+                f"a numpy bool array of shape ({b},) with at least one True",
+                mask,
+            )
+        rows = np.flatnonzero(mask)
+        for r, s in zip(range(b), self._seeds(seed)):
+            if mask[r] and s is not None:
+                self._rngs[r], _ = np_random(s)
+        scenarios = None
+        if options.get("scenario") is not None:
+            sc = options["scenario"]
+            check(isinstance(sc, Scenario), "options['scenario']", "a uam.Scenario", type(sc).__name__)
+            scenarios = [sc] * rows.size
+        elif options.get("scenarios") is not None:
+            scenarios = list(options["scenarios"])
+            check(
+                len(scenarios) == rows.size and all(isinstance(s, Scenario) for s in scenarios),
+                "options['scenarios']",
+                f"a list of {rows.size} uam.Scenario (one per sub-env reset)",
+                f"{len(scenarios)} items",
+            )
+        self._load(rows, scenarios)
+        self._autoreset[rows] = False
+        self._started = True
+        return self._observe().copy(), self._step_infos(rows, reset=True)
+
+    # -- one step ----------------------------------------------------------
+    def _parse_actions(self, actions) -> np.ndarray:
+        b, hi = self.num_envs, 2 * self.slots
+        a = np.asarray(actions)
+        ok = a.shape in ((b,), (b, 1)) and (a.dtype.kind in "iu")
+        if ok:
+            a = a.reshape(b).astype(np.int64, copy=False)
+            ok = bool(((a >= 0) & (a <= hi)).all())
+        check(ok, "actions", f"an integer array of shape ({b},) with values in [0, {hi}]", actions)
+        return a
+
+    def _advance(self, actions):
+        if not self._started:
+            raise RuntimeError("MergeStreamVectorEnv.step called before reset")
+        a = self._parse_actions(actions)
+        sim = self.sim
+        fresh = self._autoreset.copy()
+        if fresh.any():
+            a = np.where(fresh, 0, a)
+            self._load(np.flatnonzero(fresh), None)
+        go = ~fresh & ~sim.done
+        slot, delta, valid, _ = fold_actions(sim, a, self._deltas)
+        cmd = (slot >= 0) & go
+        self.n_actions += cmd
+        self.n_invalid += cmd & ~valid
+        compliance = self.observation == "compliance"
+        if compliance:
+            self.memory.before_step(sim, slot, delta, valid, rows=go)
+        sim.step(self._deltas, rows=go)
+        if compliance:
+            self.memory.after_step(sim)
+            self.memory.last[sim.arrived] = 0  # a new aircraft in the slot: nothing commanded yet
+            self.memory.followed[sim.arrived] = 0
+        terms = stream_reward_terms(sim, cmd, self.reward_params)
+        terms[~go] = 0.0
+        rewards = terms.sum(axis=1)
+        terminated = sim.terminated & go
+        truncated = sim.truncated & go & ~terminated
+        return fresh, slot, valid, terms, rewards, terminated, truncated, self._observe()
+
+    def operations(self, row: int) -> dict[str, float]:
+        """:func:`uam.metrics.stream_metrics` of sub-env ``row``'s episode so far."""
+        return stream_metrics(stream_records(self.sim, row), self.sector, self.stream)
+
+    def step_arrays(self, actions):
+        """A step without info dicts, for learners: ``(obs, rewards, done, final)``; sub-envs
+        that ended (terminated or truncated) are reset in this same step, ``final["rows"]``
+        lists them with their ``operations`` (one dict each) and last ``obs``."""
+        _, _, _, _, rewards, terminated, truncated, obs = self._advance(actions)
+        done = terminated | truncated
+        rows = np.flatnonzero(done)
+        final: dict[str, Any] = {"rows": rows}
+        if rows.size:
+            final["obs"] = obs[rows].copy()
+            final["operations"] = [self.operations(r) for r in rows.tolist()]
+            final["truncated"] = truncated[rows].copy()
+            self._load(rows, None)
+            obs = self._observe()
+        self._autoreset[...] = False
+        return obs.copy(), rewards, done, final
+
+    def step(self, actions):
+        fresh, slot, valid, terms, rewards, terminated, truncated, obs = self._advance(actions)
+        b = self.num_envs
+        every = np.ones(b, dtype=bool)
+        infos = self._step_infos(np.arange(b), reset=False, slot=slot, valid=valid, terms=terms)
+        end = terminated | truncated
+        if end.any():
+            ops = [self.operations(r) if end[r] else None for r in range(b)]
+            keys = next(o for o in ops if o is not None).keys()
+            infos["operations"] = {k: np.array([o[k] if o else 0.0 for o in ops], dtype=float) for k in keys}
+            for k in keys:
+                infos["operations"][f"_{k}"] = end.copy()
+            infos["_operations"] = end.copy()
+            if self.autoreset_mode == AutoresetMode.SAME_STEP:
+                rows = np.flatnonzero(end)
+                final_obs = np.full(b, None, dtype=object)
+                for r in rows.tolist():
+                    final_obs[r] = obs[r].copy()
+                final_info = {k: v for k, v in infos.items()}
+                self._load(rows, None)
+                obs = self._observe()
+                reset = self._step_infos(rows, reset=True)
+                for k in ("active", "waiting", "losses", "commanded", "valid_action"):
+                    infos[k] = infos[k].copy()
+                    infos[k][rows] = reset[k][rows]
+                infos.update(final_obs=final_obs, _final_obs=end.copy())
+                infos.update(final_info=final_info, _final_info=end.copy())
+        del every
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._autoreset = end.copy()
+        return obs.copy(), rewards, terminated, truncated, infos
+
+    def _step_infos(self, rows: np.ndarray, reset: bool, slot=None, valid=None, terms=None) -> dict[str, Any]:
+        b, s, sim = self.num_envs, self.slots, self.sim
+        mask = np.zeros(b, dtype=bool)
+        mask[rows] = True
+        active = np.zeros((b, s), dtype=bool)
+        active[rows] = sim.active[rows]
+        comps: dict[str, Any] = {}
+        for j, k in enumerate(self.reward_params.terms):
+            comps[k] = np.zeros(b) if terms is None else terms[:, j].copy()
+            comps[f"_{k}"] = mask.copy()
+        commanded = np.full(b, NO_COMMAND, dtype=np.int64) if slot is None else slot.copy()
+        return {
+            "active": active,
+            "_active": mask.copy(),
+            "reward_components": comps,
+            "_reward_components": mask.copy(),
+            "commanded": commanded,
+            "_commanded": mask.copy(),
+            "valid_action": mask.copy() if valid is None else valid.copy(),
+            "_valid_action": mask.copy(),
+            "waiting": np.where(mask, sim.n_waiting, 0),
+            "_waiting": mask.copy(),
+            "losses": np.where(mask, 0 if reset else sim.new_los, 0),
+            "_losses": mask.copy(),
+        }
+
+    def action_masks(self) -> np.ndarray:
+        """Valid actions of every sub-env ``(num_envs, 2S + 1)``: no-op always; a command when
+        its slot's aircraft is in the sector and can still change speed that way."""
+        return action_masks(self.sim, self.sector)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        pass
+
+
+class MergeStreamEnv(gymnasium.Env):
+    """``uam/MergeStream-v0``: one stream of continuous traffic (see :class:`MergeStreamVectorEnv`
+    for the spaces, rewards, episode end and arguments, which are the same).
+
+    Per step ``info``: ``active``, ``reward_components`` (they sum to the reward),
+    ``commanded`` (slot, -1 for none), ``valid_action``, ``waiting``, ``losses``; at the
+    end also ``operations`` (:func:`uam.metrics.stream_metrics`). Actions as
+    ``uam/Merge-v0`` takes them (a Python or numpy integer, or a 0-d integer array).
+    ``render_mode`` ``"rgb_array"`` or ``"human"`` draws the sector (slot numbers).
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, backend: str = "auto", **kwargs: Any):
+        check(
+            render_mode is None or render_mode in self.metadata["render_modes"],
+            "render_mode",
+            f"None or one of {self.metadata['render_modes']}",
+            render_mode,
+        )
+        self.vec = MergeStreamVectorEnv(1, backend=backend, **kwargs)
+        self.sim = self.vec.sim
+        self.sector, self.traffic, self.stream = self.vec.sector, self.vec.traffic, self.vec.stream
+        self.reward_params, self.observation, self.slots = self.vec.reward_params, self.vec.observation, self.vec.slots
+        self.observation_space = self.vec.single_observation_space
+        self.action_space = self.vec.single_action_space
+        self.render_mode = render_mode
+        self._renderer = None
+        self._view: MergeSim | None = None
+        self._a = np.zeros(1, dtype=np.int64)
+        self._last_commanded = NO_COMMAND
+        self._started = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
+        super().reset(seed=seed)
+        sc = (options or {}).get("scenario")
+        if sc is None:
+            sc = sample_stream(self.np_random, self.stream, self.traffic, self.sector)
+            self.vec._load(np.array([0]), [sc])
+        else:
+            check(isinstance(sc, Scenario), "options['scenario']", "a uam.Scenario", type(sc).__name__)
+            self.vec._load(np.array([0]), [sc])
+        self.vec._started = True
+        self.vec._autoreset[...] = False
+        self._started = True
+        self._last_commanded = NO_COMMAND
+        obs = self.vec._observe()[0].copy()
+        info = self._info(self.vec._step_infos(np.array([0]), reset=True))
+        if self.render_mode == "human":
+            self.render()
+        return obs, info
+
+    def action_masks(self) -> np.ndarray:
+        return self.vec.action_masks()[0]
+
+    def step(self, action):
+        if not self._started:
+            raise RuntimeError("MergeStreamEnv.step called before reset")
+        if self.sim.done[0]:
+            raise RuntimeError("MergeStreamEnv.step called after the episode ended; call reset")
+        n = 2 * self.slots + 1
+        self._a[0] = as_action(action, n, "action", f"an integer in [0, {n - 1}] ({ACTION_TYPES})")
+        _, slot, valid, terms, rewards, terminated, truncated, obs = self.vec._advance(self._a)
+        infos = self.vec._step_infos(np.array([0]), reset=False, slot=slot, valid=valid, terms=terms)
+        info = self._info(infos)
+        if terminated[0] or truncated[0]:
+            info["operations"] = self.vec.operations(0)
+        self._last_commanded = int(slot[0])
+        if self.render_mode == "human":
+            self.render()
+        return obs[0].copy(), float(rewards[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def _info(self, infos: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "active": infos["active"][0].copy(),
+            "reward_components": RewardComponents(
+                {k: float(infos["reward_components"][k][0]) for k in self.reward_params.terms}
+            ),
+            "commanded": int(infos["commanded"][0]),
+            "valid_action": bool(infos["valid_action"][0]),
+            "waiting": int(infos["waiting"][0]),
+            "losses": int(infos["losses"][0]),
+        }
+
+    def row_view(self) -> MergeSim:
+        """The stream's slots as a :class:`uam.MergeSim` (what the renderer draws)."""
+        if self._view is None:
+            v = self._view = MergeSim(self.sector)
+            v.batch, v.n = self.sim, self.slots
+            from uam.core import BatchSim
+
+            for name in BatchSim.ROW_ARRAYS:
+                setattr(v, name, getattr(self.sim, name)[0])
+        self._view.scenario = self.sim.scenarios[0]
+        return self._view
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode")
+            return None
+        from uam.render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.sector, human=self.render_mode == "human")
+        hl = [] if self._last_commanded < 0 else [self._last_commanded]
+        frame = self._renderer.draw(self.row_view(), commanded=np.array(hl, dtype=int))
+        return None if self.render_mode == "human" else frame
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
