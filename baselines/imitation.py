@@ -49,8 +49,9 @@ from uam_baselines.common import (
 
 from uam.centralized import OBSERVATIONS, CentralizedController, observation_size
 from uam.metrics import summarize
-from uam.params import OBJECTIVES, TrafficParams, check
+from uam.params import OBJECTIVES, StreamParams, TrafficParams, check
 from uam.scenario import sample_scenarios
+from uam.stream_env import stream_arguments
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
@@ -58,6 +59,9 @@ EXPERTS = ("fcfs", "fcfs-blockage", "mvp")
 """The rules a policy can imitate (registry names of :mod:`uam_baselines.zoo`)."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
+STREAM_COLUMNS = ["los_per_flight_hour", "mean_delay", "throughput_per_hour"]
+"""The extra columns of a stream run's ``evaluations.csv`` (:func:`uam.metrics.stream_metrics`)."""
+ENCODERS = ("attention", "mlp", "equivariant")
 
 EVAL_SEED = 1_000_003
 """Seed of the held-out scenarios of the evaluations (the centralized trainer's)."""
@@ -94,14 +98,28 @@ class ImitationConfig:
     encoder: str = _opt(
         "attention",
         "'attention': self-attention over the aircraft slots (uam_baselines.slots.SlotAttention), the actor "
-        "a linear head on the slot embeddings and the critic --net-arch on them; 'mlp': --net-arch for both",
-        choices=("attention", "mlp"),
+        "a linear head on the slot embeddings and the critic --net-arch on them; 'mlp': --net-arch for both; "
+        "'equivariant': attention over the occupied slots with one pair of logits per slot "
+        "(uam_baselines.slots.SlotPolicy), the same network for any number of slots",
+        choices=ENCODERS,
     )
     embed: int = _opt(64, "slot embedding width (attention)")
     heads: int = _opt(4, "attention heads (attention; divides --embed)")
     layers: int = _opt(2, "self-attention blocks (attention)")
     max_updates: int = _opt(400, "at most this many minibatches per round (0: n_epochs passes over the data set)")
-    eval_episodes: int = _opt(1000, "held-out seeded episodes evaluated after every round")
+    eval_episodes: int = _opt(1000, "held-out seeded episodes evaluated after every round (paper's episodes)")
+    env: str = _opt(
+        "merge",
+        "'merge': the paper's episodes (uam/Merge-v0); 'stream': continuous operations (uam/MergeStream-v0) "
+        "with --slots slots and a demand drawn per episode in [--demand-min, --demand-max]",
+        choices=("merge", "stream"),
+    )
+    slots: int = _opt(10, "observation slots S in the stream (the policy's N)")
+    demand_min: float = _opt(60.0, "lowest demand of a training stream [aircraft per hour]")
+    demand_max: float = _opt(1800.0, "highest demand of a training stream [aircraft per hour]")
+    horizon: float = _opt(3600.0, "length of a training stream [s]")
+    eval_horizon: float = _opt(1800.0, "length of an evaluation stream [s]")
+    eval_streams: int = _opt(16, "held-out seeded streams evaluated after every round (stream; demand as in training)")
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
 
@@ -117,6 +135,8 @@ class ImitationConfig:
         "embed",
         "heads",
         "layers",
+        "slots",
+        "eval_streams",
     )
 
     def __post_init__(self) -> None:
@@ -135,7 +155,12 @@ class ImitationConfig:
             self.net_arch,
         )
         check(self.activation in ("tanh", "relu"), f"{n}.activation", "'tanh' or 'relu'", self.activation)
-        check(self.encoder in ("attention", "mlp"), f"{n}.encoder", "'attention' or 'mlp'", self.encoder)
+        check(self.encoder in ENCODERS, f"{n}.encoder", f"one of {list(ENCODERS)}", self.encoder)
+        check(self.env in ("merge", "stream"), f"{n}.env", "'merge' or 'stream'", self.env)
+        check(0 < self.demand_min <= self.demand_max, f"{n}.demand_min", f"in (0, demand_max = {self.demand_max}]",
+              self.demand_min)  # fmt: skip
+        check(self.horizon > 0, f"{n}.horizon", "> 0 s", self.horizon)
+        check(self.eval_horizon > 0, f"{n}.eval_horizon", "> 0 s", self.eval_horizon)
         check(self.embed % self.heads == 0, f"{n}.embed", f"a multiple of heads ({self.heads})", self.embed)
         check(
             isinstance(self.max_updates, int) and not isinstance(self.max_updates, bool) and self.max_updates >= 0,
@@ -144,6 +169,10 @@ class ImitationConfig:
             self.max_updates,
         )
         check(isinstance(self.traffic, TrafficParams), f"{n}.traffic", "a uam.TrafficParams", self.traffic)
+        if self.env == "stream":
+            self.n_aircraft = self.slots  # the policy's N is the slot count
+            stream_arguments(**self.env_arguments())  # the traffic must fit the sector and the stream
+            return
         if self.traffic.n_aircraft != self.n_aircraft:
             self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
         CentralizedController(**self.env_arguments()).close()  # the traffic must fit the sector
@@ -154,12 +183,28 @@ class ImitationConfig:
         return {"observation": self.observation, "objective": self.objective}
 
     def env_arguments(self) -> dict[str, Any]:
+        if self.env == "stream":
+            return {"traffic": self.traffic, "stream": self.stream_params(self.horizon), **self.env_kwargs}
         return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
+
+    def stream_params(self, horizon: float) -> StreamParams:
+        """The training (or, with ``eval_horizon``, the evaluation) streams."""
+        return StreamParams(slots=self.slots, demand_range=(self.demand_min, self.demand_max), horizon=horizon)
 
     def policy_entry(self) -> dict[str, Any]:
         """The card's ``"policy"`` entry (what a loader rebuilds the network from)."""
         attention = self.encoder == "attention"
         fe = None
+        if self.encoder == "equivariant":
+            per = 3 if self.observation == "paper" else 5
+            fe = {"class": "SlotEquivariant", "per_slot": per, "embed": self.embed, "heads": self.heads}
+            fe["layers"] = self.layers
+            return {
+                "net_arch": {"pi": [], "vf": []},
+                "activation": self.activation,
+                "ortho_init": True,
+                "features_extractor": fe,
+            }
         if attention:
             fe = {"class": "SlotAttention", "slots": self.n_aircraft, "embed": self.embed}
             fe.update(heads=self.heads, layers=self.layers)
@@ -175,12 +220,34 @@ class ImitationConfig:
         return max(1, -(-self.total_timesteps // (self.n_envs * self.steps_per_round)))
 
 
-def make_expert(name: str, observation: str):
-    """The rule ``name`` reading ``observation``."""
+def _stream_evaluation(controller, scenarios, stream: StreamParams, traffic: TrafficParams) -> dict:
+    """A round's evaluation in the stream, in the columns of the paper's: ``success_rate`` is the
+    share of streams without a loss of separation, ``mean_return`` the delay objective's return,
+    ``mean_crossing_time`` the mean delay's crossing time; plus :data:`STREAM_COLUMNS`."""
+    from uam_baselines.stream_eval import fly_streams
+
+    from uam.metrics import stream_metrics
+    from uam.params import SectorParams
+
+    recs = fly_streams(controller, scenarios, stream, traffic, batch=len(scenarios))
+    m = stream_metrics(recs, SectorParams())
+    return {
+        "success_rate": float(np.mean([r["n_los"] == 0 for r in recs])),
+        "mean_return": float(np.mean([r["return"] for r in recs])),
+        "mean_length": float(np.mean([r["steps"] for r in recs])),
+        "mean_crossing_time": m["mean_crossing_time"],
+        "invalid_share": float("nan"),
+        "commands_per_aircraft": m["commands_per_aircraft"],
+        **{k: m[k] for k in STREAM_COLUMNS},
+    }
+
+
+def make_expert(name: str, observation: str, order: str = "slot"):
+    """The rule ``name`` reading ``observation``, ordering the slots by ``order``."""
     from uam_baselines.rules import FCFS, MVP, FCFSBlockage
 
     cls = {"fcfs": FCFS, "fcfs-blockage": FCFSBlockage, "mvp": MVP}[name]
-    return cls(observation=observation)
+    return cls(observation=observation, order=order)
 
 
 class _Stop(SignalScope):
@@ -198,17 +265,25 @@ def _new_model(cfg: ImitationConfig):
     from sb3_contrib import MaskablePPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    spaces = DummyVecEnv([lambda: CentralizedController(**cfg.env_arguments())])
+    if cfg.env == "stream":
+        from uam.stream_env import MergeStreamEnv
+
+        spaces = DummyVecEnv([lambda: MergeStreamEnv(**cfg.env_arguments())])
+    else:
+        spaces = DummyVecEnv([lambda: CentralizedController(**cfg.env_arguments())])
     entry = cfg.policy_entry()
     act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
     kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)
+    policy_class = "MlpPolicy"
     if entry["features_extractor"]:
-        from uam_baselines.slots import SlotAttention
+        from uam_baselines import slots
 
         fe = dict(entry["features_extractor"])
-        fe.pop("class")
-        kw.update(features_extractor_class=SlotAttention, features_extractor_kwargs=fe)
-    model = MaskablePPO("MlpPolicy", spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
+        name = fe.pop("class")
+        kw.update(features_extractor_class=getattr(slots, name), features_extractor_kwargs=fe)
+        if name == "SlotEquivariant":
+            policy_class = slots.SlotPolicy
+    model = MaskablePPO(policy_class, spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
     return model
 
 
@@ -249,9 +324,16 @@ def train_imitation(
     # FCFS-blockage reads the compliance features; a policy on the paper's observation learns from
     # it all the same (a privileged expert): the env keeps them, the policy gets the first 3N values
     expert_obs = "compliance" if cfg.expert == "fcfs-blockage" else cfg.observation
-    expert = make_expert(cfg.expert, expert_obs)
+    stream = cfg.env == "stream"
+    expert = make_expert(cfg.expert, expert_obs, "merge" if stream else "slot")
     env_kwargs = cfg.env_kwargs
-    venv = MergeVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+    if stream:
+        from uam.stream import sample_streams
+        from uam.stream_env import MergeStreamVectorEnv
+
+        venv = MergeStreamVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+    else:
+        venv = MergeVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
     dim = observation_size(cfg.observation, cfg.n_aircraft)
     n_act = venv.single_action_space.n
     cap = cfg.max_samples
@@ -261,18 +343,27 @@ def train_imitation(
     d_w = np.zeros(0, dtype=np.float32)
     size = ptr = 0
     rng = np.random.default_rng([cfg.seed, 17])
-    scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
+    if stream:
+        eval_stream = cfg.stream_params(cfg.eval_horizon)
+        scen = sample_streams(EVAL_SEED, cfg.eval_streams, eval_stream, cfg.traffic)
+    else:
+        scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
     card: dict[str, Any] = {
         "kind": "centralized",
         "algorithm": "MaskablePPO",
         "trainer": "imitation (DAgger)",
-        "env_id": "uam/Merge-v0",
+        "env_id": "uam/MergeStream-v0" if stream else "uam/Merge-v0",
         "n_aircraft": cfg.n_aircraft,
         "observation_shape": [dim],
         "n_actions": n_act,
         "policy": cfg.policy_entry(),
         "env_kwargs": env_kwargs,
         "expert_observation": expert_obs,
+        **(
+            {"stream": {"slots": cfg.slots, "demand_range": [cfg.demand_min, cfg.demand_max], "horizon": cfg.horizon}}
+            if stream
+            else {}
+        ),  # fmt: skip
         "recipe": {**asdict(cfg), "masked": True},
         "status": "training",
     }
@@ -284,8 +375,9 @@ def train_imitation(
     if resume and csv_path.exists():
         with open(csv_path) as f:
             rows = list(csv.DictReader(f))
+    columns = IMITATION_COLUMNS + (STREAM_COLUMNS if stream else [])
     with open(csv_path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=IMITATION_COLUMNS)
+        w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()
         w.writerows(rows)
     best = max((float(r["mean_return"]) for r in rows), default=-np.inf)
@@ -376,8 +468,11 @@ def train_imitation(
             policy.set_training_mode(False)
             done_rounds = k + 1
             te = time.time()
-            recs = evaluate(SB3Centralized(model, True, env_kwargs=env_kwargs), scen, env_kwargs, batch=len(scen))
-            s = summarize(recs)
+            ctl = SB3Centralized(model, True, env_kwargs=env_kwargs)
+            if stream:
+                s = _stream_evaluation(ctl, scen, eval_stream, cfg.traffic)
+            else:
+                s = summarize(evaluate(ctl, scen, env_kwargs, batch=len(scen)))
             eval_s += time.time() - te
             row = {
                 "timesteps": steps,
@@ -392,9 +487,10 @@ def train_imitation(
                 "accuracy": agree / (cfg.n_envs * cfg.steps_per_round) if share < 1 else float("nan"),
                 "expert_share": share,
                 "samples": size,
+                **{k: s[k] for k in (STREAM_COLUMNS if stream else [])},
             }
             with open(csv_path, "a", newline="") as f:
-                csv.DictWriter(f, fieldnames=IMITATION_COLUMNS).writerow(row)
+                csv.DictWriter(f, fieldnames=columns).writerow(row)
             if say and verbose:
                 say(f"round {k}: {row}")
             model.num_timesteps = steps
