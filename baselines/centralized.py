@@ -162,6 +162,9 @@ class SB3Centralized:
         self.env_kwargs = dict(env_kwargs or {})
 
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        policy = getattr(self.model, "policy", None)
+        if getattr(policy, "size_free", False):  # uam_baselines.slots.SlotPolicy: any number of slots
+            return policy.act(obs, masks)
         if self.masked:
             a, _ = self.model.predict(obs, deterministic=True, action_masks=masks)
         else:
@@ -256,6 +259,8 @@ def load_centralized(path: str | Path, n_aircraft: int | None = None) -> SB3Cent
     zip_path, spec = model.path, model.spec
     n = n_aircraft if n_aircraft is not None else spec.n_aircraft
     observation = spec.env_kwargs.get("observation", "paper")
+    if getattr(model.policy, "size_free", False):  # one network for any number of slots
+        return SB3Centralized(model, spec.masked, name=zip_path.stem, env_kwargs=spec.env_kwargs)
     want = (observation_size(observation, n),)
     got = tuple(model.observation_space.shape)
     check(

@@ -31,6 +31,8 @@ COLORS = {
     "d2mav-a": "#d62728",
     "fcfs-blockage": "#006400",
     "robust": "#c71585",
+    "stream": "#000080",
+    "stream-mlp": "#8b4513",
 }
 
 

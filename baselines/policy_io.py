@@ -80,6 +80,7 @@ ACTIVATIONS = {"tanh": "Tanh", "relu": "ReLU"}
 FEATURES_EXTRACTORS = {
     "IntruderAttention": ("uam_baselines.decentralized", "IntruderAttention"),
     "SlotAttention": ("uam_baselines.slots", "SlotAttention"),
+    "SlotEquivariant": ("uam_baselines.slots", "SlotEquivariant"),
 }
 """The features extractors a card may name (class name -> module, attribute); nothing else is imported."""
 
@@ -298,6 +299,19 @@ def _features_extractor(card_path, name: str, v) -> dict | None:
         if extra:
             raise _bad(card_path, name, "an object with keys class, slots, embed, heads, layers", v)
         return {"class": "SlotAttention", "slots": slots, "embed": embed, "heads": heads, "layers": layers}
+    if v["class"] == "SlotEquivariant":
+        per = v.get("per_slot")
+        if per not in (3, 5) or type(per) is not int:
+            raise _bad(card_path, f"{name}.per_slot", "3 (paper observation) or 5 (compliance)", per)
+        embed = _pos_int(card_path, f"{name}.embed", v.get("embed"), MAX_WIDTH)
+        heads = _pos_int(card_path, f"{name}.heads", v.get("heads"), 64)
+        layers = _pos_int(card_path, f"{name}.layers", v.get("layers"), MAX_LAYERS)
+        if embed % heads:
+            raise _bad(card_path, f"{name}.embed", f"a multiple of heads ({heads})", embed)
+        extra = sorted(set(v) - {"class", "per_slot", "embed", "heads", "layers"})
+        if extra:
+            raise _bad(card_path, name, "an object with keys class, per_slot, embed, heads, layers", v)
+        return {"class": "SlotEquivariant", "per_slot": per, "embed": embed, "heads": heads, "layers": layers}
     raise _bad(card_path, name, "a known features extractor", v)  # pragma: no cover
 
 
@@ -345,8 +359,18 @@ def policy_spec(card: dict, card_path: str | Path) -> PolicySpec:
         fe = dict(DEFAULT_ATTENTION) if attention else None
     if activation not in ACTIVATIONS:
         raise _bad(card_path, "policy.activation", f"one of {sorted(ACTIVATIONS)}", activation)
-    if kind == "centralized" and fe is not None and fe["class"] != "SlotAttention":
-        raise _bad(card_path, "policy.features_extractor", "null or SlotAttention for a centralized policy", fe)
+    if kind == "centralized" and fe is not None and fe["class"] not in ("SlotAttention", "SlotEquivariant"):
+        raise _bad(
+            card_path,
+            "policy.features_extractor",
+            "null, SlotAttention or SlotEquivariant for a centralized policy",
+            fe,
+        )
+    if fe is not None and fe["class"] == "SlotEquivariant":
+        if net_arch != {"pi": [], "vf": []}:
+            raise _bad(card_path, "policy.net_arch", "empty pi and vf with SlotEquivariant (per-slot heads)", net_arch)
+        if algorithm != "MaskablePPO":
+            raise _bad(card_path, "algorithm", "'MaskablePPO' with SlotEquivariant", algo)
     if kind == "decentralized" and fe is not None and fe["class"] != "IntruderAttention":
         raise _bad(card_path, "policy.features_extractor", "null or IntruderAttention for a decentralized policy", fe)
     if fe is not None and fe["class"] == "SlotAttention" and fe["slots"] != n:
@@ -438,7 +462,9 @@ def build_policy(spec: PolicySpec, observation_space=None, action_space=None):
         fe = dict(spec.features_extractor)
         kw["features_extractor_class"] = _extractor_class(fe.pop("class"))
         kw["features_extractor_kwargs"] = fe
-    if spec.masked:
+    if spec.features_extractor and spec.features_extractor["class"] == "SlotEquivariant":
+        from uam_baselines.slots import SlotPolicy as cls
+    elif spec.masked:
         from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy as cls
     else:
         from stable_baselines3.common.policies import ActorCriticPolicy as cls

@@ -168,12 +168,13 @@ def run_conditions(
     return results
 
 
-def _indexed_task(item: tuple[int, tuple]) -> tuple[int, list[dict]]:
-    return item[0], run_task(item[1])
+def _indexed_task(item: tuple[int, tuple, Callable]) -> tuple[int, list[dict]]:
+    return item[0], item[2](item[1])
 
 
-def _run_pool(tasks, collect: Callable[[int, list], None], workers: int) -> None:
-    """Tasks over a process pool; on Ctrl-C (KeyboardInterrupt in the parent) the
+def _run_pool(tasks, collect: Callable[[int, list], None], workers: int, fn: Callable = run_task) -> None:
+    """Tasks over a process pool (``fn(task)`` each, a module-level function; default
+    :func:`run_task`); on Ctrl-C (KeyboardInterrupt in the parent) the
     workers are terminated and joined before the interrupt goes on, so no process
     outlives the command."""
     # forkserver: workers start from a clean process, never a fork of one whose
@@ -181,7 +182,7 @@ def _run_pool(tasks, collect: Callable[[int, list], None], workers: int) -> None
     ctx = multiprocessing.get_context("forkserver")
     pool = ctx.Pool(processes=min(workers, len(tasks)), initializer=_init_pool_worker)
     try:
-        for i, recs in pool.imap_unordered(_indexed_task, list(enumerate(tasks))):
+        for i, recs in pool.imap_unordered(_indexed_task, [(i, t, fn) for i, t in enumerate(tasks)]):
             collect(i, recs)
     except BaseException:
         pool.terminate()

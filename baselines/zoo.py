@@ -49,6 +49,8 @@ CONTROLLERS = {
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
     "robust": Entry("Robust (DAgger, attention)", "policy", "robust"),
+    "stream": Entry("Stream (DAgger, equivariant)", "policy", "stream"),
+    "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
