@@ -28,6 +28,7 @@ __all__ = [
     "bench_vector",
     "bench_vector_aircraft",
     "bench_ppo_recipes",
+    "bench_stream",
 ]
 
 
@@ -193,3 +194,30 @@ def bench_ppo_recipes(steps: int = 65_536, seed: int = 0) -> dict[str, float]:
         model.learn(total_timesteps=n)
         out[name] = model.num_timesteps / (time.perf_counter() - t)
     return out
+
+
+def bench_stream(hours: int = 100, demand: float = 900.0, slots: int = 10, workers: int = 2) -> dict[str, float]:
+    """Wall time of ``hours`` one-hour streams flown by FCFS (``order="merge"``) at ``demand``,
+    in tasks of 10 streams over ``workers`` processes (the capacity sweep's own path,
+    :func:`uam_baselines.capacity.run_point`); returns seconds, sector hours and the
+    aircraft flight hours flown."""
+    from dataclasses import asdict
+
+    from uam_baselines.capacity import CapacityPoint, _point_task
+    from uam_baselines.runner import _run_pool
+
+    from uam.metrics import stream_metrics
+    from uam.params import SectorParams
+
+    sizes = [min(10, hours - 10 * k) for k in range(-(-hours // 10))]
+    tasks = [asdict(CapacityPoint("fcfs", "training", slots, demand, k, h)) for k, h in enumerate(sizes)]
+    recs: list = []
+    t = time.perf_counter()
+    if workers == 1:
+        for task in tasks:
+            recs.extend(_point_task(task))
+    else:
+        _run_pool(tasks, lambda i, r: recs.extend(r), workers, fn=_point_task)
+    wall = time.perf_counter() - t
+    m = stream_metrics(recs, SectorParams())
+    return {"seconds": wall, "sector_hours": m["hours"], "flight_hours": m["flight_hours"], "aircraft": m["aircraft"]}

@@ -4,6 +4,7 @@ uam-bench            # env figures (~1 minute)
 uam-bench --ppo      # plus PPO on uam/Merge-v0 vs CartPole-v1, same settings, same run
 uam-bench --vector   # plus single and vector envs next to Gymnasium's CartPole-v1, same run
 uam-bench --recipes  # plus PPO steps/s: paper recipe, fast recipe (batched core), fast recipe on CartPole
+uam-bench --stream   # plus 100 one-hour streams of FCFS at 900 aircraft/h on two workers (the capacity sweep's path)
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from uam_baselines.bench import (
     bench_ppo,
     bench_ppo_recipes,
     bench_single,
+    bench_stream,
     bench_vector,
     bench_vector_aircraft,
 )
@@ -38,6 +40,7 @@ def main(argv=None) -> None:
         action="store_true",
         help="also PPO training steps/s of the paper recipe, the fast recipe and the fast recipe on CartPole-v1",
     )
+    p.add_argument("--stream", action="store_true", help="also 100 simulated hours of FCFS in the stream")
     p.add_argument("--quick", action="store_true", help="fewer steps")
     a = p.parse_args(argv)
     f = 0.2 if a.quick else 1.0
@@ -77,6 +80,15 @@ def main(argv=None) -> None:
         base = next(iter(r.values()))
         for k, v in r.items():
             rows.append((f"SB3 PPO, {k}", f"{v:,.0f} steps/s ({v / base:.2f}x the paper recipe)"))
+    if a.stream:
+        r = bench_stream(100)
+        rows.append(
+            (
+                "uam/MergeStream-v0: FCFS, 100 one-hour streams at 900/h, S = 10, 2 workers",
+                f"{r['seconds']:.1f} s for {r['sector_hours']:.0f} sector hours ({r['flight_hours']:.0f} aircraft "
+                f"flight hours, {r['aircraft']:,} aircraft)",
+            )
+        )
     w = max(len(r[0]) for r in rows)
     print(f"{'benchmark':<{w}}  result")
     print("-" * (w + 30))
