@@ -52,10 +52,6 @@ def controller_slots(controller) -> int | None:
 
 
 def _act(controller, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
-    model = getattr(controller, "model", None)
-    policy = getattr(model, "policy", None)
-    if getattr(policy, "size_free", False):
-        return policy.act(obs, masks)
     return np.asarray(controller.act(obs, masks), dtype=np.int64).reshape(-1)
 
 
