@@ -444,13 +444,6 @@ def _assert_same(a, b, path="info"):
         np.testing.assert_array_equal(a, b, err_msg=path)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="LIBRARY BUG: MergeStreamVectorEnv's infos differ from SyncVectorEnv's at episode ends: "
-    "operations counts as float64 (int64 in the single env); with SameStep, final_info holds every "
-    "sub-env (not only the ended ones), and the reset sub-envs keep the ended episode's operations and "
-    "reward_components (uam.vector.MergeVectorEnv gets all of this right)",
-)
 @pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
 def test_vector_infos_equal_sync_vector_infos_at_episode_ends(mode):
     """What tests/test_batch.py asserts for uam/Merge-v0: the batched env's infos are exactly those
@@ -473,12 +466,6 @@ def test_vector_infos_equal_sync_vector_infos_at_episode_ends(mode):
     assert ends >= 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=KeyError,
-    reason="LIBRARY BUG: an entry angle off the sector's grid reaches StreamSim.load unchecked in the "
-    "vector env (drawn scenarios are not validated) and raises KeyError, not a ValueError naming it",
-)
 def test_entry_angles_off_the_grid_are_refused_with_a_value_error():
     """At construction or at the first reset (the single env refuses it at reset, validating its scenario)."""
     with pytest.raises(ValueError, match="entry_angles"):

@@ -55,6 +55,19 @@ def check_stream_traffic(traffic: TrafficParams, sector: SectorParams) -> None:
         "None in the stream (the demand sets the arrival rate; use StreamParams.demand_range)",
         traffic.inter_arrival_range,
     )
+    check(
+        traffic.inter_arrival_mean == TrafficParams.inter_arrival_mean,
+        "TrafficParams.inter_arrival_mean",
+        f"its default {TrafficParams.inter_arrival_mean} in the stream (the demand sets the arrival rate)",
+        traffic.inter_arrival_mean,
+    )
+    grid = sector.entry_angles
+    check(
+        traffic.entry_angles is None or set(traffic.entry_angles) <= set(grid),
+        "TrafficParams.entry_angles",
+        f"None or angles on the sector's grid {grid} deg",
+        traffic.entry_angles,
+    )
     slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
     check(
         traffic.min_inter_arrival * slowest > sector.inner_boundary,

@@ -36,6 +36,7 @@ from uam.params import (
 )
 from uam.scenario import Scenario
 from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
+from uam.vector import _merge_rows, _restrict
 
 __all__ = ["MergeStreamEnv", "MergeStreamVectorEnv", "stream_arguments"]
 
@@ -295,14 +296,16 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
     def step(self, actions):
         fresh, slot, valid, terms, rewards, terminated, truncated, obs = self._advance(actions)
         b = self.num_envs
-        every = np.ones(b, dtype=bool)
         infos = self._step_infos(np.arange(b), reset=False, slot=slot, valid=valid, terms=terms)
         end = terminated | truncated
         if end.any():
             ops = [self.operations(r) if end[r] else None for r in range(b)]
-            keys = next(o for o in ops if o is not None).keys()
-            infos["operations"] = {k: np.array([o[k] if o else 0.0 for o in ops], dtype=float) for k in keys}
-            for k in keys:
+            first = next(o for o in ops if o is not None)
+            # each key with its own type (int counts, float rates), as SyncVectorEnv batches the single env's
+            infos["operations"] = {
+                k: np.array([o[k] if o else 0 for o in ops], dtype=type(v)) for k, v in first.items()
+            }
+            for k in first:
                 infos["operations"][f"_{k}"] = end.copy()
             infos["_operations"] = end.copy()
             if self.autoreset_mode == AutoresetMode.SAME_STEP:
@@ -310,16 +313,13 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
                 final_obs = np.full(b, None, dtype=object)
                 for r in rows.tolist():
                     final_obs[r] = obs[r].copy()
-                final_info = {k: v for k, v in infos.items()}
+                final_info = _restrict(infos, end)
                 self._load(rows, None)
                 obs = self._observe()
                 reset = self._step_infos(rows, reset=True)
-                for k in ("active", "waiting", "losses", "commanded", "valid_action"):
-                    infos[k] = infos[k].copy()
-                    infos[k][rows] = reset[k][rows]
+                infos = _merge_rows({k: v for k, v in infos.items() if "operations" not in k}, reset, rows)
                 infos.update(final_obs=final_obs, _final_obs=end.copy())
                 infos.update(final_info=final_info, _final_info=end.copy())
-        del every
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = end.copy()
         return obs.copy(), rewards, terminated, truncated, infos
