@@ -2,31 +2,39 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import fields
+from typing import Any, NamedTuple
 
 import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from uam import _kernels as K
 from uam import local
-from uam.core import ACTIVE, LEFT, WAITING, MergeSim, StepEvents, global_observation
+from uam.core import ACTIVE, LEFT, WAITING, BatchSim, MergeSim, StepEvents, global_observation
 from uam.local import INTRUDER_FEATURES, OWN_FEATURES
+from uam.metrics import stream_metrics
 from uam.params import (
     LocalRewardParams,
     RewardParams,
     SectorParams,
+    StreamParams,
     TrafficParams,
     as_action,
     as_int,
     check,
     check_compatible,
+    with_overrides,
 )
 from uam.scenario import Scenario, sample_scenario
+from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
 
 __all__ = ["MergeParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_FEATURES"]
 
 _NONE = np.empty(0, dtype=np.int64)
+_STREAM_FIELDS = tuple(f.name for f in fields(StreamParams))
 
 
 class MergeParallelEnv(ParallelEnv):
@@ -51,6 +59,41 @@ class MergeParallelEnv(ParallelEnv):
     arrived yet observes all zeros, earns 0, is never terminated before it has
     flown, and its action is ignored (it is no command, is not counted and costs
     nothing). ``info["in_sector"]`` tells them apart.
+
+    ## Stream mode (continuous operations)
+    ``MergeParallelEnv(stream=True)`` (or ``stream=StreamParams(...)``, plus any
+    :class:`uam.StreamParams` field as a keyword: ``demand=900``, ``horizon=600``,
+    ``slots=10``, ``end_on_loss=True``, ``demand_range=(300, 900)``) flies a stream
+    of traffic on :class:`uam.stream.StreamSim` (B = 1, its S columns recycled slots;
+    ``sim`` is that StreamSim), the traffic of ``uam/MergeStream-v0``. Agents are
+    still ``"aircraft_<k>"``, ``k`` the aircraft's index in the stream scenario
+    (scheduled order); ``possible_agents`` names every aircraft a stream of this
+    env's parameters can hold (routes x ``ceil(horizon / min_inter_arrival)``), fixed
+    at construction. An aircraft becomes an agent when it is admitted to a slot (one
+    waiting for a free slot is not an agent yet) and leaves ``agents`` after the step
+    it exits on (terminated). ``agents`` are in stream order. A loss of separation
+    does **not** end the episode: the pair flies on under its own policy (the
+    simulator has no avoidance), each of the two gets the ``collision`` reward on
+    the step the encounter begins (counted once per encounter, as
+    :class:`~uam.stream.StreamSim` counts them) and the conflict shaping after it;
+    with ``end_on_loss=True`` the episode ends there for every agent (terminated),
+    as in the paper. Once ``horizon`` has passed, every agent present is truncated;
+    an aircraft admitted on that last step is not reported (it never acted). Idle
+    seconds are always skipped (``skip_idle=False`` is refused: aircraft that have
+    not entered are not agents). Observations and rewards are those of the paper
+    mode, computed among the reported agents in stream order (so ties between equal
+    distances go to the earlier aircraft, as in the paper mode, whatever their
+    slots); an aircraft that exits is seen on its last step at its exit point, even
+    when its slot is taken by a new aircraft in the same step. With
+    ``team_reward=True`` every agent gets :func:`uam.stream.stream_reward_terms`
+    (each encounter costs the episode term). ``state()`` is Eq. 20 over the slots
+    (3S,). Infos have two more keys: ``loss`` (bool, it began a loss of separation
+    this step) and ``slot`` (int, its slot; -1 once it left); ``success`` is always
+    False (a stream is truncated, never completed). :meth:`records` and
+    :meth:`operations` give :func:`uam.stream.stream_records` and
+    :func:`uam.metrics.stream_metrics` of the stream so far. ``n_aircraft`` is refused
+    (``self.n_aircraft`` is None) and ``traffic`` must suit the stream
+    (:func:`uam.stream.check_stream_traffic`), as for ``uam/MergeStream-v0``.
 
     ## Action Space
     ``Discrete(3)`` per aircraft: 0 = slow down by ``v_step``, 1 = hold, 2 = speed up.
@@ -119,7 +162,9 @@ class MergeParallelEnv(ParallelEnv):
     ``n_aircraft`` (N), ``k_intruders`` (K, default 4; ``N - 1`` gives all),
     ``sector``/``traffic``/``reward``/``local_reward`` parameter dataclasses,
     ``team_reward``, ``skip_idle`` (bools), ``render_mode`` (``"rgb_array"`` or
-    ``"human"``). Numbers may be Python or numpy scalars (stored as Python
+    ``"human"``), ``stream`` (None or False: the paper's episodes; True or a
+    :class:`uam.StreamParams`: stream mode) and the ``StreamParams`` fields as keywords
+    (stream mode only). Numbers may be Python or numpy scalars (stored as Python
     int/float); bools are refused where a number is expected. ``traffic`` must fit
     the sector: ``entry_speed`` in ``[v_min, v_max]`` and ``dt <= min_inter_arrival``
     (``ValueError`` at construction otherwise).
@@ -142,6 +187,7 @@ class MergeParallelEnv(ParallelEnv):
       ends the episode is no longer in that step's dicts (``parallel_to_aec``
       raised a KeyError deleting the action it never had; about one run in 30 of
       PettingZoo's ``api_test``).
+    * v0, stream mode (an option; the paper's mode is unchanged).
     """
 
     metadata = {"name": "uam_merge_parallel_v0", "render_modes": ["rgb_array", "human"], "render_fps": 10}
@@ -157,7 +203,10 @@ class MergeParallelEnv(ParallelEnv):
         team_reward: bool = False,
         skip_idle: bool = True,
         render_mode: str | None = None,
+        stream: StreamParams | bool | None = None,
+        **stream_fields: Any,
     ):
+        self.stream = _stream_params(stream, stream_fields)
         for name, value, cls in (
             ("sector", sector, SectorParams),
             ("traffic", traffic, TrafficParams),
@@ -167,13 +216,26 @@ class MergeParallelEnv(ParallelEnv):
             check(value is None or isinstance(value, cls), name, f"None or a uam.{cls.__name__}", value)
         self.sector = sector or SectorParams()
         traffic = traffic or TrafficParams()
+        if self.stream is not None:
+            check(
+                n_aircraft is None,
+                "n_aircraft",
+                "None in stream mode (the demand and horizon set the traffic; slots=... the observation size)",
+                n_aircraft,
+            )
+            check(skip_idle is True or skip_idle is np.True_, "skip_idle", "True in stream mode", skip_idle)
         if n_aircraft is not None:
             n_aircraft = as_int(n_aircraft, "n_aircraft", "an integer >= 1")
             check(n_aircraft >= 1, "n_aircraft", "an integer >= 1", n_aircraft)
             traffic = TrafficParams(**{**traffic.__dict__, "n_aircraft": n_aircraft})
         check_compatible(self.sector, traffic)
+        if self.stream is not None:
+            check_stream_traffic(traffic, self.sector)
         self.traffic = traffic
         n = self.n_aircraft = traffic.n_aircraft
+        if self.stream is not None:
+            self.n_aircraft = None
+            n = self.stream.slots
         k_intruders = as_int(k_intruders, "k_intruders", "an integer >= 1")
         check(k_intruders >= 1, "k_intruders", "an integer >= 1", k_intruders)
         self.k = k_intruders
@@ -190,11 +252,18 @@ class MergeParallelEnv(ParallelEnv):
             render_mode,
         )
         self.render_mode = render_mode
-        self.possible_agents = [f"aircraft_{i}" for i in range(n)]
+        m = n if self.stream is None else _most_aircraft(self.stream, traffic, self.sector)
+        self.possible_agents = [f"aircraft_{i}" for i in range(m)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
-        self._agent_idx = np.empty(0, dtype=np.int64)  # indices of ``agents``
-        self.sim = MergeSim(self.sector)
+        self._agent_idx = np.empty(0, dtype=np.int64)  # indices of ``agents`` (stream: scenario indices)
+        if self.stream is None:
+            self.sim = MergeSim(self.sector)
+        else:
+            self.sim = StreamSim(self.sector, self.stream, traffic, 1)
+            self._agent_slot = np.empty(0, dtype=np.int64)  # the slots of ``agents``
+            self._slot_of: dict[str, int] = {}
+            self._view: MergeSim | None = None
         self._rng: np.random.Generator | None = None
         self._renderer = None
         self.commanded: np.ndarray = np.zeros(n, dtype=np.int8)
@@ -232,21 +301,38 @@ class MergeParallelEnv(ParallelEnv):
         scenario = (options or {}).get("scenario")
         if scenario is not None:
             check(isinstance(scenario, Scenario), "options['scenario']", "a uam.Scenario", type(scenario).__name__)
-            check(
-                scenario.n_aircraft == self.n_aircraft,
-                "options['scenario']",
-                f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
-                f"{scenario.n_aircraft} aircraft",
-            )
+            if self.stream is None:
+                check(
+                    scenario.n_aircraft == self.n_aircraft,
+                    "options['scenario']",
+                    f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
+                    f"{scenario.n_aircraft} aircraft",
+                )
+            else:
+                m = len(self.possible_agents)
+                check(
+                    scenario.start_progress is None,
+                    "options['scenario']",
+                    "a stream scenario (uam.sample_stream: aircraft enter at their entry points)",
+                    "a scenario with start_progress",
+                )
+                check(
+                    scenario.n_aircraft <= m,
+                    "options['scenario']",
+                    f"a stream of at most {m} aircraft (possible_agents; a longer horizon allows more)",
+                    f"{scenario.n_aircraft} aircraft",
+                )
         if rng is not None:
             self._rng = rng
         elif seed is not None:
             self._rng = np.random.default_rng(seed)
         elif self._rng is None:
             self._rng = np.random.default_rng()
+        self.commanded[:] = 0
+        if self.stream is not None:
+            return self._begin_stream(scenario)
         if scenario is None:
             scenario = sample_scenario(self._rng, self.traffic, self.sector)
-        self.commanded[:] = 0
         ev = self.sim.reset(scenario)
         if self.skip_idle:
             ev = self._skip_idle(ev)
@@ -256,6 +342,14 @@ class MergeParallelEnv(ParallelEnv):
     def _set_agents(self) -> None:
         """``agents``: aircraft in the sector (``skip_idle``) or not yet finished; none at the end."""
         sim = self.sim
+        if self.stream is not None:
+            slots = _NONE if sim.done[0] else np.flatnonzero(sim.active[0])
+            owners = sim.owner[0, slots]
+            order = np.argsort(owners, kind="stable")
+            self._agent_slot, self._agent_idx = slots[order], owners[order]
+            self.agents = [self.possible_agents[k] for k in self._agent_idx.tolist()]
+            self._slot_of = dict(zip(self.agents, self._agent_slot.tolist()))
+            return
         if sim.terminated:
             idx = _NONE
         elif self.skip_idle:
@@ -268,6 +362,11 @@ class MergeParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         self.begin(seed, options)
         idx = self._agent_idx
+        if self.stream is not None:
+            n = idx.size
+            rep = _Report(idx, self._agent_slot, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
+            obs = self._stream_observations(rep, self._stream_view(rep))
+            return obs, self._stream_infos(rep, np.zeros(n, dtype=bool))
         return self._observations(idx), self._infos(idx)
 
     def advance(self, deltas: np.ndarray | None = None) -> StepEvents:
@@ -277,8 +376,11 @@ class MergeParallelEnv(ParallelEnv):
         ``deltas[i]`` in {-1, 0, +1} is aircraft i's command (slow, none, speed up),
         counted and applied as :meth:`step` would; read the result through
         :meth:`state`, ``sim`` (read only) and ``agents``. Returns the step's events.
+        In stream mode ``i`` is a slot (:meth:`agent_slot`) and the events are slots.
         """
         sim = self.sim
+        if self.stream is not None:
+            return self._advance_stream(deltas)
         ev = sim.step(deltas)
         if self.skip_idle and not ev.terminated and not sim.active.any():
             more = self._skip_idle(ev)
@@ -294,19 +396,35 @@ class MergeParallelEnv(ParallelEnv):
         return ev
 
     def agent_index(self, agent: str) -> int:
-        """The aircraft index (slot, arrival order) of agent ``agent``."""
+        """The aircraft index of agent ``agent``: its slot and arrival order; in stream mode its
+        index in the stream scenario (its slot now: :meth:`agent_slot`)."""
         i = self._index.get(agent) if isinstance(agent, str) else None
         check(i is not None, "agent", f"one of {self.possible_agents[:3]} ... (possible_agents)", agent)
         return i
 
+    def agent_slot(self, agent: str) -> int:
+        """The slot (column of ``sim``) agent ``agent`` flies in now; -1 if it is not in ``agents``."""
+        self.agent_index(agent)
+        if self.stream is None:
+            return self._index[agent] if agent in self.agents else -1
+        return self._slot_of.get(agent, -1)
+
     def _parse_actions(self, actions: Any) -> list[tuple[int, int]]:
-        """Validate the whole actions dict before anything changes: [(aircraft index, action)]."""
+        """Validate the whole actions dict before anything changes: [(aircraft index, action)]
+        (in stream mode [(slot, action)])."""
         check(
             isinstance(actions, Mapping),
             "actions",
             "a dict mapping agents in the sector to actions 0 (slow), 1 (hold) or 2 (speed up)",
             actions,
         )
+        if self.stream is not None:
+            out = []
+            for agent, a in actions.items():
+                i = self._slot_of.get(agent) if isinstance(agent, str) else None
+                check(i is not None, "actions", f"keyed by agents in the sector now ({self.agents})", agent)
+                out.append((i, as_action(a, 3, f"actions[{agent!r}]", "0 (slow), 1 (hold) or 2 (speed up)")))
+            return out
         status = self.sim.status
         out = []
         for agent, a in actions.items():
@@ -318,6 +436,8 @@ class MergeParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, int]):
         sim = self.sim
+        if self.stream is not None:
+            return self._step_stream(actions)
         if sim.scenario is None:
             raise RuntimeError("MergeParallelEnv.step called before reset")
         if sim.terminated:
@@ -348,6 +468,182 @@ class MergeParallelEnv(ParallelEnv):
             self.render()
         return obs, rewards, terminations, truncations, infos
 
+    # -- stream mode -------------------------------------------------------
+    def _stream_events(self) -> StepEvents:
+        sim = self.sim
+        return StepEvents(_nz(sim.arrived[0]), _nz(sim.left[0]), _nz(sim.collided[0]), bool(sim.done[0]), False)
+
+    def _skip_idle_stream(self) -> StepEvents:
+        sim = self.sim
+        while not sim.done[0] and not sim.active[0].any():
+            sim.step(None)
+        return self._stream_events()
+
+    def _begin_stream(self, scenario: Scenario | None) -> StepEvents:
+        explicit = scenario is not None
+        if not explicit:
+            scenario = sample_stream(self._rng, self.stream, self.traffic, self.sector)
+        sim = self.sim
+        sim.load([0], [scenario], validate=explicit)
+        ev = self._stream_events()
+        if not ev.terminated and not sim.active[0].any():
+            ev = self._skip_idle_stream()
+        self._set_agents()
+        return ev
+
+    def _advance_stream(self, deltas: np.ndarray | None) -> StepEvents:
+        sim = self.sim
+        if deltas is not None:
+            deltas = np.asarray(deltas)
+            check(
+                deltas.shape == (sim.n,) and deltas.dtype.kind in "iu",
+                "deltas",
+                f"None or an integer array of shape ({sim.n},) (one command per slot)",
+                deltas,
+            )
+            deltas = np.ascontiguousarray(deltas, dtype=np.int64).reshape(1, sim.n)
+        sim.step(deltas)
+        ev = self._stream_events()
+        if not ev.terminated and not sim.active[0].any():
+            more = self._skip_idle_stream()
+            ev = StepEvents(more.arrived, ev.left, ev.collided, more.terminated, False)
+        self._set_agents()
+        return ev
+
+    def _step_stream(self, actions: dict[str, int]):
+        sim = self.sim
+        if sim.scenarios[0] is None:
+            raise RuntimeError("MergeParallelEnv.step called before reset")
+        if sim.done[0]:
+            raise RuntimeError("MergeParallelEnv.step called after the episode ended; call reset")
+        parsed = self._parse_actions(actions)
+        # valid: from here on the step happens
+        deltas = self._deltas
+        deltas[:] = 0
+        for i, a in parsed:
+            deltas[i] = a - 1
+        self.commanded = deltas != 0
+        ks, sl = self._agent_idx, self._agent_slot
+        d0 = deltas[sl]
+        v0, p0, blk = sim.speed[0, sl], sim.progress[0, sl], sim.blocked[0, sl]
+        los0 = sim.qi[K.Q_LOS, 0, ks]
+        self.advance(deltas)
+        # an aircraft keeps its slot while in the sector: one whose slot has another owner (or
+        # none) left it this step, and the slot may already hold a new aircraft, so its exit
+        # state is rebuilt from the step's command and move (the arithmetic of uam._kernels)
+        stay = sim.owner[0, sl] == ks
+        s = self.sector
+        v_exit = np.where(blk | (d0 == 0), v0, np.clip(v0 + d0 * s.v_step, s.v_min, s.v_max))
+        p_exit = p0 + v_exit * s.dt
+        # the new agents (none once the episode is over: an aircraft admitted then never acts)
+        fresh = ~np.isin(self._agent_idx, ks)
+        new_k, new_s = self._agent_idx[fresh], self._agent_slot[fresh]
+        m = new_k.size
+        index = np.concatenate([ks, new_k])
+        order = np.argsort(index, kind="stable")
+        z = np.zeros(m, dtype=bool)
+        nan = np.full(m, np.nan)
+        rep = _Report(
+            index[order],
+            np.concatenate([sl, new_s])[order],
+            np.concatenate([~stay, z])[order],
+            np.concatenate([d0 != 0, z])[order],
+            np.concatenate([v_exit, nan])[order],
+            np.concatenate([p_exit, nan])[order],
+        )
+        new_loss = sim.qi[K.Q_LOS, 0, rep.index] > np.concatenate([los0, np.zeros(m, dtype=los0.dtype)])[order]
+        view = self._stream_view(rep)
+        obs = self._stream_observations(rep, view)
+        r = self._stream_rewards(rep, view, new_loss)
+        names = [self.possible_agents[k] for k in rep.index.tolist()]
+        rewards = dict(zip(names, r.tolist()))
+        ended, horizon = bool(sim.terminated[0]), bool(sim.truncated[0])
+        term = (rep.gone | ended).tolist()
+        terminations = dict(zip(names, term))
+        truncations = {a: horizon and not t for a, t in zip(names, term)}
+        infos = self._stream_infos(rep, new_loss)
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _stream_view(self, rep: _Report) -> _AgentView:
+        """The reported agents as the one-row state :mod:`uam.local` reads, columns in stream order."""
+        sim, s = self.sim, self.sector
+        sl = rep.slot
+        status = np.full(sl.size, ACTIVE, dtype=sim.status.dtype)
+        progress, speed = sim.progress[0, sl], sim.speed[0, sl]
+        x, y = sim.x[0, sl], sim.y[0, sl]
+        g = rep.gone
+        if g.any():
+            status[g] = LEFT
+            progress[g], speed[g] = rep.exit_progress[g], rep.exit_speed[g]
+            x[g] = -(s.route_length - progress[g])  # on the exit route, as uam.core places it
+            y[g] = 0.0
+        return _AgentView(s, sim.backend, status, progress, speed, sim.qf[K.Q_ANGLE, 0, rep.index], x, y)
+
+    def _stream_observations(self, rep: _Report, view: _AgentView) -> dict[str, np.ndarray]:
+        obs = local.local_observations(view, np.ones((1, view.n), dtype=bool), self.k)[0]
+        return {self.possible_agents[k]: obs[r] for r, k in enumerate(rep.index.tolist())}
+
+    def _stream_rewards(self, rep: _Report, view: _AgentView, new_loss: np.ndarray) -> np.ndarray:
+        if self.team_reward:
+            t = stream_reward_terms(self.sim, np.array([bool(self.commanded.any())]), self.reward_params)[0]
+            return np.full(view.n, t[0] + t[1] + t[2] + t[3])
+        r = local.local_rewards(view, np.ones((1, view.n), dtype=bool), rep.commanded[None], self.local_reward)[0]
+        r[new_loss] = self.local_reward.collision
+        return r
+
+    def _stream_infos(self, rep: _Report, new_loss: np.ndarray) -> dict[str, dict[str, Any]]:
+        sim = self.sim
+        collision = bool(sim.collision[0])
+        flying = ~rep.gone
+        if collision:  # the loss that ended the episode (end_on_loss): that pair is out, as in the paper
+            flying &= ~sim.collided[0, rep.slot]
+        slot = np.where(rep.gone, -1, rep.slot)
+        return {
+            self.possible_agents[k]: {
+                "in_sector": f,
+                "commanded": c,
+                "success": False,
+                "collision": collision,
+                "loss": n,
+                "slot": i,
+            }
+            for k, f, c, n, i in zip(
+                rep.index.tolist(), flying.tolist(), rep.commanded.tolist(), new_loss.tolist(), slot.tolist()
+            )
+        }
+
+    def records(self) -> dict[str, Any]:
+        """Stream mode: :func:`uam.stream.stream_records` of the stream so far (every aircraft of it)."""
+        self._stream_only("records")
+        return stream_records(self.sim, 0)
+
+    def operations(self) -> dict[str, float]:
+        """Stream mode: :func:`uam.metrics.stream_metrics` of the stream so far."""
+        return stream_metrics(self.records(), self.sector, self.stream)
+
+    def row_view(self) -> MergeSim:
+        """Stream mode: the slots as a :class:`uam.MergeSim` (what the renderer draws)."""
+        self._stream_only("row_view")
+        if self._view is None:
+            v = self._view = MergeSim(self.sector)
+            v.batch, v.n = self.sim, self.sim.n
+            for name in BatchSim.ROW_ARRAYS:
+                setattr(v, name, getattr(self.sim, name)[0])
+        self._view.scenario = self.sim.scenarios[0]
+        return self._view
+
+    def _stream_only(self, what: str) -> None:
+        if self.stream is None:
+            raise RuntimeError(f"MergeParallelEnv.{what} is for stream mode (stream=True)")
+
+    def _paper_only(self, what: str) -> None:
+        if self.stream is not None:
+            raise RuntimeError(
+                f"MergeParallelEnv.{what} is for the paper's mode; in stream mode reset and step return them"
+            )
+
     def _infos(self, idx: np.ndarray) -> dict[str, dict[str, bool]]:
         """The per-agent infos of ``idx``: the same keys and types every step (see "Info")."""
         sim = self.sim
@@ -376,6 +672,7 @@ class MergeParallelEnv(ParallelEnv):
 
         Intruders are looked for among the aircraft ``idx`` (:func:`uam.local.local_observations`,
         ties in slot order)."""
+        self._paper_only("local_observations")
         idx = np.asarray(idx, dtype=np.int64)
         if idx.size == 0:
             return np.zeros((0, 4 + 5 * self.k), dtype=np.float32)
@@ -389,6 +686,7 @@ class MergeParallelEnv(ParallelEnv):
     def local_rewards(self, idx: np.ndarray, ev: StepEvents) -> np.ndarray:
         """Brittain-style per-aircraft rewards of the aircraft ``idx`` after a step
         (:func:`uam.local.local_rewards`; ``ev`` is not needed, the state has it)."""
+        self._paper_only("local_rewards")
         idx = np.asarray(idx, dtype=np.int64)
         if idx.size == 0:
             return np.zeros(0)
@@ -407,6 +705,8 @@ class MergeParallelEnv(ParallelEnv):
 
     # -- global view -------------------------------------------------------
     def state(self) -> np.ndarray:
+        if self.stream is not None:
+            return global_observation(self.sim)[0]
         return global_observation(self.sim)
 
     def render(self, highlight: np.ndarray | None = None):
@@ -420,10 +720,81 @@ class MergeParallelEnv(ParallelEnv):
             self._renderer = Renderer(self.sector, human=self.render_mode == "human")
         if highlight is None:
             highlight = np.flatnonzero(self.commanded)
-        frame = self._renderer.draw(self.sim, commanded=highlight)
+        frame = self._renderer.draw(self.sim if self.stream is None else self.row_view(), commanded=highlight)
         return None if self.render_mode == "human" else frame
 
     def close(self):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _nz(a: np.ndarray) -> np.ndarray:
+    return a.nonzero()[0] if np.count_nonzero(a) else _NONE
+
+
+def _stream_params(stream: Any, fields_given: dict[str, Any]) -> StreamParams | None:
+    """The env's :class:`StreamParams` (None in the paper's mode) from ``stream`` and the flat fields."""
+    for k in fields_given:
+        if k not in _STREAM_FIELDS:
+            raise TypeError(f"MergeParallelEnv.__init__() got an unexpected keyword argument {k!r}")
+    check(
+        stream is None or isinstance(stream, (bool, np.bool_, StreamParams)),
+        "stream",
+        "None, True, False or a uam.StreamParams",
+        stream,
+    )
+    if stream is None or (isinstance(stream, (bool, np.bool_)) and not stream):
+        for k, v in fields_given.items():
+            check(False, k, "given only in stream mode (stream=True or a uam.StreamParams)", v)
+        return None
+    base = stream if isinstance(stream, StreamParams) else StreamParams()
+    return with_overrides(dict(fields_given), stream=base)["stream"]
+
+
+def _most_aircraft(stream: StreamParams, traffic: TrafficParams, sector: SectorParams) -> int:
+    """An upper bound of the aircraft of one stream (:func:`uam.stream.sample_stream`): on each
+    route the k-th arrival comes at >= k min_inter_arrival and before the horizon."""
+    if traffic.entry_angles is not None:
+        routes = len(traffic.entry_angles)
+    else:
+        routes = min(max(traffic.n_routes_choices), len(sector.entry_angles))
+    return routes * math.ceil(stream.horizon / traffic.min_inter_arrival)
+
+
+class _Report(NamedTuple):
+    """The agents one stream step reports, in stream order."""
+
+    index: np.ndarray
+    """Their indices in the stream scenario."""
+    slot: np.ndarray
+    """Their slots (the one it flew in, for an aircraft that left this step)."""
+    gone: np.ndarray
+    """Left the sector this step."""
+    commanded: np.ndarray
+    """Asked for a speed change this step."""
+    exit_speed: np.ndarray | None = None
+    """For an aircraft that left: its speed and progress at the exit."""
+    exit_progress: np.ndarray | None = None
+
+
+_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+class _AgentView:
+    """One row of aircraft state shaped as a :class:`~uam.core.BatchSim`'s, what :mod:`uam.local`
+    reads (``sector``, ``backend``, ``n``, ``batch_size``, ``status``, ``progress``, ``speed``,
+    ``route_angle``, ``x``, ``y``, ``pair_i``, ``pair_j``, ``pair_d``); columns are the agents a
+    stream step reports, not slots."""
+
+    batch_size = 1
+
+    def __init__(self, sector, backend, status, progress, speed, route_angle, x, y):
+        n = self.n = int(status.size)
+        self.sector, self.backend = sector, backend
+        self.status, self.progress, self.speed = status[None], progress[None], speed[None]
+        self.route_angle, self.x, self.y = route_angle[None], x[None], y[None]
+        if n not in _TRIU:
+            _TRIU[n] = np.triu_indices(n, 1)
+        i, j = self.pair_i, self.pair_j = _TRIU[n]
+        self.pair_d = np.hypot(x[i] - x[j], y[i] - y[j])[None]
