@@ -53,7 +53,21 @@ QUICK_DEMANDS = (60, 300, 600, 900, 1200, 1800)
 GEOMETRIES = {"training": TrafficParams(), "figure2": TrafficParams(entry_angles=(165.0, 195.0))}
 """Sector geometries: drawn per hour as in training (2-3 routes), or the Figure 2 sector."""
 RULE_NAMES = ("none", "fcfs", "mvp", "fcfs-blockage")
-DEFAULT_CONTROLLERS = ["none", "fcfs", "mvp", "masked", "robust", "stream", "stream-mlp", "d2mav-a"]
+DEFAULT_CONTROLLERS = [
+    "none",
+    "fcfs",
+    "mvp",
+    "fcfs-blockage",
+    "ppo",
+    "masked",
+    "fast",
+    "robust",
+    "stream",
+    "stream-mlp",
+    "d2ma",
+    "d2mav-a",
+]
+"""Every controller of the registry: the rules, the shipped centralized and decentralized policies."""
 METRICS = (
     "losses",
     "los_per_flight_hour",
