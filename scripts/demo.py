@@ -5,6 +5,8 @@ uam-demo --controller masked --seed 3             # the shipped masked PPO
 uam-demo --controller d2mav-a --out d2mav-a.gif   # a decentralized policy: one agent per aircraft
 uam-demo --controller runs/ppo/best_model.zip     # your own run (its card.json is found)
 uam-demo --controller none --preset figure2 --out none.gif
+uam-demo --stream --demand 900 --seconds 300      # continuous operations (uam/MergeStream-v0), FCFS in merge order
+uam-demo --stream --controller stream --slots 20  # the size-free stream policy with 20 slots
 
 Every value is checked, and the controller loaded, before the episode is flown;
 a bad one exits with status 2 and one line naming the flag.
@@ -17,7 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from uam_baselines.cli import Parser, add_traffic_args, cli_main, non_negative_int, traffic_from_args
+from uam_baselines.cli import Parser, add_traffic_args, cli_main, non_negative_int, positive_int, traffic_from_args
 from uam_baselines.zoo import CONTROLLERS, make_controller
 
 from uam.centralized import CentralizedController
@@ -116,6 +118,68 @@ def outcome_line(name: str, sim, n_commands: int, n_invalid: int, out: Path) -> 
     )
 
 
+def _positive_float(s: str) -> float:
+    import argparse
+    import math
+
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0; got {s!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0; got {s!r}")
+    return v
+
+
+def _stream_demo(p: Parser, a, out: Path) -> None:
+    """``--stream``: a centralized controller (rules in merge order) through ``a.seconds`` of a stream."""
+    from uam_baselines.capacity import RULE_NAMES, stream_controller
+    from uam_baselines.stream_eval import controller_slots
+
+    from uam.params import StreamParams
+    from uam.stream import sample_stream
+    from uam.stream_env import MergeStreamEnv
+
+    if a.controller not in RULE_NAMES and a.controller not in CONTROLLERS and not a.controller.endswith(".zip"):
+        p.error(f"--controller must be one of {sorted(CONTROLLERS)} or a policy .zip; got {a.controller!r}")
+    traffic, _ = traffic_from_args(p, a)
+    try:
+        ctl = stream_controller(a.controller)
+    except (ValueError, OSError) as e:
+        p.error(f"--controller {a.controller}: {_one_line(e)}")
+    if ctl.kind != "centralized":
+        p.error(f"--stream flies centralized controllers and rules; {a.controller} is {ctl.kind}")
+    need = controller_slots(ctl)
+    if need is not None and need != a.slots:
+        p.error(f"--slots must be {need} for {a.controller} (a fixed-size policy); got {a.slots}")
+    try:
+        stream = StreamParams(demand=a.demand, slots=a.slots, horizon=float(a.seconds))
+        env = MergeStreamEnv(render_mode="rgb_array", traffic=traffic, stream=stream, **ctl.env_kwargs)
+        scenario = sample_stream(np.random.default_rng([a.seed, 0]), stream, env.traffic, env.sector)
+    except ValueError as e:
+        p.error(f"cannot build the stream: {_one_line(e)}")
+    obs, _ = env.reset(options={"scenario": scenario})
+    frames = [env.render()]
+    done = False
+    while not done:
+        action = int(np.asarray(ctl.act(obs[None], env.action_masks()[None])).reshape(-1)[0])
+        obs, _, term, trunc, info = env.step(action)
+        frames.append(env.render())
+        done = term or trunc
+    from uam.render import write_animation
+
+    try:
+        write_animation(frames, str(out), fps=a.fps)
+    except OSError as e:
+        p.error(f"--out {out}: {e.strerror or _one_line(e)}")
+    m = info["operations"]
+    print(
+        f"{getattr(ctl, 'name', a.controller)}: {a.seconds} s of {a.demand:g} aircraft/h through {a.slots} slots; "
+        f"{m['aircraft']} aircraft entered, {m['losses']} losses of separation, mean delay {m['mean_delay']:.1f} s, "
+        f"{m['waiting_at_end']} waiting at the end; replay written to {out}"
+    )
+
+
 @cli_main
 def main(argv=None) -> None:
     p = Parser(__doc__, prog="uam-demo")
@@ -129,8 +193,14 @@ def main(argv=None) -> None:
     add_traffic_args(p)
     p.add_argument("--out", default="replay.gif", help="GIF to write (in an existing folder)")
     p.add_argument("--fps", type=_fps, default=10, help=f"frames (simulated seconds) per second, 1..{MAX_FPS}")
+    p.add_argument("--stream", action="store_true", help="fly continuous operations (uam/MergeStream-v0) instead")
+    p.add_argument("--demand", type=_positive_float, default=600.0, help="with --stream: aircraft per hour")
+    p.add_argument("--slots", type=positive_int, default=10, help="with --stream: observation slots S")
+    p.add_argument("--seconds", type=positive_int, default=300, help="with --stream: simulated seconds to fly")
     a = p.parse_args(argv)
     out = check_gif_path(p, a.out)
+    if a.stream:
+        return _stream_demo(p, a, out)
     traffic, _ = traffic_from_args(p, a)
     try:
         ctl = make_controller(a.controller)

@@ -222,3 +222,19 @@ def test_uam_capacity_bad_flags_exit_2(tmp_path, flags, needle):
     assert r.returncode == 2, (r.returncode, r.stderr[-500:])
     assert needle in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "c").exists()
+
+
+def test_uam_demo_stream_writes_a_gif(tmp_path):
+    pytest.importorskip("PIL")
+    out = tmp_path / "s.gif"
+    r = cli("demo", "--stream", "--demand", "900", "--seconds", "60", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-1000:]
+    assert out.stat().st_size > 1000 and "aircraft entered" in r.stdout and "0 losses" in r.stdout
+    for flags, needle in (
+        (["--controller", "masked", "--slots", "20"], "--slots"),
+        (["--controller", "d2ma"], "decentralized"),
+        (["--demand", "0"], "--demand"),
+        (["--seconds", "0"], "--seconds"),
+    ):
+        r = cli("demo", "--stream", *flags, "--out", str(tmp_path / "x.gif"))
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, (flags, r.stderr[-300:])

@@ -121,12 +121,15 @@ class Renderer:
             else:
                 outcome, col = "flying", (60, 60, 60)
             g.text((10, 10), f"t = {sim.time:5.0f} s", fill=(20, 20, 20), font=self._font)
-            g.text(
-                (10, 28),
-                f"in sector {active.size}  left {n_left}/{sim.n}  commands {int(sim.n_commands.sum())}",
-                fill=(20, 20, 20),
-                font=self._small,
-            )
+            b = sim.batch
+            if hasattr(b, "n_waiting"):  # a stream (uam.stream.StreamSim): labels are slots
+                line = (
+                    f"in sector {active.size}/{sim.n} slots  out {int(b.n_out[0])}  waiting {int(b.n_waiting[0])}  "
+                    f"losses {int(b.n_los[0])}"
+                )
+            else:
+                line = f"in sector {active.size}  left {n_left}/{sim.n}  commands {int(sim.n_commands.sum())}"
+            g.text((10, 28), line, fill=(20, 20, 20), font=self._small)
             g.text((10, 44), outcome, fill=col, font=self._font)
         self._legend(g)
         self._scale_bar(g)
