@@ -11,7 +11,7 @@ takes it) and pay :func:`uam.stream.stream_reward_terms`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
@@ -36,7 +36,7 @@ from uam.params import (
 )
 from uam.scenario import Scenario
 from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
-from uam.vector import _merge_rows, _restrict
+from uam.vector import _merge_rows, _restrict, parse_actions, reset_rows
 
 __all__ = ["MergeStreamEnv", "MergeStreamVectorEnv", "stream_arguments"]
 
@@ -170,15 +170,6 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         self._started = False
 
     # -- episodes ----------------------------------------------------------
-    def _seeds(self, seed) -> list[int | None]:
-        b = self.num_envs
-        if seed is None:
-            return [None] * b
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            return [int(seed) + i for i in range(b)]
-        ok = isinstance(seed, Sequence) and len(seed) == b
-        check(ok, "seed", f"None, an int or a list of {b} ints or None (one per sub-env)", seed)
-        return list(seed)
 
     def _load(self, rows: np.ndarray, scenarios: list[Scenario] | None) -> None:
         drawn = scenarios is None
@@ -197,36 +188,7 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         return self.memory.observe(self.sim, self.observation, self._obs)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
-        options = dict(options or {})
-        b = self.num_envs
-        mask = options.pop("reset_mask", None)
-        if mask is None:
-            mask = np.ones(b, dtype=bool)
-        else:
-            check(
-                isinstance(mask, np.ndarray) and mask.shape == (b,) and mask.dtype == np.bool_ and mask.any(),
-                "options['reset_mask']",
-                f"a numpy bool array of shape ({b},) with at least one True",
-                mask,
-            )
-        rows = np.flatnonzero(mask)
-        for r, s in zip(range(b), self._seeds(seed)):
-            if mask[r] and s is not None:
-                self._rngs[r], _ = np_random(s)
-        scenarios = None
-        if options.get("scenario") is not None:
-            sc = options["scenario"]
-            check(isinstance(sc, Scenario), "options['scenario']", "a uam.Scenario", type(sc).__name__)
-            scenarios = [sc] * rows.size
-        elif options.get("scenarios") is not None:
-            scenarios = list(options["scenarios"])
-            check(
-                len(scenarios) == rows.size and all(isinstance(s, Scenario) for s in scenarios),
-                "options['scenarios']",
-                f"a list of {rows.size} uam.Scenario (one per sub-env reset)",
-                f"{len(scenarios)} items",
-            )
+        rows, scenarios = reset_rows(self._rngs, seed, options)
         self._load(rows, scenarios)
         self._autoreset[rows] = False
         self._started = True
@@ -234,14 +196,7 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
 
     # -- one step ----------------------------------------------------------
     def _parse_actions(self, actions) -> np.ndarray:
-        b, hi = self.num_envs, 2 * self.slots
-        a = np.asarray(actions)
-        ok = a.shape in ((b,), (b, 1)) and (a.dtype.kind in "iu")
-        if ok:
-            a = a.reshape(b).astype(np.int64, copy=False)
-            ok = bool(((a >= 0) & (a <= hi)).all())
-        check(ok, "actions", f"an integer array of shape ({b},) with values in [0, {hi}]", actions)
-        return a
+        return parse_actions(actions, self.num_envs, 2 * self.slots)
 
     def _advance(self, actions):
         if not self._started:

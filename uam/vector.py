@@ -113,15 +113,6 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         self._started = False
 
     # -- episodes ----------------------------------------------------------
-    def _seeds(self, seed) -> list[int | None]:
-        b = self.num_envs
-        if seed is None:
-            return [None] * b
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
-            return [int(seed) + i for i in range(b)]
-        ok = isinstance(seed, Sequence) and len(seed) == b
-        check(ok, "seed", f"None, an int or a list of {b} ints or None (one per sub-env)", seed)
-        return list(seed)
 
     def _load(self, rows: np.ndarray, scenarios: list[Scenario] | None) -> None:
         drawn = scenarios is None
@@ -141,36 +132,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         return self.memory.observe(self.sim, self.observation, self._obs)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
-        options = dict(options or {})
-        b = self.num_envs
-        mask = options.pop("reset_mask", None)
-        if mask is None:
-            mask = np.ones(b, dtype=bool)
-        else:
-            check(
-                isinstance(mask, np.ndarray) and mask.shape == (b,) and mask.dtype == np.bool_ and mask.any(),
-                "options['reset_mask']",
-                f"a numpy bool array of shape ({b},) with at least one True",
-                mask,
-            )
-        rows = np.flatnonzero(mask)
-        for r, s in zip(range(b), self._seeds(seed)):
-            if mask[r] and s is not None:
-                self._rngs[r], _ = np_random(s)
-        scenarios = None
-        if options.get("scenario") is not None:
-            sc = options["scenario"]
-            check(isinstance(sc, Scenario), "options['scenario']", "a uam.Scenario", type(sc).__name__)
-            scenarios = [sc] * rows.size
-        elif options.get("scenarios") is not None:
-            scenarios = list(options["scenarios"])
-            check(
-                len(scenarios) == rows.size and all(isinstance(s, Scenario) for s in scenarios),
-                "options['scenarios']",
-                f"a list of {rows.size} uam.Scenario (one per sub-env reset)",
-                f"{len(scenarios)} items",
-            )
+        rows, scenarios = reset_rows(self._rngs, seed, options)
         for sc in scenarios or ():
             check(
                 sc.n_aircraft == self.n_aircraft,
@@ -209,14 +171,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
 
     # -- one step ----------------------------------------------------------
     def _parse_actions(self, actions) -> np.ndarray:
-        b, hi = self.num_envs, 2 * self.n_aircraft
-        a = np.asarray(actions)
-        ok = a.shape in ((b,), (b, 1)) and (a.dtype.kind in "iu")
-        if ok:
-            a = a.reshape(b).astype(np.int64, copy=False)
-            ok = bool(((a >= 0) & (a <= hi)).all())
-        check(ok, "actions", f"an integer array of shape ({b},) with values in [0, {hi}]", actions)
-        return a
+        return parse_actions(actions, self.num_envs, 2 * self.n_aircraft)
 
     def _advance(self, actions) -> tuple[np.ndarray, ...]:
         """The step's arrays: (fresh, slot, valid, terms, rewards, terminated, obs)."""
@@ -335,6 +290,66 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         pass
+
+
+def vector_seeds(seed, b: int) -> list[int | None]:
+    """A vector env's ``reset(seed=...)`` per sub-env, as ``SyncVectorEnv``: an int ``s`` seeds
+    sub-env i with ``s + i``; a list gives one seed (or None) per sub-env."""
+    if seed is None:
+        return [None] * b
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return [int(seed) + i for i in range(b)]
+    ok = isinstance(seed, Sequence) and len(seed) == b
+    check(ok, "seed", f"None, an int or a list of {b} ints or None (one per sub-env)", seed)
+    return list(seed)
+
+
+def reset_rows(rngs: list, seed, options) -> tuple[np.ndarray, list[Scenario] | None]:
+    """A vector env's ``reset`` arguments checked: the sub-envs to reset (``options["reset_mask"]``,
+    default all), their generators reseeded in ``rngs`` where a seed is given, and the scenarios
+    to fly (``options["scenario"]`` in every one, ``options["scenarios"]`` one each, else None)."""
+    check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
+    options = dict(options or {})
+    b = len(rngs)
+    mask = options.pop("reset_mask", None)
+    if mask is None:
+        mask = np.ones(b, dtype=bool)
+    else:
+        check(
+            isinstance(mask, np.ndarray) and mask.shape == (b,) and mask.dtype == np.bool_ and mask.any(),
+            "options['reset_mask']",
+            f"a numpy bool array of shape ({b},) with at least one True",
+            mask,
+        )
+    rows = np.flatnonzero(mask)
+    for r, s in zip(range(b), vector_seeds(seed, b)):
+        if mask[r] and s is not None:
+            rngs[r], _ = np_random(s)
+    scenarios = None
+    if options.get("scenario") is not None:
+        sc = options["scenario"]
+        check(isinstance(sc, Scenario), "options['scenario']", "a uam.Scenario", type(sc).__name__)
+        scenarios = [sc] * rows.size
+    elif options.get("scenarios") is not None:
+        scenarios = list(options["scenarios"])
+        check(
+            len(scenarios) == rows.size and all(isinstance(s, Scenario) for s in scenarios),
+            "options['scenarios']",
+            f"a list of {rows.size} uam.Scenario (one per sub-env reset)",
+            f"{len(scenarios)} items",
+        )
+    return rows, scenarios
+
+
+def parse_actions(actions, b: int, hi: int) -> np.ndarray:
+    """A vector env's actions: an integer array ``(b,)`` (or ``(b, 1)``) with values in ``[0, hi]``."""
+    a = np.asarray(actions)
+    ok = a.shape in ((b,), (b, 1)) and (a.dtype.kind in "iu")
+    if ok:
+        a = a.reshape(b).astype(np.int64, copy=False)
+        ok = bool(((a >= 0) & (a <= hi)).all())
+    check(ok, "actions", f"an integer array of shape ({b},) with values in [0, {hi}]", actions)
+    return a
 
 
 _STEP_KEYS = {k for key in ("active", "reward_components", "commanded", "valid_action") for k in (key, f"_{key}")}
