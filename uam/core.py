@@ -232,22 +232,7 @@ class BatchSim:
         self.entry_speeds[rows] = [sc.entry_speeds for sc in scenarios]
         self.blocked[rows] = [sc.blocked_mask for sc in scenarios]
         self.start_progress[rows] = [sc.start_progress or (0.0,) * n for sc in scenarios]
-        self.status[rows] = WAITING
-        self.active[rows] = False
-        self.progress[rows] = 0.0
-        self.speed[rows] = 0.0
-        self.entered_at[rows] = np.nan
-        self.exited_at[rows] = np.nan
-        self.n_commands[rows] = 0
-        self.time[rows] = 0.0
-        self.steps[rows] = 0
-        self.terminated[rows] = False
-        self.success[rows] = False
-        self.collision[rows] = False
-        self.left[rows] = False
-        self.arrived[rows] = False
-        self.collided[rows] = False
-        self._n_arrived[rows] = 0
+        self._clear(rows)
         self.next_arrival[rows] = self._arrival_pad[rows, 0]
         if self.backend == "numba":
             K.start(rows, self.floats, self.flags, self.status, self.time, self.next_arrival, self._arrival_pad,
@@ -272,6 +257,25 @@ class BatchSim:
             )
         for r, sc in zip(rows.tolist(), scenarios):
             self.scenarios[r] = sc
+
+    def _clear(self, rows: np.ndarray) -> None:
+        """Rows ``rows`` at t = 0 with nobody in the sector and no events (before the arrivals)."""
+        self.status[rows] = WAITING
+        self.active[rows] = False
+        self.progress[rows] = 0.0
+        self.speed[rows] = 0.0
+        self.entered_at[rows] = np.nan
+        self.exited_at[rows] = np.nan
+        self.n_commands[rows] = 0
+        self.time[rows] = 0.0
+        self.steps[rows] = 0
+        self.terminated[rows] = False
+        self.success[rows] = False
+        self.collision[rows] = False
+        self.left[rows] = False
+        self.arrived[rows] = False
+        self.collided[rows] = False
+        self._n_arrived[rows] = 0
 
     # -- one step ----------------------------------------------------------
     def step(self, deltas: np.ndarray | None = None, rows: np.ndarray | None = None) -> None:

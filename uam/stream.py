@@ -35,7 +35,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from uam import _kernels as K
-from uam.core import WAITING, BatchSim, _paper_terms
+from uam.core import BatchSim, _paper_terms
 from uam.params import RewardParams, SectorParams, StreamParams, TrafficParams, _integer, check
 from uam.scenario import Scenario, _draw_angles
 
@@ -276,23 +276,8 @@ class StreamSim(BatchSim):
         self.los_prev[rows] = False
         self.truncated[rows] = False
         self.route_angle[rows] = 0.0
-        self.status[rows] = WAITING
-        self.active[rows] = False
         self.blocked[rows] = False
-        self.progress[rows] = 0.0
-        self.speed[rows] = 0.0
-        self.entered_at[rows] = np.nan
-        self.exited_at[rows] = np.nan
-        self.n_commands[rows] = 0
-        self.time[rows] = 0.0
-        self.steps[rows] = 0
-        self.terminated[rows] = False
-        self.success[rows] = False
-        self.collision[rows] = False
-        self.left[rows] = False
-        self.arrived[rows] = False
-        self.collided[rows] = False
-        self._n_arrived[rows] = 0
+        self._clear(rows)
         K.stream_start(rows, self.floats, self.flags, self.status, self.n_commands, self.route_angle, self.time,
                        self.counts, self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm, self._sprm,
                        self.qf, self.qi, self.qb, self.owner, self.qc, self.last_entry, self.los_prev,
