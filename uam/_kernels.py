@@ -110,6 +110,19 @@ def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner):
 
 
 @_jit
+def _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max):
+    """Row ``b``'s commands: counted; a speed changes by ``d v_step`` within the envelope unless
+    the aircraft is not in the sector or ignores commands."""
+    for i in range(deltas.shape[1]):
+        d = deltas[b, i]
+        if d != 0:
+            n_commands[b, i] += 1
+            if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
+                v = f[F_SPEED, b, i] + d * v_step
+                f[F_SPEED, b, i] = min(max(v, v_min), v_max)
+
+
+@_jit
 def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, arrival_pad, ri, rb,
          pair_i, pair_j, pair_d, pair_live, prm):  # fmt: skip
     """One step of every row with ``go[b]`` (see ``BatchSim.step``)."""
@@ -123,13 +136,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
                 bo[B_COLLIDED, b, i] = False
             continue
         if has_deltas:
-            for i in range(n):
-                d = deltas[b, i]
-                if d != 0:
-                    n_commands[b, i] += 1
-                    if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
-                        v = f[F_SPEED, b, i] + d * v_step
-                        f[F_SPEED, b, i] = min(max(v, v_min), v_max)
+            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max)
         time[b] += dt
         ri[I_STEPS, b] += 1
         t = time[b]
@@ -375,13 +382,7 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
             qc[C_NEW_LOS, b] = 0
             continue
         if has_deltas:
-            for i in range(n):
-                d = deltas[b, i]
-                if d != 0:
-                    n_commands[b, i] += 1
-                    if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
-                        v = f[F_SPEED, b, i] + d * v_step
-                        f[F_SPEED, b, i] = min(max(v, v_min), v_max)
+            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max)
         time[b] += dt
         ri[I_STEPS, b] += 1
         t = time[b]
