@@ -151,36 +151,38 @@ class AircraftPool(ParallelEnv):
         for j, occ in enumerate(self.occupant):
             if occ is not None:
                 per_sector[occ[0]][occ[1]] = int(actions[self.possible_agents[j]])
-        obs_by_sector, rew_by_sector, term_by_sector = [], [], []
+        obs_by_sector, rew_by_sector, term_by_sector, trunc_by_sector = [], [], [], []
         for k, env in enumerate(self.sectors):
             acts = {a: per_sector[k].get(a, 1) for a in env.agents}  # overflow aircraft hold
-            o, r, te, _, _ = env.step(acts)
+            o, r, te, tr, _ = env.step(acts)
             rew_by_sector.append(r)
             term_by_sector.append(te)
+            trunc_by_sector.append(tr)  # a stream sector truncates its aircraft at the horizon
             if not env.agents:  # sector episode over: fly the next one at once
                 self.stats["sector_episodes"] += 1
-                self.stats["sector_successes"] += int(env.sim.success)
+                self.stats["sector_successes"] += int(np.asarray(env.sim.success).any())
                 o = self._reset_sector(k)
             obs_by_sector.append(o)
-        rewards, terms = {}, {}
+        rewards, terms, truncs = {}, {}, {}
         for j, occ in enumerate(self.occupant):
             name = self.possible_agents[j]
             if occ is None:
-                rewards[name], terms[name] = 0.0, False
+                rewards[name], terms[name], truncs[name] = 0.0, False, False
                 continue
             k, a = occ
             rewards[name] = float(rew_by_sector[k][a])
             terms[name] = bool(term_by_sector[k][a])
-            if terms[name]:
+            truncs[name] = bool(trunc_by_sector[k].get(a, False))
+            if terms[name] or truncs[name]:
                 self.occupant[j] = None
         filled = self._assign(obs_by_sector)
-        if all(terms.values()) and filled:
+        if all(terms[n] or truncs[n] for n in self.possible_agents) and filled:
             # every slot closing at once would make SuperSuit reset the pool; keep one open
-            terms[self.possible_agents[min(filled)]] = False
+            keep = self.possible_agents[min(filled)]
+            terms[keep] = truncs[keep] = False
             self.stats["forced_continue"] += 1
         self.stats["slot_steps"] += self.n_slots
         self.stats["empty_slot_steps"] += sum(o is None for o in self.occupant)
-        truncs = {a: False for a in self.possible_agents}
         infos = {a: {} for a in self.possible_agents}
         return self._obs(obs_by_sector), rewards, terms, truncs, infos
 

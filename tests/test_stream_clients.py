@@ -503,12 +503,6 @@ def test_supersuit_cannot_vectorize_stream_agents_directly():
         vec.reset(seed=0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="LIBRARY BUG: AircraftPool (baselines/decentralized.py) in stream mode: int(env.sim.success) on "
-    "StreamSim's (1,) array raises TypeError at the first sector end, and agents truncated at the horizon "
-    "keep their slots (KeyError for a name the next stream has not admitted, or a wrong aircraft)",
-)
 def test_aircraft_pool_flies_stream_sectors_across_the_horizon():
     """The project's bridge to SuperSuit (agents that join and leave -> fixed slots), with stream
     sectors: at a sector's horizon the slots of its aircraft are freed and report truncated (not
