@@ -167,10 +167,19 @@ def capacity_of(rows: Sequence[dict], max_delay: float) -> float | None:
     return cap
 
 
+def _mean_delay(rec: dict, sector: SectorParams) -> float:
+    """One stream's mean delay (:func:`uam.metrics.stream_metrics`' ``mean_delay``) alone."""
+    out = np.isfinite(rec["exited"])
+    if not out.any():
+        return math.nan
+    d = rec["exited"][out] - rec["scheduled"][out] - sector.crossing_distance / rec["entry_speed"][out]
+    return float(d.mean())
+
+
 def _paired_delay(a: list[dict], b: list[dict], sector: SectorParams) -> dict:
     """Per-hour mean delay of ``a`` minus ``b`` (the same streams): mean and 95 % t-interval."""
-    da = np.array([stream_metrics(r, sector)["mean_delay"] for r in sorted(a, key=lambda r: r["hour"])])
-    db = np.array([stream_metrics(r, sector)["mean_delay"] for r in sorted(b, key=lambda r: r["hour"])])
+    da = np.array([_mean_delay(r, sector) for r in sorted(a, key=lambda r: r["hour"])])
+    db = np.array([_mean_delay(r, sector) for r in sorted(b, key=lambda r: r["hour"])])
     diff = da - db
     diff = diff[np.isfinite(diff)]
     n = diff.size

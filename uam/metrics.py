@@ -252,13 +252,13 @@ def poisson_interval(k: int, exposure: float = 1.0, level: float = 0.95) -> tupl
     if exposure <= 0:
         return (math.nan, math.nan)
     a = (1.0 - level) / 2.0
+    i = np.arange(k + 1)
+    log_fact = np.concatenate([[0.0], np.cumsum(np.log(np.arange(1, k + 1)))])  # log(j!) for j = 0..k
 
-    def cdf(x: int, mu: float) -> float:  # P(X <= x)
+    def cdf(x: int, mu: float) -> float:  # P(X <= x), x <= k
         if mu <= 0:
             return 1.0
-        i = np.arange(x + 1)
-        logs = i * math.log(mu) - mu - np.array([math.lgamma(j + 1.0) for j in i])
-        return float(np.exp(logs).sum())
+        return float(np.exp(i[: x + 1] * math.log(mu) - mu - log_fact[: x + 1]).sum())
 
     def solve(f, lo: float, hi: float) -> float:
         for _ in range(200):
