@@ -45,6 +45,7 @@ __all__ = [
     "capacity_sweep",
     "capacity_of",
     "run_point",
+    "replot",
 ]
 
 DEMANDS = (60, 150, 300, 450, 600, 750, 900, 1050, 1200, 1350, 1500, 1650, 1800)
@@ -428,13 +429,14 @@ def _markdown(points, caps, paired, controllers, geometries, slots, demands, hou
 
 
 def plot_capacity(points, path: Path, controllers, geometries, slots, name) -> None:
-    """Losses of separation per flight hour (with the 95 % interval) and mean delay against demand,
-    one column per (geometry, S)."""
+    """Losses of separation per flight hour (bars: the 95 % exact interval) and mean delay against
+    demand, one column per (geometry, S); one legend for every controller."""
     from uam_baselines.plots import _plt, color
 
     plt = _plt()
     cols = [(g, s) for s in slots for g in geometries]
-    fig, axes = plt.subplots(2, len(cols), figsize=(4.2 * len(cols), 7), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(2, len(cols), figsize=(4.2 * len(cols), 7.6), squeeze=False, sharex=True)
+    handles = {}
     for j, (g, s) in enumerate(cols):
         for i, c in enumerate(controllers):
             rows = sorted(
@@ -445,23 +447,42 @@ def plot_capacity(points, path: Path, controllers, geometries, slots, name) -> N
                 continue
             d = np.array([p["demand"] for p in rows])
             los = np.array([p["los_per_flight_hour"] for p in rows])
-            lo = np.array([p["los_ci_low"] for p in rows])
-            hi = np.array([p["los_ci_high"] for p in rows])
+            err = np.array([[p["los_per_flight_hour"] - p["los_ci_low"] for p in rows],
+                            [p["los_ci_high"] - p["los_per_flight_hour"] for p in rows]])
             col = color(c, i)
-            axes[0, j].plot(d, los, "o-", color=col, label=name(c), ms=3)
-            axes[0, j].fill_between(d, lo, hi, color=col, alpha=0.12)
-            axes[1, j].plot(d, [p["mean_delay"] for p in rows], "o-", color=col, label=name(c), ms=3)
-        axes[0, j].set_title(f"{g}, S = {s}")
-        axes[0, j].set_yscale("symlog", linthresh=0.01)
+            (h,) = axes[0, j].plot(d, los, "o-", color=col, ms=3, lw=1.2)
+            axes[0, j].errorbar(d, los, yerr=err, fmt="none", ecolor=col, elinewidth=0.6, alpha=0.5)
+            axes[1, j].plot(d, [p["mean_delay"] for p in rows], "o-", color=col, ms=3, lw=1.2)
+            handles.setdefault(c, h)
+        axes[0, j].set_title(f"{g} sector, S = {s} slots")
+        axes[0, j].set_yscale("symlog", linthresh=0.1)
         axes[1, j].set_yscale("symlog", linthresh=10)
         axes[1, j].axhline(10.0, color="k", lw=0.6, ls=":")
         axes[1, j].set_xlabel("demand [aircraft / h]")
     axes[0, 0].set_ylabel("losses of separation per flight hour")
-    axes[1, 0].set_ylabel("mean delay [s]")
-    axes[0, -1].legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+    axes[1, 0].set_ylabel("mean delay [s] (dotted: 10 s)")
+    fig.legend(list(handles.values()), [name(c) for c in handles], loc="lower center", ncol=min(6, len(handles)),
+               fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def replot(out_dir: str | Path, controllers: Sequence[str] | None = None, labels: dict | None = None) -> Path:
+    """Redraw ``out_dir``/capacity.png from its points.csv (only ``controllers``, if given)."""
+    out = Path(out_dir)
+    with open(out / "points.csv") as f:
+        pts = [
+            {k: (v if k in ("controller", "geometry") else float(v)) for k, v in r.items()} for r in csv.DictReader(f)
+        ]
+    for p in pts:
+        p["slots"] = int(p["slots"])
+    have = list(dict.fromkeys(p["controller"] for p in pts))
+    ctls = [c for c in (controllers or have) if c in have]
+    geos = list(dict.fromkeys(p["geometry"] for p in pts))
+    slots = sorted({p["slots"] for p in pts})
+    plot_capacity([p for p in pts if p["controller"] in ctls], out / "capacity.png", ctls, geos, slots, _namer(labels))
+    return out / "capacity.png"
 
 
 def _write_csv(path: Path, rows: list[dict], cols: list[str]) -> None:

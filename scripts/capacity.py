@@ -4,6 +4,7 @@ uam-capacity              # 13 demands 60-1800/h, 10 h each, training + Figure 2
 uam-capacity --quick      # 6 demands, 2 half-hour streams each -> out/capacity_quick
 uam-capacity --controllers fcfs stream --slots 20 --demands 600 900 1200
 uam-capacity --policy runs/stream/best_model.zip --label my-policy
+uam-capacity --replot --controllers fcfs mvp stream      # redraw out/capacity/capacity.png from its points.csv
 
 Every controller flies the same seeded streams at every point (stream k from [seed, k]).
 Writes points.csv, capacity.csv, paired.csv, capacity.md, capacity.json, capacity.png.
@@ -73,7 +74,18 @@ def main(argv=None) -> None:
     p.add_argument("--out", default=None, help="output folder (default: out/capacity, or out/capacity_quick)")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--replot", action="store_true",
+                   help="fly nothing: redraw --out's capacity.png from its points.csv (only --controllers given)")
     a = p.parse_args(argv)
+    if a.replot:
+        from pathlib import Path
+
+        from uam_baselines.capacity import replot
+
+        if not (Path(a.out or "out/capacity") / "points.csv").exists():
+            p.error(f"--replot needs a points.csv in --out ({a.out or 'out/capacity'})")
+        print(replot(a.out or "out/capacity", a.controllers))
+        return
     demands = a.demands or (QUICK_DEMANDS if a.quick else DEMANDS)
     hours = a.hours or (2 if a.quick else 10)
     horizon = a.horizon or (1800.0 if a.quick else 3600.0)
