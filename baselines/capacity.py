@@ -447,8 +447,12 @@ def plot_capacity(points, path: Path, controllers, geometries, slots, name) -> N
                 continue
             d = np.array([p["demand"] for p in rows])
             los = np.array([p["los_per_flight_hour"] for p in rows])
-            err = np.array([[p["los_per_flight_hour"] - p["los_ci_low"] for p in rows],
-                            [p["los_ci_high"] - p["los_per_flight_hour"] for p in rows]])
+            err = np.array(
+                [
+                    [p["los_per_flight_hour"] - p["los_ci_low"] for p in rows],
+                    [p["los_ci_high"] - p["los_per_flight_hour"] for p in rows],
+                ]
+            )
             col = color(c, i)
             (h,) = axes[0, j].plot(d, los, "o-", color=col, ms=3, lw=1.2)
             axes[0, j].errorbar(d, los, yerr=err, fmt="none", ecolor=col, elinewidth=0.6, alpha=0.5)
@@ -461,8 +465,14 @@ def plot_capacity(points, path: Path, controllers, geometries, slots, name) -> N
         axes[1, j].set_xlabel("demand [aircraft / h]")
     axes[0, 0].set_ylabel("losses of separation per flight hour")
     axes[1, 0].set_ylabel("mean delay [s] (dotted: 10 s)")
-    fig.legend(list(handles.values()), [name(c) for c in handles], loc="lower center", ncol=min(6, len(handles)),
-               fontsize=8, frameon=False)
+    fig.legend(
+        list(handles.values()),
+        [name(c) for c in handles],
+        loc="lower center",
+        ncol=min(6, len(handles)),
+        fontsize=8,
+        frameon=False,
+    )
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -74,8 +74,11 @@ def main(argv=None) -> None:
     p.add_argument("--out", default=None, help="output folder (default: out/capacity, or out/capacity_quick)")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--replot", action="store_true",
-                   help="fly nothing: redraw --out's capacity.png from its points.csv (only --controllers given)")
+    p.add_argument(
+        "--replot",
+        action="store_true",
+        help="fly nothing: redraw --out's capacity.png from its points.csv (only --controllers given)",
+    )
     a = p.parse_args(argv)
     if a.replot:
         from pathlib import Path
