@@ -49,12 +49,20 @@ def main(argv=None) -> None:
         "--demands",
         nargs="+",
         type=positive_float,
-        default=None,
+        default=argparse.SUPPRESS,
         metavar="PER_HOUR",
-        help=f"demand points [aircraft per hour] (default {' '.join(map(str, DEMANDS))})",
+        help=f"demand points [aircraft per hour] (default: {' '.join(map(str, DEMANDS))}; --quick: "
+        f"{' '.join(map(str, QUICK_DEMANDS))})",
     )
-    p.add_argument("--hours", type=positive_int, default=None, help="one-hour streams per point (default 10)")
-    p.add_argument("--horizon", type=positive_float, default=None, help="length of a stream [s] (default 3600)")
+    p.add_argument(
+        "--hours", type=positive_int, default=argparse.SUPPRESS, help="streams per point (default: 10; --quick: 2)"
+    )
+    p.add_argument(
+        "--horizon",
+        type=positive_float,
+        default=argparse.SUPPRESS,
+        help="length of a stream [s] (default: 3600; --quick: 1800)",
+    )
     p.add_argument("--slots", nargs="+", type=positive_int, default=[10, 20], help="slot counts S")
     p.add_argument(
         "--geometries",
@@ -89,9 +97,9 @@ def main(argv=None) -> None:
             p.error(f"--replot needs a points.csv in --out ({a.out or 'out/capacity'})")
         print(replot(a.out or "out/capacity", a.controllers))
         return
-    demands = a.demands or (QUICK_DEMANDS if a.quick else DEMANDS)
-    hours = a.hours or (2 if a.quick else 10)
-    horizon = a.horizon or (1800.0 if a.quick else 3600.0)
+    demands = getattr(a, "demands", None) or (QUICK_DEMANDS if a.quick else DEMANDS)
+    hours = getattr(a, "hours", None) or (2 if a.quick else 10)
+    horizon = getattr(a, "horizon", None) or (1800.0 if a.quick else 3600.0)
     out = check_out_dir(p, a.out or ("out/capacity_quick" if a.quick else "out/capacity"), create=False)
     ctls = list(dict.fromkeys(list(a.controllers) + list(a.policy)))
     if not ctls:
