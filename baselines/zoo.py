@@ -54,7 +54,19 @@ CONTROLLERS = {
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
-DEFAULT_COMPARISON = ["none", "fcfs", "mvp", "fcfs-blockage", "ppo", "masked", "fast", "robust", "d2ma", "d2mav-a"]
+DEFAULT_COMPARISON = [
+    "none",
+    "fcfs",
+    "mvp",
+    "fcfs-blockage",
+    "ppo",
+    "masked",
+    "fast",
+    "robust",
+    "stream",
+    "d2ma",
+    "d2mav-a",
+]
 _RULES = {"none": NoAction, "fcfs": FCFS, "mvp": MVP, "fcfs-blockage": FCFSBlockage}
 
 
