@@ -197,7 +197,7 @@ BROKEN = [
         None,
         _set_card(policy={"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "features_extractor": {"class": "os.system"}}),
         r"field 'policy.features_extractor' must be null or an object with 'class' one of "
-        r"\['IntruderAttention', 'SlotAttention'\]",
+        r"\['IntruderAttention', 'SlotAttention', 'SlotEquivariant'\]",
     ),
     ("ppo", None, _set_card(kind="banana"), r"policy card .* must have kind 'centralized' or 'decentralized'"),
     ("d2ma", None, _set_card(attention=True), r"does not match .*features extractor IntruderAttention"),

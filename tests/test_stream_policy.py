@@ -238,3 +238,23 @@ def test_uam_demo_stream_writes_a_gif(tmp_path):
     ):
         r = cli("demo", "--stream", *flags, "--out", str(tmp_path / "x.gif"))
         assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, (flags, r.stderr[-300:])
+
+
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (lambda c: c["policy"]["features_extractor"].update(per_slot=4), "per_slot"),
+        (lambda c: c["policy"]["net_arch"].update(pi=[64]), "policy.net_arch"),
+        (lambda c: c["policy"]["features_extractor"].update(heads=3), "embed"),
+        (lambda c: c["policy"]["features_extractor"].update(extra=1), "features_extractor"),
+    ],
+)
+def test_a_broken_stream_card_fails_naming_the_field(tmp_path, edit, needle):
+    import shutil
+
+    shutil.copy("baselines/pretrained/stream.zip", tmp_path / "mine.zip")
+    card = json.loads(open("baselines/pretrained/stream.json").read())
+    edit(card)
+    (tmp_path / "mine.json").write_text(json.dumps(card))
+    with pytest.raises(ValueError, match=needle):
+        load_centralized(tmp_path / "mine.zip")
