@@ -33,14 +33,14 @@ __all__ = ["evaluate", "DEFAULT_BATCH"]
 DEFAULT_BATCH = 1000
 
 
-def _progress(total: int, desc: str | None, enabled: bool):
+def _progress(total: int, desc: str | None, enabled: bool, unit: str = "ep"):
     if not enabled:
         return None
     try:
         from tqdm.auto import tqdm
     except ImportError:  # tqdm comes with the train extra
         return None
-    return tqdm(total=total, desc=desc, unit="ep", leave=False)
+    return tqdm(total=total, desc=desc, unit=unit, leave=False)
 
 
 def evaluate(

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from uam_baselines.evaluate import _progress
 
 from uam.parallel import MergeParallelEnv
 from uam.params import SectorParams, StreamParams, TrafficParams, check
@@ -51,16 +52,6 @@ def _controller(controller: Any):
         getattr(controller, "name", controller),
     )
     return controller
-
-
-def _progress(total: int, desc: str | None, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # tqdm comes with the train extra
-        return None
-    return tqdm(total=total, desc=desc, unit="stream", leave=False)
 
 
 def fly_streams_decentralized(
@@ -127,7 +118,7 @@ def fly_streams_decentralized(
     obs: list[dict] = [{} for _ in envs]
     ret = [0.0] * len(envs)
     nxt = done = 0
-    bar = _progress(total, desc, progress)
+    bar = _progress(total, desc, progress, unit="stream")
 
     def finish(e: int) -> None:
         nonlocal done

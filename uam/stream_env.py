@@ -36,7 +36,7 @@ from uam.params import (
 )
 from uam.scenario import Scenario
 from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
-from uam.vector import _merge_rows, _restrict, parse_actions, reset_rows
+from uam.vector import _merge_rows, _restrict, check_vector_arguments, parse_actions, reset_rows
 
 __all__ = ["MergeStreamEnv", "MergeStreamVectorEnv", "stream_arguments"]
 
@@ -132,20 +132,7 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         render_mode: str | None = None,
         **kwargs: Any,
     ):
-        check(
-            isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1,
-            "num_envs",
-            "an integer >= 1",
-            num_envs,
-        )
-        modes = [m.value for m in AutoresetMode if m is not AutoresetMode.DISABLED]
-        check(
-            autoreset_mode in modes or autoreset_mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP),
-            "autoreset_mode",
-            f"one of {modes}",
-            autoreset_mode,
-        )
-        check(render_mode is None, "render_mode", "None (a vector env does not render; use a single env)", render_mode)
+        check_vector_arguments(num_envs, autoreset_mode, render_mode)
         p = stream_arguments(**kwargs)
         self.sector, self.traffic, self.reward_params = p["sector"], p["traffic"], p["reward"]
         self.stream, self.observation = p["stream"], p["observation"]

@@ -74,20 +74,7 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         render_mode: str | None = None,
         **kwargs: Any,
     ):
-        check(
-            isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1,
-            "num_envs",
-            "an integer >= 1",
-            num_envs,
-        )
-        modes = [m.value for m in AutoresetMode if m is not AutoresetMode.DISABLED]
-        check(
-            autoreset_mode in modes or autoreset_mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP),
-            "autoreset_mode",
-            f"one of {modes}",
-            autoreset_mode,
-        )
-        check(render_mode is None, "render_mode", "None (a vector env does not render; use a single env)", render_mode)
+        check_vector_arguments(num_envs, autoreset_mode, render_mode)
         one = CentralizedController(**kwargs)  # checks every argument exactly as the single env does
         self.sector, self.traffic, self.reward_params = one.sector, one.traffic, one.reward_params
         self.observation = one.observation
@@ -290,6 +277,25 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
 
     def close_extras(self, **kwargs: Any) -> None:
         pass
+
+
+def check_vector_arguments(num_envs, autoreset_mode, render_mode) -> None:
+    """A vector env's own arguments: ``num_envs`` an integer >= 1, ``autoreset_mode`` NextStep or
+    SameStep, no ``render_mode``."""
+    check(
+        isinstance(num_envs, (int, np.integer)) and not isinstance(num_envs, bool) and num_envs >= 1,
+        "num_envs",
+        "an integer >= 1",
+        num_envs,
+    )
+    modes = [m.value for m in AutoresetMode if m is not AutoresetMode.DISABLED]
+    check(
+        autoreset_mode in modes or autoreset_mode in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP),
+        "autoreset_mode",
+        f"one of {modes}",
+        autoreset_mode,
+    )
+    check(render_mode is None, "render_mode", "None (a vector env does not render; use a single env)", render_mode)
 
 
 def vector_seeds(seed, b: int) -> list[int | None]:
