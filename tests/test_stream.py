@@ -472,6 +472,8 @@ def test_entry_angles_off_the_grid_are_refused_with_a_value_error():
         MergeStreamEnv(entry_angles=(100.0, 165.0)).reset(seed=0)
     with pytest.raises(ValueError, match="entry_angles"):
         MergeStreamVectorEnv(num_envs=2, entry_angles=(100.0, 165.0)).reset(seed=0)
+    with pytest.raises(ValueError, match="entry_angles"):  # and the paper's vector env
+        gymnasium.make_vec("uam/Merge-v0", num_envs=2, entry_angles=(100.0, 165.0)).reset(seed=0)
 
 
 def test_the_numpy_backend_flies_the_same_streams():

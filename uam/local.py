@@ -20,8 +20,9 @@ from the sim's ``pair_d``, the same ``hypot``), so both backends give bit-identi
 observations and rewards (``tests/test_eval_decentralized.py`` checks).
 
 Tie order: the K closest intruders are picked by a stable argsort of the
-distances in slot (arrival) order, as :meth:`uam.MergeParallelEnv.local_observations`
-has always done for aircraft given in slot order.
+distances in the order the aircraft are given: slot order, which is arrival order
+in the paper's episodes; in a stream (recycled slots) :class:`uam.MergeParallelEnv`
+gives them in stream (arrival) order instead, so ties go the same way.
 
 This module knows nothing of Gymnasium or PettingZoo.
 """

@@ -77,6 +77,13 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         check_vector_arguments(num_envs, autoreset_mode, render_mode)
         one = CentralizedController(**kwargs)  # checks every argument exactly as the single env does
         self.sector, self.traffic, self.reward_params = one.sector, one.traffic, one.reward_params
+        grid = self.sector.entry_angles
+        check(  # the single env refuses them at reset (its scenarios are validated); drawn ones here are not
+            self.traffic.entry_angles is None or set(self.traffic.entry_angles) <= set(grid),
+            "TrafficParams.entry_angles",
+            f"None or angles on the sector's grid {grid} deg",
+            self.traffic.entry_angles,
+        )
         self.observation = one.observation
         n = self.n_aircraft = one.n_aircraft
         self.num_envs = b = int(num_envs)
