@@ -158,7 +158,9 @@ class SB3Centralized:
         self.model = model
         self.masked = masked
         self.name = name
-        self.n_aircraft = (model.action_space.n - 1) // 2
+        # the N it flies; None for a size-free policy (uam_baselines.slots.SlotPolicy), which flies any
+        size_free = getattr(getattr(model, "policy", None), "size_free", False)
+        self.n_aircraft = None if size_free else (model.action_space.n - 1) // 2
         self.env_kwargs = dict(env_kwargs or {})
 
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:

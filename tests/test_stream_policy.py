@@ -157,6 +157,11 @@ def test_dagger_in_the_stream_writes_a_size_free_policy(stream_run):
         obs, _, done, _, info = env.step(a)
         n += 1
     assert n > 10 and info["success"] != info["collision"]  # a tiny policy: it flies, not necessarily well
+    # and through the evaluator every CLI uses (uam-compare, ship): N = 10 is not refused as "trained for N = 6"
+    from uam_baselines.evaluate import evaluate
+
+    recs = evaluate(ctl, uam.sample_scenarios(0, 5))
+    assert len(recs) == 5 and all(r["success"] != r["collision"] for r in recs)
 
 
 def test_a_fixed_size_policy_refuses_another_slot_count(stream_run, tmp_path):
