@@ -99,6 +99,14 @@ class CentralizedConfig(PPOConfig):
             state = read_tensors(zip_path)
         except (ValueError, FileNotFoundError) as e:
             raise ValueError(f"CentralizedConfig.init_from: {e}") from None
+        fe = (spec.features_extractor or {}).get("class")
+        check(
+            fe != "SlotEquivariant",
+            "CentralizedConfig.init_from",
+            "an MLP or SlotAttention policy (a size-free SlotPolicy is trained by uam-train-imitation --env stream, "
+            "not fine-tuned here)",
+            f"{self.init_from} (SlotEquivariant)",
+        )
         check(
             spec.n_aircraft == self.n_aircraft,
             "CentralizedConfig.init_from",

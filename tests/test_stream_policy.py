@@ -263,3 +263,10 @@ def test_a_broken_stream_card_fails_naming_the_field(tmp_path, edit, needle):
     (tmp_path / "mine.json").write_text(json.dumps(card))
     with pytest.raises(ValueError, match=needle):
         load_centralized(tmp_path / "mine.zip")
+
+
+def test_ppo_fine_tuning_refuses_a_size_free_policy_naming_init_from(stream_run, tmp_path):
+    args = ["--out", str(tmp_path / "ft"), "--masked", "--n-aircraft", "6", "--steps", "2048", "--no-progress"]
+    r = cli("train_centralized", *args, "--init-from", str(stream_run / "best_model.zip"))
+    assert r.returncode == 2 and "--init-from" in r.stderr and "SlotEquivariant" in r.stderr, r.stderr[-500:]
+    assert "Traceback" not in r.stderr
