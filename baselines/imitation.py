@@ -157,6 +157,12 @@ class ImitationConfig:
         check(self.activation in ("tanh", "relu"), f"{n}.activation", "'tanh' or 'relu'", self.activation)
         check(self.encoder in ENCODERS, f"{n}.encoder", f"one of {list(ENCODERS)}", self.encoder)
         check(self.env in ("merge", "stream"), f"{n}.env", "'merge' or 'stream'", self.env)
+        check(
+            0 < self.demand_max < float("inf"),
+            f"{n}.demand_max",
+            "a finite number > 0 [aircraft per hour]",
+            self.demand_max,
+        )
         check(0 < self.demand_min <= self.demand_max, f"{n}.demand_min", f"in (0, demand_max = {self.demand_max}]",
               self.demand_min)  # fmt: skip
         check(self.horizon > 0, f"{n}.horizon", "> 0 s", self.horizon)

@@ -176,6 +176,7 @@ def test_a_fixed_size_policy_refuses_another_slot_count(stream_run, tmp_path):
     [
         (["--demand-min", "0"], "demand_min"),
         (["--demand-min", "2000", "--demand-max", "1000"], "demand_min"),
+        (["--demand-max", "nan"], "demand_max"),
         (["--slots", "0"], "slots"),
         (["--eval-streams", "0"], "eval-streams"),
         (["--encoder", "transformer"], "encoder"),
