@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from uam_baselines.zoo import CONTROLLERS
 
 from uam.metrics import stream_metrics
 from uam.params import SectorParams, StreamParams, TrafficParams, check
@@ -53,21 +54,8 @@ DEMANDS = (60, 150, 300, 450, 600, 750, 900, 1050, 1200, 1350, 1500, 1650, 1800)
 QUICK_DEMANDS = (60, 300, 600, 900, 1200, 1800)
 GEOMETRIES = {"training": TrafficParams(), "figure2": TrafficParams(entry_angles=(165.0, 195.0))}
 """Sector geometries: drawn per hour as in training (2-3 routes), or the Figure 2 sector."""
-RULE_NAMES = ("none", "fcfs", "mvp", "fcfs-blockage")
-DEFAULT_CONTROLLERS = [
-    "none",
-    "fcfs",
-    "mvp",
-    "fcfs-blockage",
-    "ppo",
-    "masked",
-    "fast",
-    "robust",
-    "stream",
-    "stream-mlp",
-    "d2ma",
-    "d2mav-a",
-]
+RULE_NAMES = tuple(name for name, entry in CONTROLLERS.items() if entry.kind == "rule")
+DEFAULT_CONTROLLERS = list(CONTROLLERS)
 """Every controller of the registry: the rules, the shipped centralized and decentralized policies."""
 METRICS = (
     "losses",

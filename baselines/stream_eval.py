@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from uam.centralized import observation_size
 from uam.params import SectorParams, StreamParams, TrafficParams, check
 from uam.scenario import Scenario
 from uam.stream import stream_records
@@ -36,8 +35,7 @@ def stream_rule(name: str, observation: str | None = None):
     rules = {"none": NoAction, "fcfs": FCFS, "mvp": MVP, "fcfs-blockage": FCFSBlockage}
     check(name in rules, "rule", f"one of {sorted(rules)}", name)
     obs = observation or ("compliance" if name == "fcfs-blockage" else "paper")
-    rule = rules[name](observation=obs, order="merge")
-    return rule
+    return rules[name](observation=obs, order="merge")
 
 
 def controller_slots(controller) -> int | None:
@@ -87,8 +85,6 @@ def fly_streams(
             len(chunk), sector=sector, traffic=traffic, stream=stream, **kw
         )  # checks every argument
         obs, _ = venv.reset(options={"scenarios": chunk})
-        d = observation_size(venv.observation, stream.slots)
-        check(obs.shape[1] == d, "observation", f"{d} values", obs.shape[1])
         reset = getattr(controller, "reset", None)
         if callable(reset):
             reset()

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 
-from uam_baselines.capacity import DEFAULT_CONTROLLERS, DEMANDS, GEOMETRIES, QUICK_DEMANDS, RULE_NAMES, capacity_sweep
+from uam_baselines.capacity import DEFAULT_CONTROLLERS, DEMANDS, GEOMETRIES, QUICK_DEMANDS, capacity_sweep
 from uam_baselines.cli import Parser, check_out_dir, cli_main, non_negative_int, positive_int, preload_policies
 from uam_baselines.zoo import CONTROLLERS
 
@@ -34,7 +34,7 @@ def positive_float(s: str) -> float:
 @cli_main
 def main(argv=None) -> None:
     p = Parser(__doc__)
-    names = sorted(set(CONTROLLERS) | set(RULE_NAMES))
+    names = sorted(CONTROLLERS)
     p.add_argument(
         "--controllers",
         nargs="*",

@@ -133,14 +133,14 @@ def _positive_float(s: str) -> float:
 
 def _stream_demo(p: Parser, a, out: Path) -> None:
     """``--stream``: a centralized controller (rules in merge order) through ``a.seconds`` of a stream."""
-    from uam_baselines.capacity import RULE_NAMES, stream_controller
+    from uam_baselines.capacity import stream_controller
     from uam_baselines.stream_eval import controller_slots
 
     from uam.params import StreamParams
     from uam.stream import sample_stream
     from uam.stream_env import MergeStreamEnv
 
-    if a.controller not in RULE_NAMES and a.controller not in CONTROLLERS and not a.controller.endswith(".zip"):
+    if a.controller not in CONTROLLERS and not a.controller.endswith(".zip"):
         p.error(f"--controller must be one of {sorted(CONTROLLERS)} or a policy .zip; got {a.controller!r}")
     traffic, _ = traffic_from_args(p, a)
     try:

@@ -351,14 +351,12 @@ def stream_reward_terms(sim: StreamSim, commanded: np.ndarray, params: RewardPar
     episode ends there. Under ``"delay"`` the delay term also charges the aircraft waiting
     for a slot: ``beta_t (n_active + n_waiting) dt``.
     """
+    # the paper's terms as on a live step for every row (a row that ended at an encounter, with
+    # end_on_loss, pays that encounter below, not the paper's terminal +-L)
+    ended = sim.terminated.copy()
+    sim.terminated[...] = False
     out = _paper_terms(sim, commanded, params._separation_params)
-    # _paper_terms zeroes terminated rows (their terminal step); recompute them as live steps
-    end = sim.terminated
-    if end.any():
-        save = end.copy()
-        sim.terminated[...] = False
-        out[save] = _paper_terms(sim, commanded, params._separation_params)[save]
-        sim.terminated[...] = save
+    sim.terminated[...] = ended
     new = sim.new_los
     if params.objective == "delay":
         out[:, 2] = params.beta_t * sim.sector.dt * (sim.n_active + sim.n_waiting)
