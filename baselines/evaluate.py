@@ -7,7 +7,7 @@ step for the whole batch.
 A controller is any object with ``kind`` and ``act``:
 
 * ``kind == "centralized"``: ``act(obs (B, 3N), masks (B, 2N+1)) -> actions (B,)``
-  in the paper's action space (:class:`uam.CentralizedController`);
+  in the paper's action space (:class:`uam.CentralizedMergeEnv`);
 * ``kind == "decentralized"``: ``act(obs (M, D)) -> actions (M,)`` in {0, 1, 2},
   one row per aircraft in the sector (:class:`uam.MergeParallelEnv`), and an
   attribute ``env_kwargs`` (e.g. ``{"k_intruders": 4}``) for the env it expects.
@@ -21,12 +21,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from uam import local
-from uam.centralized import CentralizedController, CommandMemory, action_masks, fold_actions
-from uam.core import ACTIVE, BatchSim, changes_speed, team_reward_terms
+from uam.core import ACTIVE, BatchSim, changes_speed, reward_sum, team_reward_terms
 from uam.metrics import BIN_WIDTH, ActionLog, episode_record
 from uam.parallel import MergeParallelEnv
-from uam.params import OBJECTIVES, RewardParams, check
+from uam.params import OBJECTIVES, RewardParams, check, merge_arguments
 from uam.scenario import Scenario
+from uam.step import CentralizedStep
 
 __all__ = ["evaluate", "DEFAULT_BATCH"]
 
@@ -99,8 +99,7 @@ class _ObjectiveReturns:
 
     def add(self, sim: BatchSim, commanded: np.ndarray, rows: np.ndarray) -> None:
         for name, rp in self.params.items():
-            t = team_reward_terms(sim, commanded, rp)
-            np.add(self.ret[name], t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=self.ret[name], where=rows)
+            np.add(self.ret[name], reward_sum(team_reward_terms(sim, commanded, rp)), out=self.ret[name], where=rows)
 
     def clear(self, rows: np.ndarray) -> None:
         for r in self.ret.values():
@@ -121,23 +120,19 @@ class _Row(NamedTuple):
 
 
 def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
-    """Lock-step episodes on the batched core, with the centralizer's own folding
-    (:func:`uam.centralized.fold_actions`, :func:`uam.core.team_reward_terms`,
-    :func:`uam.core.global_observation`): the records of :class:`uam.CentralizedController`."""
+    """Lock-step episodes on the batched core, with the centralizer's own step
+    (:class:`uam.step.CentralizedStep`, the one ``uam/Merge-v0`` and its vector env take):
+    the records of :class:`uam.CentralizedMergeEnv`."""
     n = scenarios[0].n_aircraft
     kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}  # the env the policy was trained on
-    one = CentralizedController(n_aircraft=n, **kw)  # resolves and checks the env's parameters
-    sector, rp, observation = one.sector, one.reward_params, one.observation
-    one.close()
+    observation = kw.pop("observation", "paper")
+    p = merge_arguments(n_aircraft=n, **kw)  # resolves and checks the env's parameters
+    sector = p["sector"]
     sim = BatchSim(sector, n, batch)
-    memory = CommandMemory(batch, n)
+    step = CentralizedStep(sim, p["reward"], observation)
     returns = _ObjectiveReturns(batch)
-    deltas = np.zeros((batch, n), dtype=np.int64)
     episode = np.full(batch, -1)
     ret = np.zeros(batch)
-    n_act = np.zeros(batch, dtype=np.int64)
-    n_inv = np.zeros(batch, dtype=np.int64)
-    n_ina = np.zeros(batch, dtype=np.int64)
     log0 = ActionLog(sector.crossing_distance)
     up = np.zeros((batch, log0.n_bins), dtype=np.int64)
     down = np.zeros_like(up)
@@ -152,53 +147,46 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
             sim.load(take, scenarios[nxt : nxt + k])
             episode[take] = np.arange(nxt, nxt + k)
             nxt += k
-            for arr in (ret, n_act, n_inv, n_ina):
-                arr[take] = 0
+            ret[take] = 0
             up[take] = 0
             down[take] = 0
-            memory.clear(take)
+            step.clear(take)
             returns.clear(take)
         episode[rest] = -1
 
-    load(np.arange(batch))
-    live = episode >= 0
-    obs = memory.observe(sim, observation)
-    while live.any():
-        rows = np.flatnonzero(live)
-        masks = action_masks(sim, sector)
-        a = np.zeros(batch, dtype=np.int64)
-        a[rows] = np.asarray(controller.act(obs[rows], masks[rows])).reshape(-1)
-        slot, delta, valid, inactive = fold_actions(sim, a, deltas)
-        cmd = slot >= 0
-        n_act += cmd
-        n_inv += cmd & ~valid
-        n_ina += inactive
-        good = np.flatnonzero(cmd & valid)  # the commands that change a speed, by distance flown
+    def log_commands(slot: np.ndarray, delta: np.ndarray, valid: np.ndarray) -> None:
+        good = np.flatnonzero((slot >= 0) & valid)  # the commands that change a speed, by distance flown
         if good.size:
             bins = np.minimum(sim.progress[good, slot[good]] // BIN_WIDTH, log0.n_bins - 1).astype(np.int64)
             np.add.at(up, (good[delta[good] > 0], bins[delta[good] > 0]), 1)
             np.add.at(down, (good[delta[good] < 0], bins[delta[good] < 0]), 1)
-        if observation == "compliance":
-            memory.before_step(sim, slot, delta, valid, rows=live)
-        sim.step(deltas, rows=live)
-        memory.after_step(sim)
-        t = team_reward_terms(sim, cmd, rp)
-        np.add(ret, t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=ret, where=live)
-        returns.add(sim, cmd, live)
+
+    load(np.arange(batch))
+    live = episode >= 0
+    obs = step.observe()
+    while live.any():
+        rows = np.flatnonzero(live)
+        masks = step.masks()
+        a = np.zeros(batch, dtype=np.int64)
+        a[rows] = np.asarray(controller.act(obs[rows], masks[rows])).reshape(-1)
+        out = step(a, rows=live, on_command=log_commands)
+        np.add(ret, out.reward, out=ret, where=live)
+        returns.add(sim, out.commanded, live)
         ended = np.flatnonzero(live & sim.terminated)
         ct = sim.crossing_times
         for b in ended.tolist():
             log = ActionLog(sector.crossing_distance)
             log.up, log.down = up[b].copy(), down[b].copy()
             row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
-            rec = episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log, int(n_ina[b]))
+            n_act, n_inv, n_ina = int(step.n_actions[b]), int(step.n_invalid[b]), int(step.n_inactive[b])
+            rec = episode_record(row, int(episode[b]), float(ret[b]), n_act, n_inv, log, n_ina)
             records.append({**rec, **returns.fields(b)})
             if bar is not None:
                 bar.update(1)
         if ended.size:
             load(ended)
             live = episode >= 0
-        obs = memory.observe(sim, observation)
+        obs = step.observe()
     return records
 
 

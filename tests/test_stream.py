@@ -767,7 +767,7 @@ def test_pickled_and_deep_copied_envs_continue_identically():
     for _ in range(150):
         obs, *_ = env.step(_FCFS.act_one(obs[:15]))
     copies = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
-    assert copies[0].sim is copies[0].vec.sim and copies[0].sim is not env.sim
+    assert copies[0].sim is copies[0].step_fn.sim and copies[0].sim is not env.sim
     end = False
     while not end:
         a = _FCFS.act_one(obs[:15])

@@ -133,7 +133,7 @@ def test_time_limit_shorter_than_the_horizon_truncates_and_the_env_resets_cleanl
             sim = env.unwrapped.sim
             assert sim.time[0] == 50.0 and not sim.done[0]  # the stream itself goes on ...
             assert "operations" not in info  # ... so it has not reported its episode
-            ops = env.unwrapped.vec.operations(0)  # but a client can ask for the hour so far
+            ops = env.unwrapped.operations()  # but a client can ask for the hour so far
             assert ops["hours"] == pytest.approx(50 / 3600) and ops["aircraft"] > 0
         env.reset()
         assert env.unwrapped.sim.time[0] == 0.0
@@ -555,7 +555,7 @@ def test_wrapped_env_pickles_and_deep_copies_mid_episode():
     twins = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
     twins.append(copy.deepcopy(FlattenObservation(pickle.loads(pickle.dumps(env)))))
     assert all(t.unwrapped.sim is not env.unwrapped.sim for t in twins)
-    assert twins[1].unwrapped.sim is twins[1].unwrapped.vec.sim
+    assert twins[1].unwrapped.sim is twins[1].unwrapped.step_fn.sim
     end = False
     while not end:
         a = _FCFS.act_one(obs[:30])

@@ -1,13 +1,13 @@
 """uam: learning and evaluating speed-advisory controllers at an urban-air-mobility merging point.
 
 After ``import uam``, ``gymnasium.make("uam/Merge-v0")`` builds the paper's
-centralized environment (:class:`uam.CentralizedController`),
+centralized environment (:class:`uam.CentralizedMergeEnv`, the centralizer wrapper),
 ``gymnasium.make("uam/MergeStream-v0")`` the same controller in continuous operations
 (:mod:`uam.stream_env`);
 :class:`uam.MergeParallelEnv` is the PettingZoo view with one agent per aircraft.
 """
 
-from uam.centralized import CentralizedController, decode_action
+from uam.centralized import CentralizedMergeEnv, decode_action
 from uam.core import BatchSim, MergeSim, StepEvents, global_observation, team_reward
 from uam.parallel import MergeParallelEnv
 from uam.params import LocalRewardParams, RewardParams, SectorParams, StreamParams, TrafficParams
@@ -25,7 +25,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "BatchSim",
-    "CentralizedController",
+    "CentralizedMergeEnv",
     "EXIT",
     "LocalRewardParams",
     "MergeParallelEnv",
@@ -49,13 +49,22 @@ __all__ = [
 ]
 
 
+def __getattr__(name: str):
+    # the deprecated alias (uam.centralized's PEP 562 hook warns)
+    if name == "CentralizedController":
+        from uam import centralized
+
+        return centralized.__getattr__(name)
+    raise AttributeError(f"module 'uam' has no attribute {name!r}")
+
+
 def _register() -> None:
     import gymnasium
 
     if "uam/Merge-v0" not in gymnasium.registry:
         gymnasium.register(
             id="uam/Merge-v0",
-            entry_point="uam.centralized:CentralizedController",
+            entry_point="uam.centralized:CentralizedMergeEnv",
             vector_entry_point="uam.vector:MergeVectorEnv",
         )
     if "uam/MergeStream-v0" not in gymnasium.registry:

@@ -2,19 +2,30 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
 import gymnasium
 import numpy as np
 
-from uam import _kernels as K
-from uam.core import RewardComponents, changes_speed, global_observation, team_reward_terms
+from uam.core import RewardComponents, global_observation
 from uam.parallel import MergeParallelEnv
-from uam.params import RewardParams, SectorParams, TrafficParams, as_action, check, with_overrides
+from uam.params import RewardParams, SectorParams, TrafficParams, as_action, check, merge_arguments
+from uam.step import (  # the step's pieces, importable from here as before
+    NO_COMMAND,
+    OBSERVATIONS,
+    CentralizedStep,
+    CommandMemory,
+    action_masks,
+    decode_action,
+    fold_actions,
+    observation_size,
+)
+from uam.vectorize import centralized_spaces
 
 __all__ = [
-    "CentralizedController",
+    "CentralizedMergeEnv",
     "CommandMemory",
     "NO_COMMAND",
     "OBSERVATIONS",
@@ -25,143 +36,14 @@ __all__ = [
     "fold_actions",
 ]
 
-NO_COMMAND = -1
-"""``info["commanded"]`` of a step without a command (action 0), and after reset."""
+class CentralizedMergeEnv(gymnasium.Env):
+    """``uam/Merge-v0``: the environment of Santana's (2023) centralized merging-point controller.
 
-
-def decode_action(action: int) -> tuple[int | None, int]:
-    """Paper action -> (aircraft index or None, delta): 0 none, 2i+1 slow i, 2i+2 speed up i."""
-    if action == 0:
-        return None, 0
-    i, r = divmod(action - 1, 2)
-    return i, (-1 if r == 0 else 1)
-
-
-# -- the folding: the paper's one agent over per-aircraft commands, for B episodes at once --
-
-
-def fold_actions(sim, actions: np.ndarray, deltas: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Paper actions ``(B,)`` of the episodes of ``sim`` (a :class:`uam.core.BatchSim`) ->
-    per-aircraft commands: fills ``deltas`` ``(B, N)`` with -1/0/+1 and returns, per episode,
-    ``slot`` (commanded aircraft, ``NO_COMMAND`` for action 0), ``delta`` (-1, 0, +1),
-    ``valid`` (no command, or one that changes a speed: :func:`uam.core.changes_speed`) and
-    ``inactive`` (a command to an aircraft not in the sector), judged before the step."""
-    nb = actions.shape[0]
-    s = sim.sector
-    if sim.backend == "numba":
-        slot = np.empty(nb, dtype=np.int64)
-        delta = np.empty(nb, dtype=np.int64)
-        valid = np.empty(nb, dtype=bool)
-        inactive = np.empty(nb, dtype=bool)
-        K.fold(actions, deltas, slot, delta, valid, inactive, sim.flags, sim.floats, s.v_min, s.v_max)
-        return slot, delta, valid, inactive
-    a = actions
-    cmd = a > 0
-    slot = np.where(cmd, (a - 1) >> 1, NO_COMMAND)
-    delta = np.where(cmd, ((a - 1) & 1) * 2 - 1, 0)
-    deltas[...] = 0
-    rows = cmd.nonzero()[0]
-    if rows.size:
-        deltas[rows, slot[rows]] = delta[rows]
-    r = np.arange(nb)
-    k = np.maximum(slot, 0)
-    act = sim.active[r, k]
-    valid = ~cmd | changes_speed(act, sim.speed[r, k], delta, s)
-    return slot, delta, valid, cmd & ~act
-
-
-def action_masks(sim, sector: SectorParams) -> np.ndarray:
-    """Valid paper actions ``(B, 2N + 1)`` (``(2N + 1,)`` for one episode): no-op always;
-    a command when it would change its aircraft's speed (:func:`uam.core.changes_speed`)."""
-    active, speed = sim.active, sim.speed
-    m = np.empty((*active.shape[:-1], 2 * active.shape[-1] + 1), dtype=bool)
-    m[..., 0] = True
-    m[..., 1::2] = changes_speed(active, speed, -1, sector)
-    m[..., 2::2] = changes_speed(active, speed, 1, sector)
-    return m
-
-
-# -- the observations ------------------------------------------------------------
-
-OBSERVATIONS = ("paper", "compliance")
-"""The centralized observations: ``"paper"`` (Eq. 20, ``3N``) and ``"compliance"``
-(Eq. 20 followed by, per slot, the last command and whether the speed followed: ``5N``)."""
-
-
-def observation_size(observation: str, n_aircraft: int) -> int:
-    """Length of the centralized observation ``observation`` for ``n_aircraft`` slots."""
-    check(observation in OBSERVATIONS, "observation", f"one of {list(OBSERVATIONS)}", observation)
-    return (3 if observation == "paper" else 5) * n_aircraft
-
-
-class CommandMemory:
-    """What the controller has seen of its own commands, per episode and slot: the state
-    behind the ``"compliance"`` observation.
-
-    ``last`` ``(B, N)`` int8: the last command that should have changed the aircraft's
-    speed (-1 slow down, +1 speed up, 0 none yet); ``followed`` ``(B, N)`` int8: +1 if the
-    speed changed on that step, -1 if it did not (the aircraft ignores commands), 0
-    none yet. Commands that cannot change a speed (to an aircraft outside the sector or
-    at the envelope limit) are not recorded. Everything here is observable from the
-    controller's side: its own commands and the speeds before and after.
-    """
-
-    def __init__(self, batch_size: int, n_aircraft: int):
-        self.last = np.zeros((batch_size, n_aircraft), dtype=np.int8)
-        self.followed = np.zeros((batch_size, n_aircraft), dtype=np.int8)
-        self._rows = np.zeros(0, dtype=np.int64)
-        self._slots = np.zeros(0, dtype=np.int64)
-        self._delta = np.zeros(0, dtype=np.int64)
-        self._v0 = np.zeros(0)
-
-    def clear(self, rows) -> None:
-        """Forget the episodes in ``rows`` (new episodes start there)."""
-        self.last[rows] = 0
-        self.followed[rows] = 0
-
-    def before_step(self, sim, slot: np.ndarray, delta: np.ndarray, valid: np.ndarray, rows=None) -> None:
-        """Note the step's commands (:func:`fold_actions`' ``slot``, ``delta``, ``valid``)
-        and the speeds they should change, before ``sim.step``; ``rows`` (bool ``(B,)``)
-        are the episodes that step."""
-        go = (slot >= 0) & valid
-        if rows is not None:
-            go &= rows
-        r = np.flatnonzero(go)
-        self._rows, self._slots, self._delta = r, slot[r], delta[r]
-        self._v0 = sim.speed[r, self._slots].copy()
-
-    def after_step(self, sim) -> None:
-        """Record, after ``sim.step``, whether each noted command's speed followed."""
-        r, k = self._rows, self._slots
-        if r.size:
-            self.last[r, k] = self._delta
-            self.followed[r, k] = np.where(np.abs(sim.speed[r, k] - self._v0) > 1e-9, 1, -1)
-        self._rows = self._rows[:0]
-
-    def observe(self, sim, observation: str, out: np.ndarray | None = None) -> np.ndarray:
-        """The observation ``observation`` of every episode of ``sim`` (a BatchSim), ``(B, D)``
-        float32: Eq. 20 (:func:`uam.core.global_observation`), then for ``"compliance"``
-        ``last`` and ``followed`` of each slot (0 for slots not in the sector)."""
-        paper = global_observation(sim)
-        if observation == "paper":
-            if out is None:
-                return paper
-            out[...] = paper
-            return out
-        n = sim.n
-        if out is None:
-            out = np.empty((sim.batch_size, 5 * n), dtype=np.float32)
-        out[:, : 3 * n] = paper
-        np.multiply(self.last, sim.active, out=out[:, 3 * n : 4 * n], casting="unsafe")
-        np.multiply(self.followed, sim.active, out=out[:, 4 * n :], casting="unsafe")
-        return out
-
-
-class CentralizedController(gymnasium.Env):
-    """Centralized merging-point controller of Santana (2023), ``uam/Merge-v0``.
-
-    Wraps :class:`~uam.parallel.MergeParallelEnv` (flying every idle second, as
-    the paper does) and folds its N agents into one.
+    The centralizer wrapper: wraps :class:`~uam.parallel.MergeParallelEnv` (flying every
+    idle second, as the paper does) through its public interface and folds its N agents
+    into one; the step's arithmetic is :class:`uam.step.CentralizedStep`. (A *controller*
+    in this project is what acts in an env; this is the env. ``CentralizedController`` is
+    its old name, kept as a deprecated alias.)
 
     ## Action Space
     ``Discrete(2N + 1)`` (Eq. 21): 0 = no command; ``2i + 1`` = slow aircraft i by
@@ -273,14 +155,8 @@ class CentralizedController(gymnasium.Env):
             observation,
         )
         self.observation = observation
-        p = with_overrides(
-            overrides,
-            sector=sector or SectorParams(),
-            traffic=traffic or TrafficParams(),
-            reward=reward or RewardParams(),
-        )
+        p = merge_arguments(n_aircraft, sector, traffic, reward, **overrides)
         self.parallel = MergeParallelEnv(
-            n_aircraft=n_aircraft,
             sector=p["sector"],
             traffic=p["traffic"],
             reward=p["reward"],
@@ -293,26 +169,41 @@ class CentralizedController(gymnasium.Env):
         self.reward_params = self.parallel.reward_params
         self.render_mode = render_mode
         n = self.n_aircraft = self.parallel.n_aircraft
-        d = observation_size(observation, n)
-        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, (d,), dtype=np.float32)
-        self.action_space = gymnasium.spaces.Discrete(2 * n + 1)
-        self._deltas = np.zeros((1, n), dtype=np.int64)
+        self.observation_space, self.action_space = centralized_spaces(observation, n)
         self._action = np.zeros(1, dtype=np.int64)
-        self._obs = np.zeros(d, dtype=np.float32)
-        self.memory = CommandMemory(1, n)
-        self.n_actions = 0
-        self.n_invalid = 0
-        self.n_inactive = 0
+        self._obs = np.zeros(self.observation_space.shape[0], dtype=np.float32)
+        self._step: CentralizedStep | None = None  # on the simulator's batch, built at the first reset
         self.last_commanded: int | None = None
+
+    @property
+    def memory(self) -> CommandMemory | None:
+        """The command memory behind the ``"compliance"`` observation (None before reset)."""
+        return None if self._step is None else self._step.memory
+
+    @property
+    def n_actions(self) -> int:
+        """Commands (actions != 0) in the episode so far."""
+        return 0 if self._step is None else int(self._step.n_actions[0])
+
+    @property
+    def n_invalid(self) -> int:
+        """Commands that changed nothing (aircraft not in the sector or at the speed limit)."""
+        return 0 if self._step is None else int(self._step.n_invalid[0])
+
+    @property
+    def n_inactive(self) -> int:
+        """Commands to aircraft not in the sector (the paper's "invalid actions")."""
+        return 0 if self._step is None else int(self._step.n_inactive[0])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
         super().reset(seed=seed)
         # The env's own np_random seeds the traffic, so reset(seed=s) fixes the episode.
         self.parallel.begin(options=options, rng=self.np_random)
-        self.n_actions = self.n_invalid = self.n_inactive = 0
+        if self._step is None or self._step.sim is not self.sim.batch:
+            self._step = CentralizedStep(self.sim.batch, self.reward_params, self.observation)
+        self._step.clear(0)
         self.last_commanded = None
-        self.memory.clear(0)
         obs = self._observe()
         info = {
             "active": self.sim.active.copy(),
@@ -325,7 +216,7 @@ class CentralizedController(gymnasium.Env):
         return obs, info
 
     def action_masks(self) -> np.ndarray:
-        """Valid actions (:func:`action_masks`): no-op always; a command when its
+        """Valid actions (:func:`uam.step.action_masks`): no-op always; a command when its
         aircraft is in the sector and can still change speed that way."""
         return action_masks(self.sim, self.sector)
 
@@ -335,9 +226,9 @@ class CentralizedController(gymnasium.Env):
     def step(self, action):
         sim = self.sim
         if sim.scenario is None:
-            raise RuntimeError("CentralizedController.step called before reset")
+            raise RuntimeError("CentralizedMergeEnv.step called before reset")
         if sim.terminated:
-            raise RuntimeError("CentralizedController.step called after the episode ended; call reset")
+            raise RuntimeError("CentralizedMergeEnv.step called after the episode ended; call reset")
         # everything is checked before anything changes: a rejected step changes nothing;
         # the plain int SB3 and users pass skips the full check (same rule, fewer calls)
         if type(action) is int and 0 <= action <= 2 * self.n_aircraft:
@@ -345,25 +236,12 @@ class CentralizedController(gymnasium.Env):
         else:
             a = self._parse_action(action)
         self._action[0] = a
-        slot, delta, ok, inactive = fold_actions(sim.batch, self._action, self._deltas)
-        i = int(slot[0])
-        valid = bool(ok[0])
-        compliance = self.observation == "compliance"
-        if compliance:
-            self.memory.before_step(sim.batch, slot, delta, ok)
-        if i >= 0:
-            self.n_actions += 1
-            self.n_invalid += not valid
-            self.n_inactive += bool(inactive[0])
-            ev = self.parallel.advance(self._deltas[0])
-        else:
-            ev = self.parallel.advance(None)
-        if compliance:
-            self.memory.after_step(sim.batch)
+        out = self._step(self._action, advance=self._advance)
+        i = int(out.slot[0])
+        valid = bool(out.valid[0])
         self.last_commanded = None if i < 0 else i
-        terms = team_reward_terms(sim.batch, slot >= 0, self.reward_params)[0].tolist()
-        comps = RewardComponents(zip(self.reward_params.terms, terms))
-        reward = terms[0] + terms[1] + terms[2] + terms[3]
+        comps = RewardComponents(zip(self.reward_params.terms, out.terms[0].tolist()))
+        reward = out.reward[0]
         obs = self._observe()
         info: dict[str, Any] = {
             "active": sim.active.copy(),
@@ -371,7 +249,7 @@ class CentralizedController(gymnasium.Env):
             "commanded": i,
             "valid_action": valid,
         }
-        if ev.terminated:
+        if sim.terminated:
             info.update(
                 success=bool(sim.success),
                 collision=bool(sim.collision),
@@ -383,12 +261,16 @@ class CentralizedController(gymnasium.Env):
             )
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward), bool(ev.terminated), False, info
+        return obs, float(reward), bool(sim.terminated), False, info
+
+    def _advance(self, deltas: np.ndarray | None, rows) -> None:
+        # the core step through the ParallelEnv's public interface (the card's shape)
+        self.parallel.advance(None if deltas is None else deltas[0])
 
     def _observe(self) -> np.ndarray:
         if self.observation == "paper":
             return global_observation(self.sim, self._obs).copy()
-        return self.memory.observe(self.sim.batch, self.observation)[0]
+        return self._step.observe()[0]
 
     def render(self):
         i = self.last_commanded
@@ -428,3 +310,17 @@ def decode_observation(obs: np.ndarray, sector: SectorParams | None = None) -> d
         "x": x,
         "y": y,
     }
+
+
+def __getattr__(name: str):
+    # PEP 562: the old name still works (the same class), with a warning
+    if name == "CentralizedController":
+        warnings.warn(DEPRECATED_NAME, DeprecationWarning, stacklevel=2)
+        return CentralizedMergeEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+DEPRECATED_NAME = (
+    "CentralizedController is the env uam/Merge-v0, now named CentralizedMergeEnv (in uam a "
+    "controller is what acts in an env); the old name is a deprecated alias of the same class"
+)

@@ -51,6 +51,7 @@ __all__ = [
     "REWARD_TERMS",
     "changes_speed",
     "global_observation",
+    "reward_sum",
     "team_reward",
     "team_reward_terms",
 ]
@@ -434,6 +435,12 @@ def team_reward_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams
         out[:, 2] = np.where(live, params.beta_t * sim.sector.dt * sim.n_active, 0.0)
         out[:, 0] = np.where(live, 0.0, np.where(sim.success, params.terminal, -params.loss_penalty))
     return out
+
+
+def reward_sum(terms: np.ndarray) -> np.ndarray:
+    """The reward from its four terms (``(..., 4)`` -> ``(...)``), summed left to right: the one
+    place a reward is summed (every env, the evaluator, the per-aircraft team reward)."""
+    return terms[..., 0] + terms[..., 1] + terms[..., 2] + terms[..., 3]
 
 
 def _paper_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams) -> np.ndarray:

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from uam import _kernels as K
-from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, BatchSim, team_reward_terms
+from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, BatchSim, reward_sum, team_reward_terms
 from uam.params import LocalRewardParams, RewardParams, check
 from uam.scenario import EXIT
 
@@ -242,7 +242,7 @@ def team_rewards(
     that has arrived, 0 otherwise. ``commanded`` (bool ``(B,)``): the episode's step
     carried a speed-change command. Over the whole batch (the terms need it)."""
     t = team_reward_terms(sim, np.asarray(commanded, dtype=bool), params)
-    team = t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3]
+    team = reward_sum(t)
     got = np.asarray(members, dtype=bool) & (sim.status != WAITING)
     return np.where(got, team[:, None], 0.0)
 

@@ -13,7 +13,7 @@ from pettingzoo import ParallelEnv
 
 from uam import _kernels as K
 from uam import local
-from uam.core import ACTIVE, LEFT, WAITING, BatchSim, MergeSim, StepEvents, global_observation
+from uam.core import ACTIVE, LEFT, WAITING, BatchSim, MergeSim, StepEvents, global_observation, reward_sum
 from uam.local import INTRUDER_FEATURES, OWN_FEATURES
 from uam.metrics import stream_metrics
 from uam.params import (
@@ -588,7 +588,7 @@ class MergeParallelEnv(ParallelEnv):
     def _stream_rewards(self, rep: _Report, view: _AgentView, new_loss: np.ndarray) -> np.ndarray:
         if self.team_reward:
             t = stream_reward_terms(self.sim, np.array([bool(self.commanded.any())]), self.reward_params)[0]
-            return np.full(view.n, t[0] + t[1] + t[2] + t[3])
+            return np.full(view.n, reward_sum(t))
         r = local.local_rewards(view, np.ones((1, view.n), dtype=bool), rep.commanded[None], self.local_reward)[0]
         r[new_loss] = self.local_reward.collision
         return r

@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 __all__ = [
+    "merge_arguments",
     "SectorParams",
     "TrafficParams",
     "RewardParams",
@@ -499,3 +500,30 @@ def with_overrides(
                 mine["n_routes_choices"] = (mine["n_routes_choices"],)  # one route count
             out[name] = replace(bases[name], **mine)  # type: ignore[type-var]
     return out
+
+
+def merge_arguments(
+    n_aircraft: object = None,
+    sector: SectorParams | None = None,
+    traffic: TrafficParams | None = None,
+    reward: RewardParams | None = None,
+    **overrides: object,
+) -> dict[str, object]:
+    """The arguments of ``uam/Merge-v0`` (single or vector) checked and resolved, without building
+    an env: returns ``sector``, ``traffic`` (with ``n_aircraft`` applied) and ``reward``.
+
+    ``overrides`` are fields of the three dataclasses (``inter_arrival_mean=10``, ``beta_u=0``,
+    ...); a bad value raises ``ValueError`` naming the field, as the envs do."""
+    for name, value, cls in (("sector", sector, SectorParams), ("traffic", traffic, TrafficParams),
+                             ("reward", reward, RewardParams)):  # fmt: skip
+        check(value is None or isinstance(value, cls), name, f"None or a uam.{cls.__name__}", value)
+    p = with_overrides(
+        overrides, sector=sector or SectorParams(), traffic=traffic or TrafficParams(), reward=reward or RewardParams()
+    )
+    traffic = p["traffic"]
+    if n_aircraft is not None:
+        n = as_int(n_aircraft, "n_aircraft", "an integer >= 1")
+        check(n >= 1, "n_aircraft", "an integer >= 1", n)
+        traffic = replace(traffic, n_aircraft=n)
+    check_compatible(p["sector"], traffic)
+    return {"sector": p["sector"], "traffic": traffic, "reward": p["reward"]}

@@ -3,10 +3,11 @@
 :class:`MergeStreamVectorEnv` flies B streams at once on :class:`uam.stream.StreamSim`
 (what ``gymnasium.make_vec("uam/MergeStream-v0", num_envs=B)`` builds);
 :class:`MergeStreamEnv` is one of them (``gymnasium.make("uam/MergeStream-v0")``). Both
-fold the paper's action space over the S slots (:func:`uam.centralized.fold_actions`),
-observe as the paper does over the slots (:func:`uam.core.global_observation`, or the
-``"compliance"`` observation; a slot's command memory is forgotten when a new aircraft
-takes it) and pay :func:`uam.stream.stream_reward_terms`.
+are siblings over the same two pieces: the simulator and the centralized step
+(:class:`uam.step.CentralizedStep`), which folds the paper's action space over the S
+slots, observes as the paper does over the slots (:func:`uam.core.global_observation`, or
+the ``"compliance"`` observation; a slot's command memory is forgotten when a new aircraft
+takes it) and pays :func:`uam.stream.stream_reward_terms`.
 """
 
 from __future__ import annotations
@@ -20,8 +21,7 @@ from gymnasium.utils.seeding import np_random
 from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 
-from uam.centralized import NO_COMMAND, OBSERVATIONS, CommandMemory, action_masks, fold_actions, observation_size
-from uam.core import MergeSim, RewardComponents
+from uam.core import BatchSim, MergeSim, RewardComponents
 from uam.metrics import stream_metrics
 from uam.params import (
     ACTION_TYPES,
@@ -35,8 +35,16 @@ from uam.params import (
     with_overrides,
 )
 from uam.scenario import Scenario
+from uam.step import NO_COMMAND, OBSERVATIONS, CentralizedStep, StepOutput
 from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
-from uam.vector import _merge_rows, _restrict, check_vector_arguments, parse_actions, reset_rows
+from uam.vectorize import (
+    centralized_spaces,
+    check_vector_arguments,
+    merge_infos,
+    parse_actions,
+    reset_rows,
+    restrict_infos,
+)
 
 __all__ = ["MergeStreamEnv", "MergeStreamVectorEnv", "stream_arguments"]
 
@@ -141,20 +149,26 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.render_mode = None
-        d = observation_size(self.observation, s)
-        self.single_observation_space = gymnasium.spaces.Box(-1.0, 1.0, (d,), dtype=np.float32)
-        self.single_action_space = gymnasium.spaces.Discrete(2 * s + 1)
+        self.single_observation_space, self.single_action_space = centralized_spaces(self.observation, s)
         self.observation_space = batch_space(self.single_observation_space, b)
         self.action_space = batch_space(self.single_action_space, b)
         self.sim = StreamSim(self.sector, self.stream, self.traffic, b, backend=backend)
+        self.step_fn = CentralizedStep(self.sim, self.reward_params, self.observation, stream_reward_terms)
+        self.memory = self.step_fn.memory
         self._rngs: list[np.random.Generator | None] = [None] * b
-        self._deltas = np.zeros((b, s), dtype=np.int64)
-        self._obs = np.zeros((b, d), dtype=np.float32)
-        self.memory = CommandMemory(b, s)
-        self.n_actions = np.zeros(b, dtype=np.int64)
-        self.n_invalid = np.zeros(b, dtype=np.int64)
+        self._obs = np.zeros((b, self.single_observation_space.shape[0]), dtype=np.float32)
         self._autoreset = np.zeros(b, dtype=bool)
         self._started = False
+
+    @property
+    def n_actions(self) -> np.ndarray:
+        """Commands (actions != 0) in each sub-env's episode so far."""
+        return self.step_fn.n_actions
+
+    @property
+    def n_invalid(self) -> np.ndarray:
+        """Commands that changed nothing, per sub-env."""
+        return self.step_fn.n_invalid
 
     # -- episodes ----------------------------------------------------------
 
@@ -167,12 +181,10 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
                     self._rngs[r], _ = np_random()
                 scenarios.append(sample_stream(self._rngs[r], self.stream, self.traffic, self.sector))
         self.sim.load(rows, scenarios, validate=not drawn)
-        self.n_actions[rows] = 0
-        self.n_invalid[rows] = 0
-        self.memory.clear(rows)
+        self.step_fn.clear(rows)
 
     def _observe(self) -> np.ndarray:
-        return self.memory.observe(self.sim, self.observation, self._obs)
+        return self.step_fn.observe(self._obs)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         rows, scenarios = reset_rows(self._rngs, seed, options)
@@ -195,24 +207,10 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
             a = np.where(fresh, 0, a)
             self._load(np.flatnonzero(fresh), None)
         go = ~fresh & ~sim.done
-        slot, delta, valid, _ = fold_actions(sim, a, self._deltas)
-        cmd = (slot >= 0) & go
-        self.n_actions += cmd
-        self.n_invalid += cmd & ~valid
-        compliance = self.observation == "compliance"
-        if compliance:
-            self.memory.before_step(sim, slot, delta, valid, rows=go)
-        sim.step(self._deltas, rows=go)
-        if compliance:
-            self.memory.after_step(sim)
-            self.memory.last[sim.arrived] = 0  # a new aircraft in the slot: nothing commanded yet
-            self.memory.followed[sim.arrived] = 0
-        terms = stream_reward_terms(sim, cmd, self.reward_params)
-        terms[~go] = 0.0
-        rewards = terms.sum(axis=1)
+        out = self.step_fn(a, rows=None if go.all() else go)
         terminated = sim.terminated & go
         truncated = sim.truncated & go & ~terminated
-        return fresh, slot, valid, terms, rewards, terminated, truncated, self._observe()
+        return fresh, out.slot, out.valid, out.terms, out.reward, terminated, truncated, self._observe()
 
     def operations(self, row: int) -> dict[str, float]:
         """:func:`uam.metrics.stream_metrics` of sub-env ``row``'s episode so far."""
@@ -255,11 +253,11 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
                 final_obs = np.full(b, None, dtype=object)
                 for r in rows.tolist():
                     final_obs[r] = obs[r].copy()
-                final_info = _restrict(infos, end)
+                final_info = restrict_infos(infos, end)
                 self._load(rows, None)
                 obs = self._observe()
                 reset = self._step_infos(rows, reset=True)
-                infos = _merge_rows({k: v for k, v in infos.items() if "operations" not in k}, reset, rows)
+                infos = merge_infos({k: v for k, v in infos.items() if "operations" not in k}, reset, rows)
                 infos.update(final_obs=final_obs, _final_obs=end.copy())
                 infos.update(final_info=final_info, _final_info=end.copy())
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
@@ -295,7 +293,7 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
     def action_masks(self) -> np.ndarray:
         """Valid actions of every sub-env ``(num_envs, 2S + 1)``: no-op always; a command when
         its slot's aircraft is in the sector and can still change speed that way."""
-        return action_masks(self.sim, self.sector)
+        return self.step_fn.masks()
 
     def close_extras(self, **kwargs: Any) -> None:
         pass
@@ -321,12 +319,13 @@ class MergeStreamEnv(gymnasium.Env):
             f"None or one of {self.metadata['render_modes']}",
             render_mode,
         )
-        self.vec = MergeStreamVectorEnv(1, backend=backend, **kwargs)
-        self.sim = self.vec.sim
-        self.sector, self.traffic, self.stream = self.vec.sector, self.vec.traffic, self.vec.stream
-        self.reward_params, self.observation, self.slots = self.vec.reward_params, self.vec.observation, self.vec.slots
-        self.observation_space = self.vec.single_observation_space
-        self.action_space = self.vec.single_action_space
+        p = stream_arguments(**kwargs)
+        self.sector, self.traffic, self.stream = p["sector"], p["traffic"], p["stream"]
+        self.reward_params, self.observation = p["reward"], p["observation"]
+        self.slots = self.stream.slots
+        self.observation_space, self.action_space = centralized_spaces(self.observation, self.slots)
+        self.sim = StreamSim(self.sector, self.stream, self.traffic, 1, backend=backend)
+        self.step_fn = CentralizedStep(self.sim, self.reward_params, self.observation, stream_reward_terms)
         self.render_mode = render_mode
         self._renderer = None
         self._view: MergeSim | None = None
@@ -338,52 +337,58 @@ class MergeStreamEnv(gymnasium.Env):
         check(options is None or isinstance(options, Mapping), "options", "None or a dict", options)
         super().reset(seed=seed)
         sc = (options or {}).get("scenario")
-        if sc is None:
-            sc = sample_stream(self.np_random, self.stream, self.traffic, self.sector)
-            self.vec._load(np.array([0]), [sc])
-        else:
+        explicit = sc is not None
+        if explicit:
             check(isinstance(sc, Scenario), "options['scenario']", "a uam.Scenario", type(sc).__name__)
-            self.vec._load(np.array([0]), [sc])
-        self.vec._started = True
-        self.vec._autoreset[...] = False
+        else:
+            sc = sample_stream(self.np_random, self.stream, self.traffic, self.sector)
+        self.sim.load([0], [sc], validate=explicit)  # a drawn one comes from traffic checked against the sector
+        self.step_fn.clear(0)
         self._started = True
         self._last_commanded = NO_COMMAND
-        obs = self.vec._observe()[0].copy()
-        info = self._info(self.vec._step_infos(np.array([0]), reset=True))
+        obs = self.step_fn.observe()[0].copy()
+        info = self._info(None)
         if self.render_mode == "human":
             self.render()
         return obs, info
 
     def action_masks(self) -> np.ndarray:
-        return self.vec.action_masks()[0]
+        return self.step_fn.masks()[0]
 
     def step(self, action):
         if not self._started:
             raise RuntimeError("MergeStreamEnv.step called before reset")
-        if self.sim.done[0]:
+        sim = self.sim
+        if sim.done[0]:
             raise RuntimeError("MergeStreamEnv.step called after the episode ended; call reset")
         n = 2 * self.slots + 1
         self._a[0] = as_action(action, n, "action", f"an integer in [0, {n - 1}] ({ACTION_TYPES})")
-        _, slot, valid, terms, rewards, terminated, truncated, obs = self.vec._advance(self._a)
-        infos = self.vec._step_infos(np.array([0]), reset=False, slot=slot, valid=valid, terms=terms)
-        info = self._info(infos)
-        if terminated[0] or truncated[0]:
-            info["operations"] = self.vec.operations(0)
-        self._last_commanded = int(slot[0])
+        out = self.step_fn(self._a)
+        info = self._info(out)
+        terminated, truncated = bool(sim.terminated[0]), bool(sim.truncated[0]) and not sim.terminated[0]
+        if terminated or truncated:
+            info["operations"] = self.operations()
+        self._last_commanded = int(out.slot[0])
         if self.render_mode == "human":
             self.render()
-        return obs[0].copy(), float(rewards[0]), bool(terminated[0]), bool(truncated[0]), info
+        return self.step_fn.observe()[0].copy(), float(out.reward[0]), terminated, truncated, info
 
-    def _info(self, infos: dict[str, Any]) -> dict[str, Any]:
+    def operations(self) -> dict[str, float]:
+        """:func:`uam.metrics.stream_metrics` of the stream so far (``info["operations"]`` at its end)."""
+        return stream_metrics(stream_records(self.sim, 0), self.sector, self.stream)
+
+    def _info(self, out: StepOutput | None) -> dict[str, Any]:
+        """The step's info (after reset: ``out`` None), the keys and types of every step."""
+        sim, terms = self.sim, self.reward_params.terms
         return {
-            "active": infos["active"][0].copy(),
+            "active": sim.active[0].copy(),
             "reward_components": RewardComponents(
-                {k: float(infos["reward_components"][k][0]) for k in self.reward_params.terms}
+                zip(terms, [0.0] * len(terms) if out is None else out.terms[0].tolist())
             ),
-            "commanded": int(infos["commanded"][0]),
-            "valid_action": bool(infos["valid_action"][0]),
-            "waiting": int(infos["waiting"][0]),
-            "losses": int(infos["losses"][0]),
+            "commanded": NO_COMMAND if out is None else int(out.slot[0]),
+            "valid_action": True if out is None else bool(out.valid[0]),
+            "waiting": int(sim.n_waiting[0]),
+            "losses": 0 if out is None else int(sim.new_los[0]),
         }
 
     def row_view(self) -> MergeSim:
@@ -391,8 +396,6 @@ class MergeStreamEnv(gymnasium.Env):
         if self._view is None:
             v = self._view = MergeSim(self.sector)
             v.batch, v.n = self.sim, self.slots
-            from uam.core import BatchSim
-
             for name in BatchSim.ROW_ARRAYS:
                 setattr(v, name, getattr(self.sim, name)[0])
         self._view.scenario = self.sim.scenarios[0]
