@@ -22,7 +22,7 @@ import numpy as np
 from uam_baselines.cli import Parser, add_traffic_args, cli_main, non_negative_int, positive_int, traffic_from_args
 from uam_baselines.zoo import CONTROLLERS, make_controller
 
-from uam.centralized import CentralizedController
+from uam.centralized import CentralizedMergeEnv
 from uam.parallel import MergeParallelEnv
 from uam.scenario import sample_scenarios
 
@@ -73,7 +73,7 @@ def demo_env(ctl, traffic):
     kw = dict(getattr(ctl, "env_kwargs", {}))
     if ctl.kind == "decentralized":
         return MergeParallelEnv(render_mode="rgb_array", traffic=traffic, skip_idle=False, **kw)
-    return CentralizedController(render_mode="rgb_array", traffic=traffic, **kw)
+    return CentralizedMergeEnv(render_mode="rgb_array", traffic=traffic, **kw)
 
 
 def fly(ctl, env, scenario) -> tuple[list[np.ndarray], int, int]:
