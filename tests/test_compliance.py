@@ -58,13 +58,15 @@ def _action(rng, mask, p_cmd, p_invalid, blocked_slot=None, p_blocked=0.0):
 
 
 def test_observation_sizes_and_spaces():
-    assert OBSERVATIONS == ("paper", "compliance")
+    assert OBSERVATIONS == ("paper", "compliance", "cleared", "cleared+compliance")
     assert observation_size("paper", 7) == 21 and observation_size("compliance", 7) == 35
+    assert observation_size("cleared", 7) == 28 and observation_size("cleared+compliance", 7) == 42
     env = gymnasium.make("uam/Merge-v0", observation="compliance")
     assert env.observation_space.shape == (50,) and env.action_space.n == 21
     vec = gymnasium.make_vec("uam/Merge-v0", num_envs=3, n_aircraft=4, observation="compliance")
     assert vec.observation_space.shape == (3, 20) and vec.single_observation_space.shape == (20,)
-    with pytest.raises(ValueError, match=r"^observation must be one of \['paper', 'compliance'\]"):
+    names = r"\['paper', 'compliance', 'cleared', 'cleared\+compliance'\]"
+    with pytest.raises(ValueError, match=r"^observation must be one of " + names):
         uam.CentralizedController(observation="x")
     with pytest.raises(ValueError, match=r"^observation must be"):
         gymnasium.make_vec("uam/Merge-v0", num_envs=2, observation="memory")

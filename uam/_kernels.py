@@ -35,7 +35,8 @@ except ImportError:
 
 # field indices of BatchSim's packed arrays (uam.core keeps the names)
 F_ANGLE_NORM, F_UX, F_UY, F_ARRIVAL, F_ENTRY_SPEED, F_START = 0, 1, 2, 3, 4, 5
-F_PROGRESS, F_SPEED, F_ENTERED, F_EXITED, F_X, F_Y, F_BEFORE = 6, 7, 8, 9, 10, 11, 12
+F_PROGRESS, F_SPEED, F_ENTERED, F_EXITED, F_X, F_Y, F_BEFORE, F_CLEARED = 6, 7, 8, 9, 10, 11, 12, 13
+N_FLOATS = 14
 B_BLOCKED, B_ACTIVE, B_ON_ENTRY, B_ARRIVED, B_LEFT, B_COLLIDED = 0, 1, 2, 3, 4, 5
 R_TERMINATED, R_SUCCESS, R_COLLISION = 0, 1, 2
 I_STEPS, I_N_ARRIVED, I_N_ACTIVE, I_N_PAIRS = 0, 1, 2, 3
@@ -71,6 +72,7 @@ def _arrive_row(b, t, f, bo, status, next_arrival, arrival_pad, ri):
             bo[B_ARRIVED, b, i] = True
             f[F_PROGRESS, b, i] = f[F_START, b, i]
             f[F_SPEED, b, i] = f[F_ENTRY_SPEED, b, i]
+            f[F_CLEARED, b, i] = f[F_ENTRY_SPEED, b, i]
             f[F_ENTERED, b, i] = t
             ri[I_N_ARRIVED, b] += 1
     next_arrival[b] = arrival_pad[b, ri[I_N_ARRIVED, b]]
@@ -110,23 +112,42 @@ def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner):
 
 
 @_jit
-def _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max):
-    """Row ``b``'s commands: counted; a speed changes by ``d v_step`` within the envelope unless
-    the aircraft is not in the sector or ignores commands."""
+def _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max, instant):
+    """Row ``b``'s commands: counted; the cleared speed changes by ``d v_step`` within the
+    envelope unless the aircraft is not in the sector or ignores commands; with ``instant``
+    (the paper) the speed is the cleared speed at once."""
     for i in range(deltas.shape[1]):
         d = deltas[b, i]
         if d != 0:
             n_commands[b, i] += 1
             if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
-                v = f[F_SPEED, b, i] + d * v_step
-                f[F_SPEED, b, i] = min(max(v, v_min), v_max)
+                v = min(max(f[F_CLEARED, b, i] + d * v_step, v_min), v_max)
+                f[F_CLEARED, b, i] = v
+                if instant:
+                    f[F_SPEED, b, i] = v
+
+
+@_jit
+def _move(b, i, f, dt, dv):
+    """Aircraft ``i`` of row ``b`` flies one step: at its speed (``dv`` infinite: the paper's
+    instant change), or with its speed moving toward the cleared speed by at most ``dv``
+    (constant acceleration ``dv / dt``), over the mean of the step's start and end speeds
+    (exact for constant acceleration)."""
+    if dv == math.inf:
+        f[F_PROGRESS, b, i] += f[F_SPEED, b, i] * dt
+        return
+    v0 = f[F_SPEED, b, i]
+    v1 = v0 + min(max(f[F_CLEARED, b, i] - v0, -dv), dv)
+    f[F_SPEED, b, i] = v1
+    f[F_PROGRESS, b, i] += 0.5 * (v0 + v1) * dt
 
 
 @_jit
 def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, arrival_pad, ri, rb,
          pair_i, pair_j, pair_d, pair_live, prm):  # fmt: skip
     """One step of every row with ``go[b]`` (see ``BatchSim.step``)."""
-    v_step, v_min, v_max, dt, L, L2, inner = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    v_step, v_min, v_max, dt, L, L2, inner, dv = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7]
+    instant = dv == math.inf
     nb, n = status.shape
     for b in range(nb):
         if not go[b]:
@@ -136,7 +157,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
                 bo[B_COLLIDED, b, i] = False
             continue
         if has_deltas:
-            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max)
+            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max, instant)
         time[b] += dt
         ri[I_STEPS, b] += 1
         t = time[b]
@@ -144,7 +165,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
         for i in range(n):
             bo[B_LEFT, b, i] = False
             if bo[B_ACTIVE, b, i]:
-                f[F_PROGRESS, b, i] += f[F_SPEED, b, i] * dt
+                _move(b, i, f, dt, dv)
                 if f[F_PROGRESS, b, i] >= L2:
                     status[b, i] = LEFT
                     bo[B_ACTIVE, b, i] = False
@@ -226,7 +247,7 @@ def fold(actions, deltas, slot, delta, valid, inactive, bo, f, v_min, v_max):
             delta[b] = d
             deltas[b, i] = d
             act = bo[B_ACTIVE, b, i]
-            v = f[F_SPEED, b, i]
+            v = f[F_CLEARED, b, i]
             valid[b] = act and (v > v_min if d < 0 else v < v_max)
             inactive[b] = not act
         else:
@@ -250,8 +271,9 @@ def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair
 
 # -- the stream (uam.stream.StreamSim): slots recycled, arrivals queued -----------------
 
-# stream queue arrays: floats (8, B, M), ints (4, B, M), counters (10, B)
-Q_TIME, Q_ANORM, Q_UX, Q_UY, Q_SPEED, Q_ENTERED, Q_EXITED, Q_ANGLE = 0, 1, 2, 3, 4, 5, 6, 7
+# stream queue arrays: floats (10, B, M), ints (4, B, M), counters (10, B)
+Q_TIME, Q_ANORM, Q_UX, Q_UY, Q_SPEED, Q_ENTERED, Q_EXITED, Q_ANGLE, Q_EXIT_SPEED, Q_EXIT_PROGRESS = range(10)
+N_QFLOATS = 10
 Q_ROUTE, Q_SLOT, Q_COMMANDS, Q_LOS = 0, 1, 2, 3
 C_COUNT, C_FIRST, C_DUE, C_IN, C_OUT, C_LOS, C_NEW_LOS, C_OCC, C_FULL, C_WAIT = range(10)
 
@@ -272,6 +294,7 @@ def _place(b, i, k, t, f, bo, status, n_commands, route_angle, qf, qi, qb, owner
     f[F_START, b, i] = 0.0
     f[F_PROGRESS, b, i] = 0.0
     f[F_SPEED, b, i] = qf[Q_SPEED, b, k]
+    f[F_CLEARED, b, i] = qf[Q_SPEED, b, k]
     f[F_ENTERED, b, i] = t
     f[F_EXITED, b, i] = np.nan
     route_angle[b, i] = qf[Q_ANGLE, b, k]
@@ -369,7 +392,8 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
                 pair_live, prm, sprm, route_angle, qf, qi, qb, owner, qc, last_entry, los_prev,
                 route_held):  # fmt: skip
     """One step of every stream row with ``go[b]`` (see ``StreamSim.step``)."""
-    v_step, v_min, v_max, dt, L, L2, inner = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6]
+    v_step, v_min, v_max, dt, L, L2, inner, dv = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7]
+    instant = dv == math.inf
     floor, end_on_loss, horizon = sprm[0], sprm[1] > 0.5, sprm[2]
     nb, n = status.shape
     for b in range(nb):
@@ -382,14 +406,14 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
             qc[C_NEW_LOS, b] = 0
             continue
         if has_deltas:
-            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max)
+            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max, instant)
         time[b] += dt
         ri[I_STEPS, b] += 1
         t = time[b]
         changed = False
         for i in range(n):
             if bo[B_ACTIVE, b, i]:
-                f[F_PROGRESS, b, i] += f[F_SPEED, b, i] * dt
+                _move(b, i, f, dt, dv)
                 if f[F_PROGRESS, b, i] >= L2:
                     status[b, i] = LEFT
                     bo[B_ACTIVE, b, i] = False
@@ -397,6 +421,8 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
                     f[F_EXITED, b, i] = t
                     k = owner[b, i]
                     qf[Q_EXITED, b, k] = t
+                    qf[Q_EXIT_SPEED, b, k] = f[F_SPEED, b, i]  # its state as it left (the slot is reused)
+                    qf[Q_EXIT_PROGRESS, b, k] = f[F_PROGRESS, b, i]
                     qi[Q_COMMANDS, b, k] = n_commands[b, i]
                     owner[b, i] = -1
                     qc[C_OUT, b] += 1

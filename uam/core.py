@@ -6,11 +6,14 @@ arrays of shape ``(B, N)`` (row = episode, column = aircraft in arrival
 order) and advances all of them at once with numpy operations over the batch,
 never a Python loop over episodes. One step, in this order (docs/design.md):
 
-1. command: each commanded aircraft's speed changes by ``delta * v_step``,
+1. command: each commanded aircraft's cleared speed changes by ``delta * v_step``,
    clipped to the envelope; commands to inactive or blocked aircraft change
-   nothing but are still counted;
+   nothing but are still counted. With ``SectorParams.accel`` None (the paper)
+   the speed is the cleared speed at once;
 2. move: every active aircraft advances ``v dt`` along its path (the part past
-   the merge point carries onto the exit route);
+   the merge point carries onto the exit route). With ``accel`` set, the speed
+   first moves toward the cleared speed by at most ``accel dt`` and the aircraft
+   advances ``(v_start + v_end) / 2 dt`` (exact for constant acceleration);
 3. leave: an aircraft ``route_length`` past the merge leaves the sector;
 4. arrive: aircraft whose arrival time has come appear;
 5. collision: any pair of active aircraft at ``<= inner_boundary`` ends the episode;
@@ -30,6 +33,7 @@ an aircraft ``d`` metres before the merge on entry route ``theta`` is at
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -78,16 +82,18 @@ class StepEvents(NamedTuple):
     success: bool
 
 
-def changes_speed(active, speed, delta, sector: SectorParams):
-    """Would a command ``delta`` (-1 slow, +1 speed up) change an aircraft's speed?
+def changes_speed(active, cleared, delta, sector: SectorParams):
+    """Would a command ``delta`` (-1 slow, +1 speed up) change an aircraft's cleared speed?
 
     The one rule behind the action masks, ``info["valid_action"]``, the
     invalid-command counts and the rules' choices: the aircraft is in the
-    sector and not already at the envelope limit in that direction (a blocked
-    aircraft counts as one that would change: its blockage is not observable).
-    Works elementwise on scalars or arrays.
+    sector and its cleared speed (``BatchSim.cleared``; the speed itself in the
+    paper's instant sector, where the two are always equal) is not already at
+    the envelope limit in that direction (a blocked aircraft counts as one that
+    would change: its blockage is not observable). Works elementwise on scalars
+    or arrays.
     """
-    return active & np.where(delta < 0, speed > sector.v_min, speed < sector.v_max)
+    return active & np.where(delta < 0, cleared > sector.v_min, cleared < sector.v_max)
 
 
 class BatchSim:
@@ -98,7 +104,10 @@ class BatchSim:
     ``entry_speeds`` [m/s], ``blocked``, ``start_progress`` [m].
     State, ``(B, N)``: ``status`` (WAITING, ACTIVE, LEFT, COLLIDED), ``active``
     (status == ACTIVE), ``progress`` (metres flown from the entry point;
-    ``route_length`` is the merge), ``speed`` [m/s], ``entered_at`` and
+    ``route_length`` is the merge), ``speed`` [m/s], ``cleared`` [m/s] (the speed
+    last cleared by a command, toward which ``speed`` moves by at most
+    ``SectorParams.accel dt`` a step; with ``accel`` None, the paper, the two are
+    equal), ``entered_at`` and
     ``exited_at`` [s] (NaN until it happens), ``n_commands``, position ``x``,
     ``y`` [m], ``before_merge`` (signed distance to the merge [m]) and
     ``on_entry``. Per episode, ``(B,)``: ``time`` [s], ``steps``,
@@ -131,6 +140,7 @@ class BatchSim:
         "x",
         "y",
         "before_merge",
+        "cleared",
         "on_entry",
         "arrived",
         "left",
@@ -153,12 +163,16 @@ class BatchSim:
         self._L = float(s.route_length)
         self._L2 = float(s.crossing_distance)
         self._dt = float(s.dt)
-        self._prm = np.array([s.v_step, s.v_min, s.v_max, s.dt, self._L, self._L2, s.inner_boundary], dtype=float)
+        # the speed change one step allows (inf: the paper's instant change)
+        self._dv = math.inf if s.accel is None else float(s.accel) * self._dt
+        self._prm = np.array(
+            [s.v_step, s.v_min, s.v_max, s.dt, self._L, self._L2, s.inner_boundary, self._dv], dtype=float
+        )
         self.pair_i, self.pair_j = np.triu_indices(n, 1)
         # packed storage, public for the compiled kernels (uam._kernels: one array per dtype, so a
-        # kernel takes few arguments): floats (13, B, N), flags (6, B, N), counts (4, B), ends (3, B);
+        # kernel takes few arguments): floats (14, B, N), flags (6, B, N), counts (4, B), ends (3, B);
         # every named array above is a view of one of them
-        self.floats = np.zeros((13, b, n))
+        self.floats = np.zeros((K.N_FLOATS, b, n))
         self.flags = np.zeros((6, b, n), dtype=bool)
         self.counts = np.zeros((4, b), dtype=np.int64)
         self.ends = np.zeros((3, b), dtype=bool)
@@ -201,7 +215,8 @@ class BatchSim:
     def _bind_views(self) -> None:
         f = self.floats
         self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress = f[:6]
-        self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge = f[6:]
+        self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge = f[6:13]
+        self.cleared = f[13]
         self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = self.flags
         self.steps, self._n_arrived, self.n_active, self.n_pairs = self.counts
         self.terminated, self.success, self.collision = self.ends
@@ -265,6 +280,7 @@ class BatchSim:
         self.active[rows] = False
         self.progress[rows] = 0.0
         self.speed[rows] = 0.0
+        self.cleared[rows] = 0.0
         self.entered_at[rows] = np.nan
         self.exited_at[rows] = np.nan
         self.n_commands[rows] = 0
@@ -299,11 +315,20 @@ class BatchSim:
             eff = cmd & act & ~self.blocked
             if np.count_nonzero(eff):
                 s = self.sector
-                np.copyto(self.speed, np.clip(self.speed + deltas * s.v_step, s.v_min, s.v_max), where=eff)
+                v = np.clip(self.cleared + deltas * s.v_step, s.v_min, s.v_max)
+                np.copyto(self.cleared, v, where=eff)
+                if self._dv == math.inf:
+                    np.copyto(self.speed, v, where=eff)
         self.time += self._dt * go
         self.steps += go
         # move (waiting and departed aircraft, and other episodes, stay where they are)
-        self.progress += self.speed * act * self._dt
+        if self._dv == math.inf:
+            self.progress += self.speed * act * self._dt
+        else:  # toward the cleared speed by at most accel dt, over the mean speed (uam._kernels._move)
+            v0 = self.speed.copy()
+            v1 = v0 + np.clip(self.cleared - v0, -self._dv, self._dv)
+            np.copyto(self.speed, v1, where=act)
+            self.progress += np.where(act, 0.5 * (v0 + v1) * self._dt, 0.0)
         # leave
         gone = np.greater_equal(self.progress, self._L2, out=self.left)
         gone &= act
@@ -338,6 +363,7 @@ class BatchSim:
         self.active |= new
         np.copyto(self.progress, self.start_progress, where=new)
         np.copyto(self.speed, self.entry_speeds, where=new)
+        np.copyto(self.cleared, self.entry_speeds, where=new)
         np.copyto(self.entered_at, self.time[:, None], where=new)
         self._n_arrived += new.sum(axis=1)
         self.next_arrival[...] = self._arrival_pad[self._rows, self._n_arrived]
@@ -549,12 +575,16 @@ class MergeSim:
         return self.events()
 
     def command_one(self, index: int, delta: int) -> None:
-        """Apply one command (the paper's action) before :meth:`step` with no deltas."""
+        """Apply one command (the paper's action) before :meth:`step` with no deltas: the
+        cleared speed changes by ``delta v_step``, and the speed with it when the sector's
+        ``accel`` is None (the paper)."""
         s = self.sector
         self.n_commands[index] += 1
         if self.active[index] and not self.blocked[index]:
-            v = self.speed[index] + delta * s.v_step
-            self.speed[index] = min(max(v, s.v_min), s.v_max)
+            v = min(max(self.cleared[index] + delta * s.v_step, s.v_min), s.v_max)
+            self.cleared[index] = v
+            if s.accel is None:
+                self.speed[index] = v
 
     def events(self) -> StepEvents:
         """What the last step (or reset) did."""

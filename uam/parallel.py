@@ -525,16 +525,14 @@ class MergeParallelEnv(ParallelEnv):
         self.commanded = deltas != 0
         ks, sl = self._agent_idx, self._agent_slot
         d0 = deltas[sl]
-        v0, p0, blk = sim.speed[0, sl], sim.progress[0, sl], sim.blocked[0, sl]
         los0 = sim.qi[K.Q_LOS, 0, ks]
         self.advance(deltas)
         # an aircraft keeps its slot while in the sector: one whose slot has another owner (or
-        # none) left it this step, and the slot may already hold a new aircraft, so its exit
-        # state is rebuilt from the step's command and move (the arithmetic of uam._kernels)
+        # none) left it this step, and the slot may already hold a new aircraft, so its state
+        # as it left is the one the simulator kept for it
         stay = sim.owner[0, sl] == ks
-        s = self.sector
-        v_exit = np.where(blk | (d0 == 0), v0, np.clip(v0 + d0 * s.v_step, s.v_min, s.v_max))
-        p_exit = p0 + v_exit * s.dt
+        v_exit = sim.qf[K.Q_EXIT_SPEED, 0, ks]
+        p_exit = sim.qf[K.Q_EXIT_PROGRESS, 0, ks]
         # the new agents (none once the episode is over: an aircraft admitted then never acts)
         fresh = ~np.isin(self._agent_idx, ks)
         new_k, new_s = self._agent_idx[fresh], self._agent_slot[fresh]

@@ -122,6 +122,10 @@ class SectorParams:
         angle_grid_step: spacing of the entry-route angle grid [deg].
         min_entry_angle: smallest entry angle, measured counter-clockwise from
             the exit route [deg]; the grid runs from it to ``360 - min_entry_angle``.
+        accel: how fast a speed changes [m/s^2]. ``None`` (the paper) changes it
+            within the step of the command. Otherwise a command changes the
+            *cleared* speed by ``v_step`` and the speed moves toward it by at most
+            ``accel dt`` a step (``uam.core``, "One step").
     """
 
     route_length: float = 1800.0
@@ -133,10 +137,15 @@ class SectorParams:
     dt: float = 1.0
     angle_grid_step: float = 15.0
     min_entry_angle: float = 90.0
+    accel: float | None = None
 
     def __post_init__(self) -> None:
         _normalize_numbers(self)
         n = "SectorParams"
+        if self.accel is not None:
+            a = as_float(self.accel, f"{n}.accel", "None (instant speed changes) or a finite number > 0 m/s^2")
+            check(a > 0, f"{n}.accel", "None (instant speed changes) or a finite number > 0 m/s^2", self.accel)
+            object.__setattr__(self, "accel", a)
         check(self.route_length > 0, f"{n}.route_length", "> 0 m", self.route_length)
         check(self.v_min > 0, f"{n}.v_min", "> 0 m/s", self.v_min)
         check(self.v_max > self.v_min, f"{n}.v_max", f"> v_min ({self.v_min} m/s)", self.v_max)

@@ -44,6 +44,7 @@ __all__ = [
     "action_masks",
     "decode_action",
     "fold_actions",
+    "observation_blocks",
     "observation_size",
 ]
 
@@ -85,30 +86,48 @@ def fold_actions(sim, actions: np.ndarray, deltas: np.ndarray) -> tuple[np.ndarr
     r = np.arange(nb)
     k = np.maximum(slot, 0)
     act = sim.active[r, k]
-    valid = ~cmd | changes_speed(act, sim.speed[r, k], delta, s)
+    valid = ~cmd | changes_speed(act, sim.cleared[r, k], delta, s)
     return slot, delta, valid, cmd & ~act
 
 
 def action_masks(sim, sector: SectorParams) -> np.ndarray:
     """Valid paper actions ``(B, 2N + 1)`` (``(2N + 1,)`` for one episode): no-op always;
     a command when it would change its aircraft's speed (:func:`uam.core.changes_speed`)."""
-    active, speed = sim.active, sim.speed
+    active, cleared = sim.active, sim.cleared
     m = np.empty((*active.shape[:-1], 2 * active.shape[-1] + 1), dtype=bool)
     m[..., 0] = True
-    m[..., 1::2] = changes_speed(active, speed, -1, sector)
-    m[..., 2::2] = changes_speed(active, speed, 1, sector)
+    m[..., 1::2] = changes_speed(active, cleared, -1, sector)
+    m[..., 2::2] = changes_speed(active, cleared, 1, sector)
     return m
 
 
-OBSERVATIONS = ("paper", "compliance")
-"""The centralized observations: ``"paper"`` (Eq. 20, ``3N``) and ``"compliance"``
-(Eq. 20 followed by, per slot, the last command and whether the speed followed: ``5N``)."""
+OBSERVATIONS = ("paper", "compliance", "cleared", "cleared+compliance")
+"""The centralized observations: ``"paper"`` (Eq. 20, ``3N``); then, slot by slot in blocks of
+N values each (:func:`observation_blocks`), ``"cleared"`` adds each slot's cleared speed
+(scaled as Eq. 20 scales the speed: what a controller knows it cleared, beside the speed it
+sees; under ``SectorParams.accel`` the two differ while the aircraft accelerates),
+``"compliance"`` adds the last command and whether the speed followed, and
+``"cleared+compliance"`` both: ``3N``, ``5N``, ``4N``, ``6N`` values."""
+
+_BLOCKS = {
+    "paper": (),
+    "compliance": ("last", "followed"),
+    "cleared": ("cleared",),
+    "cleared+compliance": ("cleared", "last", "followed"),
+}
+
+
+def observation_blocks(observation: str) -> tuple[str, ...]:
+    """The blocks of N values (one per slot) that follow the paper's 3N in ``observation``:
+    ``"cleared"`` (cleared speed, scaled to [-1, 1] as the speed), ``"last"`` (-1, 0, +1)
+    and ``"followed"`` (+1, -1, 0), in this order."""
+    check(observation in OBSERVATIONS, "observation", f"one of {list(OBSERVATIONS)}", observation)
+    return _BLOCKS[observation]
 
 
 def observation_size(observation: str, n_aircraft: int) -> int:
     """Length of the centralized observation ``observation`` for ``n_aircraft`` slots."""
-    check(observation in OBSERVATIONS, "observation", f"one of {list(OBSERVATIONS)}", observation)
-    return (3 if observation == "paper" else 5) * n_aircraft
+    return (3 + len(observation_blocks(observation))) * n_aircraft
 
 
 class CommandMemory:
@@ -157,13 +176,16 @@ class CommandMemory:
         r, k = self._rows, self._slots
         if r.size:
             self.last[r, k] = self._delta
-            self.followed[r, k] = np.where(np.abs(sim.speed[r, k] - self._v0) > 1e-9, 1, -1)
+            # followed: the speed moved the commanded way (under acceleration limits it is still
+            # ramping toward the cleared speed; the paper's instant change moves it by v_step)
+            self.followed[r, k] = np.where((sim.speed[r, k] - self._v0) * self._delta > 1e-9, 1, -1)
         self._rows = self._rows[:0]
 
     def observe(self, sim, observation: str, out: np.ndarray | None = None) -> np.ndarray:
         """The observation ``observation`` of every episode of ``sim`` (a BatchSim), ``(B, D)``
-        float32: Eq. 20 (:func:`uam.core.global_observation`), then for ``"compliance"``
-        ``last`` and ``followed`` of each slot (0 for slots not in the sector)."""
+        float32: Eq. 20 (:func:`uam.core.global_observation`), then the blocks of
+        :func:`observation_blocks` (0 for slots not in the sector): the cleared speed, and
+        for ``"compliance"`` ``last`` and ``followed`` of each slot."""
         paper = global_observation(sim)
         if observation == "paper":
             if out is None:
@@ -171,11 +193,17 @@ class CommandMemory:
             out[...] = paper
             return out
         n = sim.n
+        blocks = _BLOCKS[observation]
         if out is None:
-            out = np.empty((sim.batch_size, 5 * n), dtype=np.float32)
+            out = np.empty((sim.batch_size, (3 + len(blocks)) * n), dtype=np.float32)
         out[:, : 3 * n] = paper
-        np.multiply(self.last, sim.active, out=out[:, 3 * n : 4 * n], casting="unsafe")
-        np.multiply(self.followed, sim.active, out=out[:, 4 * n :], casting="unsafe")
+        for j, name in enumerate(blocks):
+            o = out[:, (3 + j) * n : (4 + j) * n]
+            if name == "cleared":
+                c = sim.obs_constants
+                np.multiply((sim.cleared * c[0] - c[1]).astype(np.float32), sim.active, out=o)
+            else:
+                np.multiply(self.last if name == "last" else self.followed, sim.active, out=o, casting="unsafe")
         return out
 
 
@@ -228,7 +256,7 @@ class CentralizedStep:
         self.reward_params = reward_params
         self.observation = observation
         self.reward_terms = reward_terms
-        self.compliance = observation == "compliance"
+        self.compliance = "last" in observation_blocks(observation)
         self.deltas = np.zeros((b, n), dtype=np.int64)
         self.memory = CommandMemory(b, n)
         self.n_actions = np.zeros(b, dtype=np.int64)

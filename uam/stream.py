@@ -208,7 +208,7 @@ class StreamSim(BatchSim):
         """Queue arrays for up to ``m`` aircraft per episode (kept rows are copied)."""
         b = self.batch_size
         old = getattr(self, "qf", None)
-        qf = np.full((8, b, m), np.nan)
+        qf = np.full((K.N_QFLOATS, b, m), np.nan)
         qi = np.zeros((4, b, m), dtype=np.int64)
         qb = np.zeros((b, m), dtype=bool)
         qi[K.Q_SLOT] = -1
