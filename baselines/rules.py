@@ -50,8 +50,9 @@ import numpy as np
 from uam.centralized import OBSERVATIONS, decode_observation
 from uam.core import changes_speed
 from uam.params import SectorParams, check
+from uam.step import observation_blocks
 
-__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "RULES", "ORDERS"]
+__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "TimeBased", "RULES", "ORDERS"]
 
 ORDERS = ("slot", "merge")
 """How a rule orders the slots: ``"slot"`` (slot = arrival order, the paper's episodes)
@@ -75,6 +76,21 @@ def _first_argmin(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return hit.argmax(axis=1)
 
 
+def _command(st: dict[str, np.ndarray], target: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
+    """The one command a step toward per-slot target speeds ``(B, N)``: slow-downs first (soonest
+    at the merge first; ties to the earlier slot), then speed-ups in slot order, each where the
+    target differs from the cleared speed (``st["cleared"]``: what the rule knows it cleared)."""
+    active, cleared, on_exit = st["active"], st["cleared"], st["on_exit"]
+    free = active if free is None else free
+    down = free & (target < cleared - 1e-9)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tte = np.where(on_exit, -1.0, st["distance"] / st["speed"])  # time to the merge; -1 past it
+    i_down = _first_argmin(tte, down)
+    up = free & (target > cleared + 1e-9)
+    i_up = up.argmax(axis=1)
+    return np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
+
+
 class _Rule:
     kind = "centralized"
     name = "rule"
@@ -93,16 +109,37 @@ class _Rule:
         # the env the rule reads (uam_baselines.evaluate builds it from env_kwargs)
         self.env_kwargs = {} if observation == "paper" else {"observation": observation}
 
+    def decode(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """The state ``(B, N)`` arrays a rule reads from observations ``(B, D)`` of its
+        ``observation``: :func:`~uam.centralized.decode_observation`'s, ``cleared`` (the
+        cleared speed [m/s]: decoded from the ``"cleared"`` block where the observation has
+        it, else the speed; on the speed grid when within 1e-3 of it, so that float32's
+        80.0000006 reads as 80), and with ``"compliance"`` ``last`` and ``followed``."""
+        blocks = observation_blocks(self.observation)
+        n = obs.shape[1] // (3 + len(blocks))
+        st = _decode(obs[:, : 3 * n], self.sector)
+        cleared = st["speed"]
+        for j, name in enumerate(blocks):
+            x = obs[:, (3 + j) * n : (4 + j) * n]
+            if name == "cleared":
+                s = self.sector
+                cleared = (x.astype(float) + 1.0) / 2.0 * (s.v_max - s.v_min) + s.v_min
+            else:
+                st[name] = x
+        st["cleared"] = self._on_grid(cleared)
+        return st
+
+    def _on_grid(self, v: np.ndarray) -> np.ndarray:
+        s = self.sector
+        g = s.v_min + np.round((v - s.v_min) / s.v_step) * s.v_step
+        return np.where(np.abs(v - g) < 1e-3, g, v)
+
     def act(self, obs: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
         """Actions ``(B,)`` (int64) for observations ``(B, D)`` (or one ``(D,)``) of the rule's
-        ``observation`` (``D = 3N`` or ``5N``); ``masks`` is unused. With ``"compliance"`` the
-        decoded state also holds ``last`` and ``followed`` ``(B, N)``."""
+        ``observation`` (:func:`uam.step.observation_size`); ``masks`` is unused. The decoded
+        state is :meth:`decode`'s."""
         obs = np.atleast_2d(np.asarray(obs))
-        n = obs.shape[1] // (3 if self.observation == "paper" else 5)
-        st = _decode(obs[:, : 3 * n], self.sector)
-        if self.observation == "compliance":
-            st["last"] = obs[:, 3 * n : 4 * n]
-            st["followed"] = obs[:, 4 * n :]
+        st = self.decode(obs)
         if self.order == "slot":
             return self._act(st).astype(np.int64)
         # "merge": the slots sorted by position along the path (furthest past the merge
@@ -196,15 +233,7 @@ class FCFS(_Rule):
         return target
 
     def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
-        active, speed, on_exit = st["active"], st["speed"], st["on_exit"]
-        target = self.targets(st)
-        down = active & (target < speed - 1e-9)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tte = np.where(on_exit, -1.0, st["distance"] / speed)  # time to the merge; -1 past it
-        i_down = _first_argmin(tte, down)
-        up = active & (target > speed + 1e-9)
-        i_up = up.argmax(axis=1)
-        return np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
+        return _command(st, self.targets(st))
 
 
 class MVP(_Rule):
@@ -233,7 +262,8 @@ class MVP(_Rule):
 
     def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
         s = self.sector
-        active, v, on_exit = st["active"], st["speed"], st["on_exit"]
+        # the cleared speeds: where each aircraft is going (its speed, in the paper's instant sector)
+        active, v, on_exit = st["active"], st["cleared"], st["on_exit"]
         b, n = active.shape
         # track direction: towards the merge on an entry route, +x on the exit
         t = np.deg2rad(st["angle"])
@@ -508,4 +538,145 @@ class FCFSBlockage(FCFS):
         return out
 
 
-RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage}
+class TimeBased(_Rule):
+    """Time-based merge scheduler, as arrival managers schedule: a required time at the merge
+    point per aircraft, in first-come order, and speed profiles reachable under the sector's
+    acceleration limit that meet it.
+
+    Each step, slot by slot in merge order (slot order: arrival order):
+
+    * the earliest time at the merge, accelerating at ``accel`` to ``v_max`` now;
+    * the required time: no earlier, and behind the previous aircraft's by the spacing the
+      pair needs: ``headway`` and, since an aircraft that merges faster than its leader
+      closes on it on the exit while both accelerate, enough that the gap there stays above
+      ``inner_boundary + margin`` (the leader's merge speed taken as the slowest its plan
+      allows, the follower's as the fastest);
+    * the target: the fastest grid speed whose latest profile still arrives no earlier than
+      the required time. The latest profile of a speed ``u`` ramps from the speed now to
+      ``u``, holds it, and ramps to ``v_max`` at the last moment (as far as the distance
+      allows), so that the delay is absorbed upstream and the aircraft crosses the merge
+      as fast as its schedule lets it. Re-planned every step, the target steps up as the
+      slack runs out;
+    * past the merge: ``v_max``, unless closing on the aircraft ahead on the exit (within
+      ``min_gap + inner_boundary``): then no faster than its speed.
+
+    One command a step, toward the targets (:func:`_command`: slow-downs first, soonest at the
+    merge first, then speed-ups in merge order), judged on the cleared speed, which the
+    default ``observation="cleared"`` carries. With ``accel`` None (the paper's instant
+    sector) the profiles are constant speeds and the rule is FCFS's schedule.
+
+    Args:
+        sector: the sector flown, ``accel`` included (its limit is what the profiles obey).
+        headway: least time between two aircraft at the merge [s].
+        margin: room kept above ``inner_boundary`` on the exit [m].
+        min_gap: along-track gap [m] below which a follower past the merge does not fly
+            faster than its leader.
+    """
+
+    name = "TBS"
+
+    def __init__(
+        self,
+        sector: SectorParams | None = None,
+        headway: float = 2.0,
+        margin: float = 40.0,
+        min_gap: float = 200.0,
+        observation: str = "cleared",
+        order: str = "slot",
+    ):
+        super().__init__(sector, observation, order)
+        check(headway > 0, "TimeBased.headway", "> 0 s", headway)
+        check(margin >= 0, "TimeBased.margin", ">= 0 m", margin)
+        check(min_gap >= 0, "TimeBased.min_gap", ">= 0 m", min_gap)
+        self.headway, self.margin, self.min_gap = float(headway), float(margin), float(min_gap)
+        self.grid = np.asarray(self.sector.speeds, dtype=float)
+        self.accel = np.inf if self.sector.accel is None else float(self.sector.accel)
+
+    # -- profiles ------------------------------------------------------------
+    def latest(self, d: np.ndarray, v: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arrival time [s] and merge speed [m/s] of the latest profile of speed ``u`` (class
+        doc) for an aircraft ``d`` metres before the merge at speed ``v`` (broadcast)."""
+        a, vmax = self.accel, self.sector.v_max
+        d, v, u = np.broadcast_arrays(np.asarray(d, float), np.asarray(v, float), np.asarray(u, float))
+        if not np.isfinite(a):
+            with np.errstate(divide="ignore"):
+                return d / u, u
+        t1 = np.abs(u - v) / a
+        d1 = 0.5 * (v + u) * t1
+        t2 = (vmax - u) / a
+        d2 = 0.5 * (u + vmax) * t2
+        hold = np.maximum(d - d1 - d2, 0.0)
+        t_a = t1 + hold / u + t2
+        rest = np.maximum(d - d1, 0.0)
+        v_b = np.sqrt(u * u + 2.0 * a * rest)
+        t_b = t1 + (v_b - u) / a
+        sgn = np.sign(u - v)
+        v_c = np.sqrt(np.maximum(v * v + 2.0 * sgn * a * d, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_c = np.where(sgn == 0, d / v, (v_c - v) / (sgn * a))
+        full, ramp = d >= d1 + d2, d >= d1
+        t = np.where(full, t_a, np.where(ramp, t_b, t_c))
+        vm = np.where(full, vmax, np.where(ramp, v_b, v_c))
+        return t, vm
+
+    def spacing(self, v_lead: np.ndarray, v_follow: np.ndarray) -> np.ndarray:
+        """Least time [s] between a leader merging at ``v_lead`` and a follower merging at
+        ``v_follow``, both accelerating to ``v_max`` on the exit, for the exit gap to stay above
+        ``inner_boundary + margin``."""
+        s, a = self.sector, self.accel
+        need = s.inner_boundary + self.margin
+        if not np.isfinite(a):
+            return np.maximum(self.headway, need / np.maximum(v_lead, 1e-9))
+        dv = np.maximum(v_follow - v_lead, 0.0)
+        # the speed difference holds until the follower reaches v_max, then shrinks at a
+        close = dv * (s.v_max - np.maximum(v_follow, v_lead)) / a + dv * dv / (2.0 * a)
+        r = need + close
+        h = (np.sqrt(v_lead * v_lead + 2.0 * a * r) - v_lead) / a  # the leader's lead at the follower's merge
+        return np.maximum(self.headway, h)
+
+    # -- plan ------------------------------------------------------------------
+    def targets(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        """Target speed ``(B, N)`` per slot (class doc); inactive slots keep their cleared speed."""
+        s = self.sector
+        active, on_exit, dist, speed, cleared, progress = (
+            st[k] for k in ("active", "on_exit", "distance", "speed", "cleared", "progress")
+        )
+        b, n = active.shape
+        target = cleared.copy()
+        t_prev = np.full(b, -np.inf)  # merge time of the previous aircraft
+        v_prev = np.full(b, s.v_max)  # and its merge speed (slowest of its plan)
+        has_prev = np.zeros(b, dtype=bool)
+        prev_exit = np.zeros(b, dtype=bool)
+        prev_progress = np.zeros(b)
+        prev_speed = np.zeros(b)
+        close_gap = self.min_gap + s.inner_boundary
+        grid = self.grid[None, :]
+        for i in range(n):
+            act, ex, d, v = active[:, i], on_exit[:, i], dist[:, i], speed[:, i]
+            # past the merge: v_max, unless closing on a leader also past it
+            t_exit = -d / np.maximum(v, 1e-9)
+            closing = has_prev & prev_exit & (prev_progress - progress[:, i] < close_gap)
+            want = np.where(closing, np.minimum(s.v_max, prev_speed), s.v_max)
+            # before it: the required time, then the fastest grid speed not early for it
+            dd = np.where(ex, 0.0, d)
+            t_min, v_fast = self.latest(dd, v, s.v_max)
+            t_req = np.maximum(t_min, np.where(has_prev, t_prev + self.spacing(v_prev, v_fast), -np.inf))
+            t_u, v_u = self.latest(dd[:, None], v[:, None], grid)
+            ok = t_u >= (t_req - 1e-6)[:, None]
+            k = np.where(ok.any(axis=1), np.where(ok, np.arange(grid.shape[1]), -1).max(axis=1), 0)
+            fastest = self.grid[k]
+            v_merge = np.take_along_axis(v_u, k[:, None], axis=1)[:, 0]
+            target[:, i] = np.where(act, np.where(ex, want, fastest), target[:, i])
+            t_prev = np.where(act, np.where(ex, t_exit, t_req), t_prev)
+            v_prev = np.where(act, np.where(ex, v, v_merge), v_prev)
+            prev_exit = np.where(act, ex, prev_exit)
+            prev_progress = np.where(act, progress[:, i], prev_progress)
+            prev_speed = np.where(act, v, prev_speed)
+            has_prev |= act
+        return target
+
+    def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        return _command(st, self.targets(st))
+
+
+RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage, "TimeBased": TimeBased}
