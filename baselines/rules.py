@@ -76,16 +76,20 @@ def _first_argmin(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return hit.argmax(axis=1)
 
 
-def _command(st: dict[str, np.ndarray], target: np.ndarray, free: np.ndarray | None = None) -> np.ndarray:
-    """The one command a step toward per-slot target speeds ``(B, N)``: slow-downs first (soonest
-    at the merge first; ties to the earlier slot), then speed-ups in slot order, each where the
-    target differs from the cleared speed (``st["cleared"]``: what the rule knows it cleared)."""
+def _command(
+    st: dict[str, np.ndarray], target: np.ndarray, free: np.ndarray | None = None, urgency: np.ndarray | None = None
+) -> np.ndarray:
+    """The one command a step toward per-slot target speeds ``(B, N)``: slow-downs first (the
+    lowest ``urgency`` first, by default the soonest at the merge; ties to the earlier slot),
+    then speed-ups in slot order, each where the target differs from the cleared speed
+    (``st["cleared"]``: what the rule knows it cleared)."""
     active, cleared, on_exit = st["active"], st["cleared"], st["on_exit"]
     free = active if free is None else free
     down = free & (target < cleared - 1e-9)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tte = np.where(on_exit, -1.0, st["distance"] / st["speed"])  # time to the merge; -1 past it
-    i_down = _first_argmin(tte, down)
+    if urgency is None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            urgency = np.where(on_exit, -1.0, st["distance"] / st["speed"])  # time to the merge; -1 past it
+    i_down = _first_argmin(urgency, down)
     up = free & (target > cleared + 1e-9)
     i_up = up.argmax(axis=1)
     return np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
@@ -673,10 +677,37 @@ class TimeBased(_Rule):
             prev_progress = np.where(act, progress[:, i], prev_progress)
             prev_speed = np.where(act, v, prev_speed)
             has_prev |= act
-        return target
+        # in trail on an entry route: no faster than the leader ahead on it, when close
+        lead, gap = self.leader_on_route(st)
+        near = (lead >= 0) & (gap < close_gap)
+        lead_c = np.take_along_axis(cleared, np.maximum(lead, 0), axis=1)
+        return np.where(near, np.minimum(target, lead_c), target)
+
+    @staticmethod
+    def leader_on_route(st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Per slot ``(B, N)``: the nearest aircraft ahead of it on the same entry route (-1 for
+        none, and for aircraft past the merge) and the along-route gap to it [m] (inf)."""
+        active, on_exit, progress, angle = st["active"], st["on_exit"], st["progress"], st["angle"]
+        entry = active & ~on_exit
+        gap = progress[:, None, :] - progress[:, :, None]  # [b, i, j]: j ahead of i by
+        same = np.abs(angle[:, None, :] - angle[:, :, None]) < 1e-6
+        ahead = entry[:, :, None] & entry[:, None, :] & same & (gap > 0)
+        gap = np.where(ahead, gap, np.inf)
+        lead = np.where(ahead.any(axis=2), gap.argmin(axis=2), -1)
+        return lead, gap.min(axis=2)
 
     def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
-        return _command(st, self.targets(st))
+        target = self.targets(st)
+        # slow-downs by urgency: an aircraft closing on its leader on the route first (by the
+        # time to lose separation), then the soonest at the merge
+        lead, gap = self.leader_on_route(st)
+        lead_v = np.take_along_axis(st["speed"], np.maximum(lead, 0), axis=1)
+        closing = (lead >= 0) & (st["speed"] > lead_v + 1e-9)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_los = np.where(closing, (gap - self.sector.inner_boundary) / (st["speed"] - lead_v), np.inf)
+            tte = np.where(st["on_exit"], -1.0, st["distance"] / st["speed"])
+        urgency = np.where(closing, np.minimum(t_los, tte) - 1e3, tte)
+        return _command(st, target, urgency=urgency)
 
 
 RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage, "TimeBased": TimeBased}
