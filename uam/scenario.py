@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -249,19 +250,24 @@ def sample_scenario(
     floored at ``min_inter_arrival``, the first one counted from ``t = 0``.
     Aircraft are then numbered in order of arrival.
     """
-    traffic = traffic or TrafficParams()
-    sector = sector or SectorParams()
-    slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
-    check(
-        traffic.min_inter_arrival * slowest > sector.inner_boundary,
-        "TrafficParams.min_inter_arrival",
-        f"> inner_boundary / slowest entry speed = {sector.inner_boundary / slowest:g} s "
-        "(so that two aircraft never appear inside the inner boundary of each other)",
-        traffic.min_inter_arrival,
-    )
-    angles = _draw_angles(rng, traffic, sector)
+    traffic = traffic or _TRAFFIC
+    sector = sector or _SECTOR
+    c = _constants(traffic, sector)
+    if traffic.entry_angles is not None:
+        angles = c.fixed_angles
+    else:
+        # rng.choice over the route counts draws exactly rng.integers(len) (tested)
+        k = int(c.route_counts[rng.integers(c.route_counts.size)])
+        check(
+            k <= c.grid.size,
+            "TrafficParams.n_routes_choices",
+            f"route counts <= {c.grid.size} (the size of the angle grid)",
+            traffic.n_routes_choices,
+        )
+        angles = np.sort(rng.choice(c.grid, size=k, replace=False))
     n = traffic.n_aircraft
-    route_idx = rng.integers(len(angles), size=n)
+    m = angles.size
+    route_idx = rng.integers(m, size=n)
     lam = traffic.inter_arrival_mean
     if traffic.inter_arrival_range is not None:
         lam = float(rng.uniform(*traffic.inter_arrival_range))
@@ -270,10 +276,10 @@ def sample_scenario(
     else:
         gaps = rng.exponential(lam, size=n)
     gaps = np.maximum(gaps, traffic.min_inter_arrival)
+    # per route, the cumulative gaps in draw order (a stable sort by route keeps that order)
+    by_route = np.argsort(route_idx, kind="stable")
     times = np.empty(n)
-    for r in range(len(angles)):
-        sel = route_idx == r
-        times[sel] = np.cumsum(gaps[sel])
+    times[by_route] = _segment_cumsum(gaps[by_route], np.bincount(route_idx, minlength=m))
     order = np.argsort(times, kind="stable")
     speeds = [float(traffic.entry_speed)] * n
     blocked = None
@@ -286,12 +292,56 @@ def sample_scenario(
         blocked = tuple(k == j for k in range(n))
     # built from plain floats that satisfy every Scenario check (tests/test_sector.py compares)
     return Scenario._checked_elsewhere(
-        entry_angles=tuple(angles.astype(float).tolist()),
-        routes=tuple(angles[route_idx[order]].astype(float).tolist()),
+        entry_angles=tuple(angles.tolist()),
+        routes=tuple(angles[route_idx[order]].tolist()),
         arrival_times=tuple(times[order].tolist()),
         entry_speeds=tuple(speeds),
         blocked=blocked,
     )
+
+
+def _segment_cumsum(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``np.cumsum`` of each consecutive segment of ``values`` (lengths ``counts``), each summed
+    left to right from 0 as its own ``np.cumsum`` would (the same floats)."""
+    out = np.empty_like(values)
+    start = 0
+    for c in counts.tolist():
+        if c:
+            np.cumsum(values[start : start + c], out=out[start : start + c])
+        start += c
+    return out
+
+
+class _Constants(NamedTuple):
+    grid: np.ndarray
+    route_counts: np.ndarray
+    fixed_angles: np.ndarray | None
+
+
+_TRAFFIC, _SECTOR = TrafficParams(), SectorParams()
+_CONSTANTS: dict[tuple[int, int], tuple[TrafficParams, SectorParams, _Constants]] = {}
+
+
+def _constants(traffic: TrafficParams, sector: SectorParams) -> _Constants:
+    """What the sampler derives from its (frozen) parameters, once per pair; the checks with it."""
+    key = (id(traffic), id(sector))
+    hit = _CONSTANTS.get(key)
+    if hit is not None and hit[0] is traffic and hit[1] is sector:
+        return hit[2]
+    slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
+    check(
+        traffic.min_inter_arrival * slowest > sector.inner_boundary,
+        "TrafficParams.min_inter_arrival",
+        f"> inner_boundary / slowest entry speed = {sector.inner_boundary / slowest:g} s "
+        "(so that two aircraft never appear inside the inner boundary of each other)",
+        traffic.min_inter_arrival,
+    )
+    fixed = None if traffic.entry_angles is None else np.asarray(traffic.entry_angles, dtype=float)
+    c = _Constants(np.asarray(sector.entry_angles, dtype=float), np.asarray(traffic.n_routes_choices), fixed)
+    if len(_CONSTANTS) > 64:
+        _CONSTANTS.clear()
+    _CONSTANTS[key] = (traffic, sector, c)  # holding the objects keeps their ids unique
+    return c
 
 
 def sample_scenarios(
