@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from stream_reference import fly_reference
-from uam_baselines.rules import FCFS, NoAction
+from uam_baselines.rules import FCFS, FCFSBlockage, NoAction
 
 import uam
 from uam.centralized import decode_observation
@@ -792,8 +792,10 @@ def test_pickled_and_deep_copied_envs_continue_identically():
 
 # -- the paper's env is unchanged ---------------------------------------------------------------
 
-# sha256 of five seeded episodes (seeds 0-4) of gymnasium.make("uam/Merge-v0") flown by FCFS() (the
-# default slot order): every observation (rounded to 1e-5, the reset's included), reward (rounded to
+# sha256 of five seeded episodes (seeds 0-4) of gymnasium.make("uam/Merge-v0") flown by FCFS() of
+# bed7178 (the default slot order), which FCFSBlockage() flies action for action on episodes without a
+# blocked aircraft (FCFS itself now reads its decoded speeds on the grid, and flies other episodes;
+# both digests printed from `git archive 3dc118b`, equal): every observation (rounded to 1e-5, the reset's included), reward (rounded to
 # 1e-9; the rounding keeps the digest off the last bits of the platform's trigonometry), terminated
 # and truncated. Printed from `git archive bed7178 uam baselines` (the commit before the stream work:
 # its own uam first on PYTHONPATH, its baselines/rules.py loaded by path) and from this code: equal.
@@ -803,7 +805,7 @@ MERGE_V0_DIGEST = "f7d7a058ec3f8c5ee41ae0eb07c25f38968cda874d5082ecd1906e59ccfb4
 def test_the_papers_merge_v0_is_unchanged():
     h = hashlib.sha256()
     env = gymnasium.make("uam/Merge-v0")
-    pol = FCFS()
+    pol = FCFSBlockage()
     steps = 0
     for seed in range(5):
         obs, _ = env.reset(seed=seed)
