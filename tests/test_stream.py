@@ -795,10 +795,11 @@ def test_pickled_and_deep_copied_envs_continue_identically():
 # sha256 of five seeded episodes (seeds 0-4) of gymnasium.make("uam/Merge-v0") flown by FCFS() of
 # bed7178 (the default slot order), which FCFSBlockage() flies action for action on episodes
 # without a blocked aircraft (FCFS itself now reads its decoded speeds on the grid, and flies
-# other episodes; both digests printed from `git archive 3dc118b`, equal): every observation (rounded to 1e-5, the reset's included), reward (rounded to
-# 1e-9; the rounding keeps the digest off the last bits of the platform's trigonometry), terminated
-# and truncated. Printed from `git archive bed7178 uam baselines` (the commit before the stream work:
-# its own uam first on PYTHONPATH, its baselines/rules.py loaded by path) and from this code: equal.
+# other episodes; both digests printed from `git archive 3dc118b`, equal): every observation
+# (rounded to 1e-5, the reset's included), reward (rounded to 1e-9; the rounding keeps the digest
+# off the last bits of the platform's trigonometry), terminated and truncated. First printed from
+# `git archive bed7178 uam baselines` (the commit before the stream work: its own uam first on
+# PYTHONPATH, its baselines/rules.py loaded by path) and from this code: equal.
 MERGE_V0_DIGEST = "f7d7a058ec3f8c5ee41ae0eb07c25f38968cda874d5082ecd1906e59ccfb4755"
 
 
