@@ -54,3 +54,29 @@ def test_ruff_clean():
     r = subprocess.run([sys.executable, "-m", "ruff", "check", str(ROOT)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout[-3000:]
     assert ruff
+
+
+def _private_uses(path: Path) -> list[str]:
+    """``obj._name`` on anything but ``self``/``cls``, and ``from uam.x import _name``, in a file."""
+    tree = ast.parse(path.read_text())
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
+            if not (isinstance(node.value, ast.Name) and node.value.id in ("self", "cls")):
+                out.append(f"{path.name}:{node.lineno} .{node.attr}")
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("uam"):
+            # the package's own compiled-loops module is private to the package, not to a module
+            names = [a.name for a in node.names if a.name.startswith("_") and a.name != "_kernels"]
+            out += [f"{path.name}:{node.lineno} import {n}" for n in names]
+    return out
+
+
+def test_no_module_of_uam_uses_another_objects_private_members():
+    found = [u for path in sorted((ROOT / "uam").glob("*.py")) for u in _private_uses(path)]
+    assert not found, found
+
+
+def test_the_private_use_check_can_fail(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("from uam.core import _x\n\ndef f(env):\n    return env._sim, self._ok\n")
+    assert _private_uses(bad) == ["bad.py:1 import _x", "bad.py:4 ._sim"]

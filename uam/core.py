@@ -55,6 +55,7 @@ __all__ = [
     "REWARD_TERMS",
     "changes_speed",
     "global_observation",
+    "paper_terms",
     "reward_sum",
     "team_reward",
     "team_reward_terms",
@@ -404,6 +405,16 @@ class BatchSim:
         self.collision |= crash
         self._live()
 
+    def reward_constants(self, params: RewardParams) -> np.ndarray:
+        """The compiled reward kernel's constants for ``params`` (cached per parameter object)."""
+        c = self._reward_constants.get(id(params))
+        if c is None:
+            s = self.sector
+            c = np.array([s.outer_boundary, params.beta_s, params.beta_v, params.beta_u, params.terminal])
+            self._reward_constants[id(params)] = c
+            self._reward_params.append(params)  # keeps id(params) unique while cached
+        return c
+
     # -- views -------------------------------------------------------------
     @property
     def crossing_times(self) -> np.ndarray:
@@ -455,7 +466,7 @@ def team_reward_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams
     and replaces the speed term by ``beta_t n_active dt`` and the collision's ``-L`` by
     ``-loss_penalty``.
     """
-    out = _paper_terms(sim, commanded, params._separation_params)
+    out = paper_terms(sim, commanded, params.separation_params)
     if params.objective == "delay":
         live = ~sim.terminated
         out[:, 2] = np.where(live, params.beta_t * sim.sector.dt * sim.n_active, 0.0)
@@ -469,16 +480,19 @@ def reward_sum(terms: np.ndarray) -> np.ndarray:
     return terms[..., 0] + terms[..., 1] + terms[..., 2] + terms[..., 3]
 
 
-def _paper_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams) -> np.ndarray:
+def paper_terms(
+    sim: BatchSim, commanded: np.ndarray, params: RewardParams, ends: np.ndarray | None = None
+) -> np.ndarray:
+    """The paper's reward terms (Eq. 26, columns :data:`REWARD_TERMS`) with ``params``' weights,
+    ``(B, 4)``; ``ends`` (default ``sim.ends``: terminated, success, collision per episode) says
+    which episodes are paid their terminal ``+-L`` instead (the stream pays its encounters
+    itself and passes none as terminal)."""
     sp = sim.sector
+    ends = sim.ends if ends is None else ends
     out = np.zeros((sim.batch_size, 4))
     if sim.backend == "numba":
-        c = sim._reward_constants.get(id(params))
-        if c is None:
-            c = np.array([sp.outer_boundary, params.beta_s, params.beta_v, params.beta_u, params.terminal])
-            sim._reward_constants[id(params)] = c
-            sim._reward_params.append(params)  # keeps id(params) unique while cached
-        K.reward(sim.floats, sim.flags, sim.ends, sim.counts, sim.pair_d, sim.pair_live, commanded, out, c)
+        c = sim.reward_constants(params)
+        K.reward(sim.floats, sim.flags, ends, sim.counts, sim.pair_d, sim.pair_live, commanded, out, c)
         return out
     # not terminal, so every live pair is beyond the inner boundary: only d < outer contributes;
     # summed left to right (cumsum), the order of the compiled loop
@@ -491,10 +505,10 @@ def _paper_terms(sim: BatchSim, commanded: np.ndarray, params: RewardParams) -> 
     v = sim.speed * sim.active
     np.divide(params.beta_v * v.cumsum(axis=1)[:, -1], n_act, out=out[:, 2], where=n_act > 0)
     out[:, 3] = np.where(commanded, params.beta_u, 0.0)
-    end = sim.terminated
+    end = ends[0]
     if end.any():
         out[end] = 0.0
-        out[end, 0] = np.where(sim.success[end], params.terminal, -params.terminal)
+        out[end, 0] = np.where(ends[1][end], params.terminal, -params.terminal)
     return out
 
 

@@ -41,12 +41,12 @@ def _is_bool(x: object) -> bool:
     return isinstance(x, (bool, np.bool_))
 
 
-def _finite(x: object) -> bool:
+def is_finite(x: object) -> bool:
     """A finite real number: Python or numpy int/float, not a bool."""
     return isinstance(x, numbers.Real) and not _is_bool(x) and math.isfinite(x)
 
 
-def _integer(x: object) -> bool:
+def is_integer(x: object) -> bool:
     """A Python or numpy integer, not a bool."""
     return isinstance(x, numbers.Integral) and not _is_bool(x)
 
@@ -54,14 +54,14 @@ def _integer(x: object) -> bool:
 def as_float(value: object, name: str, allowed: str = "a finite number") -> float:
     """``value`` as a plain Python float; ``ValueError`` naming ``name`` unless it is a
     finite real number (Python or numpy int or float; never a bool)."""
-    check(_finite(value), name, allowed, value)
+    check(is_finite(value), name, allowed, value)
     return float(value)  # type: ignore[arg-type]
 
 
 def as_int(value: object, name: str, allowed: str = "an integer") -> int:
     """``value`` as a plain Python int; ``ValueError`` naming ``name`` unless it is a
     Python or numpy integer (never a bool, never a float)."""
-    check(_integer(value), name, allowed, value)
+    check(is_integer(value), name, allowed, value)
     return int(value)  # type: ignore[call-overload]
 
 
@@ -206,7 +206,7 @@ class SectorParams:
         """Inverse of :meth:`route_number` for entry routes."""
         angles = self.entry_angles
         check(
-            _integer(number) and 2 <= number <= len(angles) + 1,
+            is_integer(number) and 2 <= number <= len(angles) + 1,
             "route number",
             f"an integer in 2..{len(angles) + 1} (1 is the exit route)",
             number,
@@ -263,13 +263,13 @@ class TrafficParams:
         rng = self.inter_arrival_range
         if rng is not None:
             ok = isinstance(rng, (tuple, list, np.ndarray)) and np.ndim(rng) == 1 and len(rng) == 2
-            ok = ok and all(_finite(x) for x in rng) and 0 < rng[0] <= rng[1]
+            ok = ok and all(is_finite(x) for x in rng) and 0 < rng[0] <= rng[1]
             check(ok, f"{n}.inter_arrival_range", "None or (low, high) with 0 < low <= high [s]", rng)
             object.__setattr__(self, "inter_arrival_range", (float(rng[0]), float(rng[1])))
         speeds = self.perturbed_entry_speeds
         if speeds is not None:
             ok = isinstance(speeds, (tuple, list, np.ndarray)) and np.ndim(speeds) == 1 and len(speeds) > 0
-            ok = ok and all(_finite(x) and x > 0 for x in speeds)
+            ok = ok and all(is_finite(x) and x > 0 for x in speeds)
             check(ok, f"{n}.perturbed_entry_speeds", "None or a non-empty tuple of speeds > 0 [m/s]", speeds)
             object.__setattr__(self, "perturbed_entry_speeds", tuple(float(x) for x in speeds))
         for name in ("perturbed_share", "blocked_share"):
@@ -285,7 +285,7 @@ class TrafficParams:
         if angles is not None:
             seq = isinstance(angles, (tuple, list, np.ndarray)) and np.ndim(angles) == 1
             check(
-                seq and len(angles) > 0 and all(_finite(a) for a in angles) and len(set(angles)) == len(angles),
+                seq and len(angles) > 0 and all(is_finite(a) for a in angles) and len(set(angles)) == len(angles),
                 f"{n}.entry_angles",
                 "None or a non-empty tuple of distinct angles in degrees",
                 angles,
@@ -297,7 +297,7 @@ class TrafficParams:
             isinstance(choices, (tuple, list, np.ndarray))
             and np.ndim(choices) == 1
             and len(choices) > 0
-            and all(_integer(c) and c >= 1 for c in choices),
+            and all(is_integer(c) and c >= 1 for c in choices),
             f"{n}.n_routes_choices",
             "a non-empty tuple of integers >= 1",
             choices,
@@ -389,6 +389,12 @@ class RewardParams:
         """Names of the four reward terms of this objective (``info["reward_components"]``)."""
         return OBJECTIVES[self.objective]
 
+    @property
+    def separation_params(self) -> RewardParams:
+        """The paper's objective with this one's separation weight (``beta_s`` for the paper,
+        ``beta_sd`` for ``"delay"``): the parameters of the terms both objectives share."""
+        return self._separation_params
+
 
 @dataclass(frozen=True)
 class LocalRewardParams:
@@ -446,7 +452,7 @@ class StreamParams:
         rng = self.demand_range
         if rng is not None:
             ok = isinstance(rng, (tuple, list, np.ndarray)) and np.ndim(rng) == 1 and len(rng) == 2
-            ok = ok and all(_finite(x) for x in rng) and 0 < rng[0] <= rng[1]
+            ok = ok and all(is_finite(x) for x in rng) and 0 < rng[0] <= rng[1]
             check(ok, f"{n}.demand_range", "None or (low, high) with 0 < low <= high [aircraft per hour]", rng)
             object.__setattr__(self, "demand_range", (float(rng[0]), float(rng[1])))
         check(self.horizon > 0, f"{n}.horizon", "> 0 s", self.horizon)
@@ -505,7 +511,7 @@ def with_overrides(
     for name in bases:
         mine = {k: v for k, v in overrides.items() if owners[k] == name}
         if mine:
-            if "n_routes_choices" in mine and _integer(mine["n_routes_choices"]):
+            if "n_routes_choices" in mine and is_integer(mine["n_routes_choices"]):
                 mine["n_routes_choices"] = (mine["n_routes_choices"],)  # one route count
             out[name] = replace(bases[name], **mine)  # type: ignore[type-var]
     return out

@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uam.params import SectorParams, TrafficParams, _finite, _integer, as_float, as_int, check
+from uam.params import SectorParams, TrafficParams, as_float, as_int, check, is_finite, is_integer
 
 __all__ = [
     "EXIT",
@@ -73,7 +73,7 @@ class Scenario:
                 f"length {len(v)}",
             )
         check(
-            all(_finite(t) and t >= 0 for t in self.arrival_times),
+            all(is_finite(t) and t >= 0 for t in self.arrival_times),
             "Scenario.arrival_times",
             "finite and >= 0 s",
             self.arrival_times,
@@ -89,11 +89,11 @@ class Scenario:
             v = getattr(self, name)
             if v is None:
                 continue
-            check(all(_finite(x) for x in v), f"Scenario.{name}", f"a sequence of finite numbers [{unit}]", v)
+            check(all(is_finite(x) for x in v), f"Scenario.{name}", f"a sequence of finite numbers [{unit}]", v)
             object.__setattr__(self, name, tuple(float(x) for x in v))
         if self.blocked is not None:
             check(
-                all(isinstance(b, (bool, np.bool_)) or (_integer(b) and b in (0, 1)) for b in self.blocked),
+                all(isinstance(b, (bool, np.bool_)) or (is_integer(b) and b in (0, 1)) for b in self.blocked),
                 "Scenario.blocked",
                 "None or a sequence of booleans, one per aircraft",
                 self.blocked,
@@ -122,7 +122,7 @@ class Scenario:
             )
 
     @classmethod
-    def _checked_elsewhere(cls, **fields) -> Scenario:
+    def unchecked(cls, **fields) -> Scenario:
         """A scenario whose fields are already tuples of plain floats that pass every check
         (the sampler's output): built without re-checking them."""
         sc = object.__new__(cls)
@@ -207,7 +207,7 @@ class Scenario:
         L = sector.route_length
         progress = []
         for i, (r, d) in enumerate(zip(routes, distances)):
-            check(_finite(d) and 0 <= d <= L, f"distances[{i}]", f"a number in [0, {L}] m", d)
+            check(is_finite(d) and 0 <= d <= L, f"distances[{i}]", f"a number in [0, {L}] m", d)
             progress.append(L + float(d) if r == EXIT else L - float(d))
         if entry_angles is None:
             entry_angles = sorted({float(r) for r in routes if r != EXIT}) or [sector.entry_angles[0]]
@@ -221,20 +221,22 @@ class Scenario:
         )
 
 
-def _draw_angles(rng: np.random.Generator, traffic: TrafficParams, sector: SectorParams) -> np.ndarray:
+def draw_angles(rng: np.random.Generator, traffic: TrafficParams, sector: SectorParams) -> np.ndarray:
     """The episode's entry routes [deg], sorted: ``traffic.entry_angles``, or a route count
-    uniform on ``n_routes_choices`` and that many routes without replacement from the grid."""
-    grid = np.asarray(sector.entry_angles)
+    uniform on ``n_routes_choices`` and that many routes without replacement from the grid
+    (the first random numbers of :func:`sample_scenario` and of :func:`uam.stream.sample_stream`)."""
+    c = _constants(traffic, sector)
     if traffic.entry_angles is not None:
-        return np.asarray(traffic.entry_angles, dtype=float)
-    k = int(rng.choice(np.asarray(traffic.n_routes_choices)))
+        return c.fixed_angles
+    # rng.choice over the route counts draws exactly rng.integers(len) (the frozen digests hold)
+    k = int(c.route_counts[rng.integers(c.route_counts.size)])
     check(
-        k <= len(grid),
+        k <= c.grid.size,
         "TrafficParams.n_routes_choices",
-        f"route counts <= {len(grid)} (the size of the angle grid)",
+        f"route counts <= {c.grid.size} (the size of the angle grid)",
         traffic.n_routes_choices,
     )
-    return np.sort(rng.choice(grid, size=k, replace=False))
+    return np.sort(rng.choice(c.grid, size=k, replace=False))
 
 
 def sample_scenario(
@@ -252,19 +254,7 @@ def sample_scenario(
     """
     traffic = traffic or _TRAFFIC
     sector = sector or _SECTOR
-    c = _constants(traffic, sector)
-    if traffic.entry_angles is not None:
-        angles = c.fixed_angles
-    else:
-        # rng.choice over the route counts draws exactly rng.integers(len) (tested)
-        k = int(c.route_counts[rng.integers(c.route_counts.size)])
-        check(
-            k <= c.grid.size,
-            "TrafficParams.n_routes_choices",
-            f"route counts <= {c.grid.size} (the size of the angle grid)",
-            traffic.n_routes_choices,
-        )
-        angles = np.sort(rng.choice(c.grid, size=k, replace=False))
+    angles = draw_angles(rng, traffic, sector)
     n = traffic.n_aircraft
     m = angles.size
     route_idx = rng.integers(m, size=n)
@@ -291,7 +281,7 @@ def sample_scenario(
         j = int(rng.integers(n))
         blocked = tuple(k == j for k in range(n))
     # built from plain floats that satisfy every Scenario check (tests/test_sector.py compares)
-    return Scenario._checked_elsewhere(
+    return Scenario.unchecked(
         entry_angles=tuple(angles.tolist()),
         routes=tuple(angles[route_idx[order]].tolist()),
         arrival_times=tuple(times[order].tolist()),
@@ -354,7 +344,7 @@ def sample_scenarios(
 
     Scenario ``k`` does not depend on ``n``, so a longer list extends a shorter one.
     """
-    check(_integer(n) and n >= 0, "n", "an integer >= 0", n)
+    check(is_integer(n) and n >= 0, "n", "an integer >= 0", n)
     return [sample_scenario(np.random.default_rng([seed, k]), traffic, sector) for k in range(n)]
 
 

@@ -35,9 +35,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from uam import _kernels as K
-from uam.core import BatchSim, _paper_terms
-from uam.params import RewardParams, SectorParams, StreamParams, TrafficParams, _integer, check
-from uam.scenario import Scenario, _draw_angles
+from uam.core import BatchSim, paper_terms
+from uam.params import RewardParams, SectorParams, StreamParams, TrafficParams, check, is_integer
+from uam.scenario import Scenario, draw_angles
 
 __all__ = ["StreamSim", "sample_stream", "sample_streams", "stream_records", "unimpeded_crossing"]
 
@@ -98,7 +98,7 @@ def sample_stream(
     traffic = traffic or TrafficParams()
     sector = sector or SectorParams()
     check_stream_traffic(traffic, sector)
-    angles = _draw_angles(rng, traffic, sector)
+    angles = draw_angles(rng, traffic, sector)
     demand = stream.demand
     if stream.demand_range is not None:
         demand = float(rng.uniform(*stream.demand_range))
@@ -134,7 +134,7 @@ def sample_stream(
     blocked = None
     if traffic.blocked_share > 0:
         blocked = tuple((rng.random(m) < traffic.blocked_share).tolist())
-    return Scenario._checked_elsewhere(
+    return Scenario.unchecked(
         entry_angles=tuple(angles.astype(float).tolist()),
         routes=tuple(angles[r_all].astype(float).tolist()),
         arrival_times=tuple(t_all.tolist()),
@@ -152,7 +152,7 @@ def sample_streams(
 ) -> list[Scenario]:
     """``n`` stream episodes, episode ``k`` from ``default_rng([seed, k])`` (independent of ``n``;
     episode ``k`` has the geometry of :func:`~uam.scenario.sample_scenarios`' scenario ``k``)."""
-    check(_integer(n) and n >= 0, "n", "an integer >= 0", n)
+    check(is_integer(n) and n >= 0, "n", "an integer >= 0", n)
     return [sample_stream(np.random.default_rng([seed, k]), stream, traffic, sector) for k in range(n)]
 
 
@@ -353,10 +353,7 @@ def stream_reward_terms(sim: StreamSim, commanded: np.ndarray, params: RewardPar
     """
     # the paper's terms as on a live step for every row (a row that ended at an encounter, with
     # end_on_loss, pays that encounter below, not the paper's terminal +-L)
-    ended = sim.terminated.copy()
-    sim.terminated[...] = False
-    out = _paper_terms(sim, commanded, params._separation_params)
-    sim.terminated[...] = ended
+    out = paper_terms(sim, commanded, params.separation_params, ends=np.zeros_like(sim.ends))
     new = sim.new_los
     if params.objective == "delay":
         out[:, 2] = params.beta_t * sim.sector.dt * (sim.n_active + sim.n_waiting)
