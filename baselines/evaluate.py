@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from uam import local
-from uam.core import ACTIVE, BatchSim, changes_speed, reward_sum, team_reward_terms
+from uam.core import BatchSim, changes_speed, reward_sum, team_reward_terms
 from uam.metrics import BIN_WIDTH, ActionLog, episode_record
 from uam.parallel import MergeParallelEnv
 from uam.params import OBJECTIVES, RewardParams, check, merge_arguments
@@ -227,10 +227,8 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
     nxt = 0
 
     def agents() -> np.ndarray:
-        """(B, N): the env's ``agents``: in the sector (or not finished, without skip_idle); none once over."""
-        a = sim.active.copy() if skip else sim.status <= ACTIVE
-        a &= ~sim.terminated[:, None]
-        return a
+        """(B, N): the env's ``agents`` (:func:`uam.local.agents`, the env's own rule)."""
+        return local.agents(sim, skip)
 
     def finish(rows: np.ndarray) -> None:
         ct = sim.crossing_times
@@ -298,7 +296,7 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
         stepped = done & ~fresh
         if stepped.any():
             # the env reports these (not an aircraft arriving as the episode ends)
-            np.logical_or(before, sim.arrived & ~sim.terminated[:, None], out=members, where=stepped[:, None])
+            np.copyto(members, local.reported(before, sim), where=stepped[:, None])
             rep = members & stepped[:, None]
             if team:
                 r = local.team_rewards(sim, rep, commanded.any(axis=1), rp)

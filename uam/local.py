@@ -41,6 +41,8 @@ from uam.scenario import EXIT
 __all__ = [
     "OWN_FEATURES",
     "INTRUDER_FEATURES",
+    "agents",
+    "reported",
     "observation_size",
     "relevance",
     "local_observations",
@@ -50,6 +52,22 @@ __all__ = [
 
 OWN_FEATURES = ("route_angle", "speed", "distance_to_merge", "progress")
 INTRUDER_FEATURES = ("present", "distance", "along_track_gap", "speed", "same_segment")
+
+
+def agents(sim: BatchSim, skip_idle: bool = True) -> np.ndarray:
+    """``(B, N)``: the agents of :class:`uam.MergeParallelEnv` in each episode: the aircraft in
+    the sector (``skip_idle``), or every aircraft not finished yet (``skip_idle=False``: those
+    not arrived are agents with no say); nobody once the episode is over."""
+    a = sim.active.copy() if skip_idle else sim.status <= ACTIVE
+    a &= ~sim.terminated[:, None]
+    return a
+
+
+def reported(before: np.ndarray, sim: BatchSim) -> np.ndarray:
+    """``(B, N)``: the aircraft a step of :class:`uam.MergeParallelEnv` reports (its five dicts'
+    keys): the agents ``before`` the step and the aircraft that arrived in it, except one that
+    arrives on the step the episode ends (it never acted)."""
+    return before | (sim.arrived & ~sim.terminated[:, None])
 
 
 def observation_size(k_intruders: int) -> int:

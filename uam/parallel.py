@@ -350,12 +350,7 @@ class MergeParallelEnv(ParallelEnv):
             self.agents = [self.possible_agents[k] for k in self._agent_idx.tolist()]
             self._slot_of = dict(zip(self.agents, self._agent_slot.tolist()))
             return
-        if sim.terminated:
-            idx = _NONE
-        elif self.skip_idle:
-            idx = sim.active_idx
-        else:
-            idx = np.flatnonzero(sim.status <= ACTIVE)  # WAITING or ACTIVE
+        idx = np.flatnonzero(local.agents(sim.batch, self.skip_idle)[0])
         self._agent_idx = idx
         self.agents = [self.possible_agents[i] for i in idx]
 
@@ -455,7 +450,9 @@ class MergeParallelEnv(ParallelEnv):
         ev = self.advance(deltas)
         # an aircraft arriving on the step the episode ends is not reported: it never acted, and
         # an agent that is done before its first action breaks PettingZoo's parallel_to_aec
-        report = np.union1d(before, ev.arrived) if ev.arrived.size and not ev.terminated else before
+        was = np.zeros((1, sim.n), dtype=bool)
+        was[0, before] = True
+        report = np.flatnonzero(local.reported(was, sim.batch)[0])
         obs = self._observations(report)
         rewards = self._rewards(report, ev)
         names = [self.possible_agents[i] for i in report]
