@@ -354,3 +354,16 @@ def test_a_shipped_decentralized_policy_flies_streams():
     again = fly_streams_decentralized("d2mav-a", scenarios[1:], sp, batch=1)
     assert all(np.array_equal(again[0][k], records[1][k], equal_nan=True) for k in ("entered", "exited", "commands"))
     assert again[0]["return"] == records[1]["return"] and np.isfinite(records[0]["return"])
+
+
+def test_stream_mode_is_its_own_class_and_the_paper_mode_has_no_stream_branch():
+    import inspect
+
+    from uam.parallel import MergeStreamParallelEnv
+
+    env = uam.MergeParallelEnv(stream=True, horizon=120)
+    assert type(env) is MergeStreamParallelEnv and isinstance(env, uam.MergeParallelEnv)
+    assert type(uam.MergeParallelEnv()) is uam.MergeParallelEnv
+    assert type(uam.MergeParallelEnv(stream=False)) is uam.MergeParallelEnv
+    assert type(pickle.loads(pickle.dumps(env))) is MergeStreamParallelEnv
+    assert "self.stream is" not in inspect.getsource(uam.MergeParallelEnv)

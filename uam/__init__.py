@@ -9,7 +9,7 @@ centralized environment (:class:`uam.CentralizedMergeEnv`, the centralizer wrapp
 
 from uam.centralized import CentralizedMergeEnv, decode_action
 from uam.core import BatchSim, MergeSim, StepEvents, global_observation, team_reward
-from uam.parallel import MergeParallelEnv
+from uam.parallel import MergeParallelEnv, MergeStreamParallelEnv
 from uam.params import LocalRewardParams, RewardParams, SectorParams, StreamParams, TrafficParams
 from uam.scenario import (
     EXIT,
@@ -30,6 +30,7 @@ __all__ = [
     "LocalRewardParams",
     "MergeParallelEnv",
     "MergeSim",
+    "MergeStreamParallelEnv",
     "RewardParams",
     "Scenario",
     "SectorParams",

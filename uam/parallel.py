@@ -31,7 +31,7 @@ from uam.params import (
 from uam.scenario import Scenario, sample_scenario
 from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
 
-__all__ = ["MergeParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_FEATURES"]
+__all__ = ["MergeParallelEnv", "MergeStreamParallelEnv", "global_observation", "OWN_FEATURES", "INTRUDER_FEATURES"]
 
 _NONE = np.empty(0, dtype=np.int64)
 _STREAM_FIELDS = tuple(f.name for f in fields(StreamParams))
@@ -192,6 +192,12 @@ class MergeParallelEnv(ParallelEnv):
 
     metadata = {"name": "uam_merge_parallel_v0", "render_modes": ["rgb_array", "human"], "render_fps": 10}
 
+    def __new__(cls, *args: Any, stream: StreamParams | bool | None = None, **kwargs: Any):
+        # MergeParallelEnv(stream=...) builds the stream mode's own class
+        if cls is MergeParallelEnv and stream is not None and not (isinstance(stream, (bool, np.bool_)) and not stream):
+            cls = MergeStreamParallelEnv
+        return super().__new__(cls)
+
     def __init__(
         self,
         n_aircraft: int | None = None,
@@ -216,26 +222,15 @@ class MergeParallelEnv(ParallelEnv):
             check(value is None or isinstance(value, cls), name, f"None or a uam.{cls.__name__}", value)
         self.sector = sector or SectorParams()
         traffic = traffic or TrafficParams()
-        if self.stream is not None:
-            check(
-                n_aircraft is None,
-                "n_aircraft",
-                "None in stream mode (the demand and horizon set the traffic; slots=... the observation size)",
-                n_aircraft,
-            )
-            check(skip_idle is True or skip_idle is np.True_, "skip_idle", "True in stream mode", skip_idle)
+        self._check_mode(n_aircraft, skip_idle)
         if n_aircraft is not None:
             n_aircraft = as_int(n_aircraft, "n_aircraft", "an integer >= 1")
             check(n_aircraft >= 1, "n_aircraft", "an integer >= 1", n_aircraft)
             traffic = TrafficParams(**{**traffic.__dict__, "n_aircraft": n_aircraft})
         check_compatible(self.sector, traffic)
-        if self.stream is not None:
-            check_stream_traffic(traffic, self.sector)
         self.traffic = traffic
-        n = self.n_aircraft = traffic.n_aircraft
-        if self.stream is not None:
-            self.n_aircraft = None
-            n = self.stream.slots
+        self.n_aircraft = traffic.n_aircraft
+        n = self._columns(traffic)
         k_intruders = as_int(k_intruders, "k_intruders", "an integer >= 1")
         check(k_intruders >= 1, "k_intruders", "an integer >= 1", k_intruders)
         self.k = k_intruders
@@ -252,18 +247,11 @@ class MergeParallelEnv(ParallelEnv):
             render_mode,
         )
         self.render_mode = render_mode
-        m = n if self.stream is None else _most_aircraft(self.stream, traffic, self.sector)
-        self.possible_agents = [f"aircraft_{i}" for i in range(m)]
+        self.possible_agents = [f"aircraft_{i}" for i in range(self._most_agents(traffic))]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self._agent_idx = np.empty(0, dtype=np.int64)  # indices of ``agents`` (stream: scenario indices)
-        if self.stream is None:
-            self.sim = MergeSim(self.sector)
-        else:
-            self.sim = StreamSim(self.sector, self.stream, traffic, 1)
-            self._agent_slot = np.empty(0, dtype=np.int64)  # the slots of ``agents``
-            self._slot_of: dict[str, int] = {}
-            self._view: MergeSim | None = None
+        self.sim = self._make_sim(traffic)
         self._rng: np.random.Generator | None = None
         self._renderer = None
         self.commanded: np.ndarray = np.zeros(n, dtype=np.int8)
@@ -275,6 +263,20 @@ class MergeParallelEnv(ParallelEnv):
         self._act_space = gymnasium.spaces.Discrete(3)
         self.state_space = gymnasium.spaces.Box(-1.0, 1.0, (3 * n,), dtype=np.float32)
         self._deltas = np.zeros(n, dtype=np.int64)
+
+    # -- the mode's hooks (MergeStreamParallelEnv has its own) ---------------
+    def _check_mode(self, n_aircraft: Any, skip_idle: Any) -> None:
+        """Arguments only this mode refuses."""
+
+    def _columns(self, traffic: TrafficParams) -> int:
+        """The simulator's columns: N aircraft."""
+        return traffic.n_aircraft
+
+    def _most_agents(self, traffic: TrafficParams) -> int:
+        return traffic.n_aircraft
+
+    def _make_sim(self, traffic: TrafficParams):
+        return MergeSim(self.sector)
 
     # -- spaces: one shared object for every agent ---------------------------
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
@@ -301,27 +303,7 @@ class MergeParallelEnv(ParallelEnv):
         scenario = (options or {}).get("scenario")
         if scenario is not None:
             check(isinstance(scenario, Scenario), "options['scenario']", "a uam.Scenario", type(scenario).__name__)
-            if self.stream is None:
-                check(
-                    scenario.n_aircraft == self.n_aircraft,
-                    "options['scenario']",
-                    f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
-                    f"{scenario.n_aircraft} aircraft",
-                )
-            else:
-                m = len(self.possible_agents)
-                check(
-                    scenario.start_progress is None,
-                    "options['scenario']",
-                    "a stream scenario (uam.sample_stream: aircraft enter at their entry points)",
-                    "a scenario with start_progress",
-                )
-                check(
-                    scenario.n_aircraft <= m,
-                    "options['scenario']",
-                    f"a stream of at most {m} aircraft (possible_agents; a longer horizon allows more)",
-                    f"{scenario.n_aircraft} aircraft",
-                )
+            self._check_scenario(scenario)
         if rng is not None:
             self._rng = rng
         elif seed is not None:
@@ -329,8 +311,17 @@ class MergeParallelEnv(ParallelEnv):
         elif self._rng is None:
             self._rng = np.random.default_rng()
         self.commanded[:] = 0
-        if self.stream is not None:
-            return self._begin_stream(scenario)
+        return self._begin(scenario)
+
+    def _check_scenario(self, scenario: Scenario) -> None:
+        check(
+            scenario.n_aircraft == self.n_aircraft,
+            "options['scenario']",
+            f"a scenario of {self.n_aircraft} aircraft (this env's n_aircraft)",
+            f"{scenario.n_aircraft} aircraft",
+        )
+
+    def _begin(self, scenario: Scenario | None) -> StepEvents:
         if scenario is None:
             scenario = sample_scenario(self._rng, self.traffic, self.sector)
         ev = self.sim.reset(scenario)
@@ -342,14 +333,6 @@ class MergeParallelEnv(ParallelEnv):
     def _set_agents(self) -> None:
         """``agents``: aircraft in the sector (``skip_idle``) or not yet finished; none at the end."""
         sim = self.sim
-        if self.stream is not None:
-            slots = _NONE if sim.done[0] else np.flatnonzero(sim.active[0])
-            owners = sim.owner[0, slots]
-            order = np.argsort(owners, kind="stable")
-            self._agent_slot, self._agent_idx = slots[order], owners[order]
-            self.agents = [self.possible_agents[k] for k in self._agent_idx.tolist()]
-            self._slot_of = dict(zip(self.agents, self._agent_slot.tolist()))
-            return
         idx = np.flatnonzero(local.agents(sim.batch, self.skip_idle)[0])
         self._agent_idx = idx
         self.agents = [self.possible_agents[i] for i in idx]
@@ -357,11 +340,6 @@ class MergeParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         self.begin(seed, options)
         idx = self._agent_idx
-        if self.stream is not None:
-            n = idx.size
-            rep = _Report(idx, self._agent_slot, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
-            obs = self._stream_observations(rep, self._stream_view(rep))
-            return obs, self._stream_infos(rep, np.zeros(n, dtype=bool))
         return self._observations(idx), self._infos(idx)
 
     def advance(self, deltas: np.ndarray | None = None) -> StepEvents:
@@ -374,8 +352,6 @@ class MergeParallelEnv(ParallelEnv):
         In stream mode ``i`` is a slot (:meth:`agent_slot`) and the events are slots.
         """
         sim = self.sim
-        if self.stream is not None:
-            return self._advance_stream(deltas)
         ev = sim.step(deltas)
         if self.skip_idle and not ev.terminated and not sim.active.any():
             more = self._skip_idle(ev)
@@ -400,9 +376,7 @@ class MergeParallelEnv(ParallelEnv):
     def agent_slot(self, agent: str) -> int:
         """The slot (column of ``sim``) agent ``agent`` flies in now; -1 if it is not in ``agents``."""
         self.agent_index(agent)
-        if self.stream is None:
-            return self._index[agent] if agent in self.agents else -1
-        return self._slot_of.get(agent, -1)
+        return self._index[agent] if agent in self.agents else -1
 
     def _parse_actions(self, actions: Any) -> list[tuple[int, int]]:
         """Validate the whole actions dict before anything changes: [(aircraft index, action)]
@@ -413,13 +387,6 @@ class MergeParallelEnv(ParallelEnv):
             "a dict mapping agents in the sector to actions 0 (slow), 1 (hold) or 2 (speed up)",
             actions,
         )
-        if self.stream is not None:
-            out = []
-            for agent, a in actions.items():
-                i = self._slot_of.get(agent) if isinstance(agent, str) else None
-                check(i is not None, "actions", f"keyed by agents in the sector now ({self.agents})", agent)
-                out.append((i, as_action(a, 3, f"actions[{agent!r}]", "0 (slow), 1 (hold) or 2 (speed up)")))
-            return out
         status = self.sim.status
         out = []
         for agent, a in actions.items():
@@ -431,8 +398,6 @@ class MergeParallelEnv(ParallelEnv):
 
     def step(self, actions: dict[str, int]):
         sim = self.sim
-        if self.stream is not None:
-            return self._step_stream(actions)
         if sim.scenario is None:
             raise RuntimeError("MergeParallelEnv.step called before reset")
         if sim.terminated:
@@ -465,7 +430,185 @@ class MergeParallelEnv(ParallelEnv):
             self.render()
         return obs, rewards, terminations, truncations, infos
 
-    # -- stream mode -------------------------------------------------------
+    # -- stream mode only (MergeStreamParallelEnv) -------------------------
+    def records(self) -> dict[str, Any]:
+        """Stream mode: :func:`uam.stream.stream_records` of the stream so far."""
+        raise RuntimeError("MergeParallelEnv.records is for stream mode (stream=True)")
+
+    def operations(self) -> dict[str, float]:
+        """Stream mode: :func:`uam.metrics.stream_metrics` of the stream so far."""
+        raise RuntimeError("MergeParallelEnv.operations is for stream mode (stream=True)")
+
+    def row_view(self) -> MergeSim:
+        """Stream mode: the slots as a :class:`uam.MergeSim` (what the renderer draws)."""
+        raise RuntimeError("MergeParallelEnv.row_view is for stream mode (stream=True)")
+
+    def _infos(self, idx: np.ndarray) -> dict[str, dict[str, bool]]:
+        """The per-agent infos of ``idx``: the same keys and types every step (see "Info")."""
+        sim = self.sim
+        success, collision = bool(sim.success), bool(sim.collision)
+        flying = sim.status[idx] == ACTIVE
+        cmd = self.commanded[idx]
+        return {
+            self.possible_agents[i]: {
+                "in_sector": bool(f),
+                "commanded": bool(c),
+                "success": success,
+                "collision": collision,
+            }
+            for i, f, c in zip(idx, flying, cmd)
+        }
+
+    # -- observations ------------------------------------------------------
+    def _members(self, idx: np.ndarray) -> np.ndarray:
+        """``idx`` as the (1, N) membership mask of :mod:`uam.local`."""
+        m = np.zeros((1, self.n_aircraft), dtype=bool)
+        m[0, idx] = True
+        return m
+
+    def local_observations(self, idx: np.ndarray) -> np.ndarray:
+        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``; zeros for one not yet arrived.
+
+        Intruders are looked for among the aircraft ``idx`` (:func:`uam.local.local_observations`,
+        ties in slot order)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.size == 0:
+            return np.zeros((0, 4 + 5 * self.k), dtype=np.float32)
+        return local.local_observations(self.sim.batch, self._members(idx), self.k)[0, idx]
+
+    def _observations(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        obs = self.local_observations(idx)
+        return {self.possible_agents[i]: obs[r] for r, i in enumerate(idx)}
+
+    # -- rewards -----------------------------------------------------------
+    def local_rewards(self, idx: np.ndarray, ev: StepEvents) -> np.ndarray:
+        """Brittain-style per-aircraft rewards of the aircraft ``idx`` after a step
+        (:func:`uam.local.local_rewards`; ``ev`` is not needed, the state has it)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.size == 0:
+            return np.zeros(0)
+        cmd = np.asarray(self.commanded, dtype=bool)[None, :]
+        return local.local_rewards(self.sim.batch, self._members(idx), cmd, self.local_reward)[0, idx]
+
+    def _rewards(self, idx: np.ndarray, ev: StepEvents) -> dict[str, float]:
+        if self.team_reward:
+            if idx.size == 0:
+                return {}
+            any_cmd = np.array([bool(np.any(self.commanded))])
+            r = local.team_rewards(self.sim.batch, self._members(idx), any_cmd, self.reward_params)[0, idx]
+        else:
+            r = self.local_rewards(idx, ev)
+        return {self.possible_agents[i]: float(x) for i, x in zip(idx, r)}
+
+    # -- global view -------------------------------------------------------
+    def state(self) -> np.ndarray:
+        return global_observation(self.sim)
+
+    def render(self, highlight: np.ndarray | None = None):
+        """Draw the sector; ``highlight`` (default: aircraft commanded this step) in orange."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode")
+            return None
+        from uam.render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.sector, human=self.render_mode == "human")
+        if highlight is None:
+            highlight = np.flatnonzero(self.commanded)
+        frame = self._renderer.draw(self._drawn(), commanded=highlight)
+        return None if self.render_mode == "human" else frame
+
+    def _drawn(self) -> MergeSim:
+        return self.sim
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class MergeStreamParallelEnv(MergeParallelEnv):
+    """:class:`MergeParallelEnv` in stream mode (continuous operations; its "Stream mode"):
+    what ``MergeParallelEnv(stream=True)`` (or ``stream=StreamParams(...)``) builds. The same
+    arguments; ``sim`` is a :class:`uam.stream.StreamSim` with B = 1 and S = ``slots``
+    columns, agents join when admitted to a slot and are reported in stream order."""
+
+    # -- the mode's hooks ----------------------------------------------------
+    def _check_mode(self, n_aircraft: Any, skip_idle: Any) -> None:
+        check(
+            n_aircraft is None,
+            "n_aircraft",
+            "None in stream mode (the demand and horizon set the traffic; slots=... the observation size)",
+            n_aircraft,
+        )
+        check(skip_idle is True or skip_idle is np.True_, "skip_idle", "True in stream mode", skip_idle)
+
+    def _columns(self, traffic: TrafficParams) -> int:
+        check_stream_traffic(traffic, self.sector)
+        self.n_aircraft = None
+        return self.stream.slots
+
+    def _most_agents(self, traffic: TrafficParams) -> int:
+        return _most_aircraft(self.stream, traffic, self.sector)
+
+    def _make_sim(self, traffic: TrafficParams) -> StreamSim:
+        self._agent_slot = np.empty(0, dtype=np.int64)  # the slots of ``agents``
+        self._slot_of: dict[str, int] = {}
+        self._view: MergeSim | None = None
+        return StreamSim(self.sector, self.stream, traffic, 1)
+
+    def _check_scenario(self, scenario: Scenario) -> None:
+        m = len(self.possible_agents)
+        check(
+            scenario.start_progress is None,
+            "options['scenario']",
+            "a stream scenario (uam.sample_stream: aircraft enter at their entry points)",
+            "a scenario with start_progress",
+        )
+        check(
+            scenario.n_aircraft <= m,
+            "options['scenario']",
+            f"a stream of at most {m} aircraft (possible_agents; a longer horizon allows more)",
+            f"{scenario.n_aircraft} aircraft",
+        )
+
+    def _set_agents(self) -> None:
+        """``agents``: the aircraft in a slot, in stream order; none at the end."""
+        sim = self.sim
+        slots = _NONE if sim.done[0] else np.flatnonzero(sim.active[0])
+        owners = sim.owner[0, slots]
+        order = np.argsort(owners, kind="stable")
+        self._agent_slot, self._agent_idx = slots[order], owners[order]
+        self.agents = [self.possible_agents[k] for k in self._agent_idx.tolist()]
+        self._slot_of = dict(zip(self.agents, self._agent_slot.tolist()))
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        self.begin(seed, options)
+        idx = self._agent_idx
+        n = idx.size
+        rep = _Report(idx, self._agent_slot, np.zeros(n, dtype=bool), np.zeros(n, dtype=bool))
+        obs = self._stream_observations(rep, self._stream_view(rep))
+        return obs, self._stream_infos(rep, np.zeros(n, dtype=bool))
+
+    def agent_slot(self, agent: str) -> int:
+        self.agent_index(agent)
+        return self._slot_of.get(agent, -1)
+
+    def _parse_actions(self, actions: Any) -> list[tuple[int, int]]:
+        """Validate the whole actions dict before anything changes: [(slot, action)]."""
+        check(
+            isinstance(actions, Mapping),
+            "actions",
+            "a dict mapping agents in the sector to actions 0 (slow), 1 (hold) or 2 (speed up)",
+            actions,
+        )
+        out = []
+        for agent, a in actions.items():
+            i = self._slot_of.get(agent) if isinstance(agent, str) else None
+            check(i is not None, "actions", f"keyed by agents in the sector now ({self.agents})", agent)
+            out.append((i, as_action(a, 3, f"actions[{agent!r}]", "0 (slow), 1 (hold) or 2 (speed up)")))
+        return out
+
     def _stream_events(self) -> StepEvents:
         sim = self.sim
         return StepEvents(_nz(sim.arrived[0]), _nz(sim.left[0]), _nz(sim.collided[0]), bool(sim.done[0]), False)
@@ -476,7 +619,7 @@ class MergeParallelEnv(ParallelEnv):
             sim.step(None)
         return self._stream_events()
 
-    def _begin_stream(self, scenario: Scenario | None) -> StepEvents:
+    def _begin(self, scenario: Scenario | None) -> StepEvents:
         explicit = scenario is not None
         if not explicit:
             scenario = sample_stream(self._rng, self.stream, self.traffic, self.sector)
@@ -488,7 +631,9 @@ class MergeParallelEnv(ParallelEnv):
         self._set_agents()
         return ev
 
-    def _advance_stream(self, deltas: np.ndarray | None) -> StepEvents:
+    def advance(self, deltas: np.ndarray | None = None) -> StepEvents:
+        """One step with per-slot commands ``deltas`` (:meth:`MergeParallelEnv.advance`; ``i`` is a
+        slot, :meth:`agent_slot`), without building the five dicts; the events are slots."""
         sim = self.sim
         if deltas is not None:
             deltas = np.asarray(deltas)
@@ -507,7 +652,7 @@ class MergeParallelEnv(ParallelEnv):
         self._set_agents()
         return ev
 
-    def _step_stream(self, actions: dict[str, int]):
+    def step(self, actions: dict[str, int]):
         sim = self.sim
         if sim.scenarios[0] is None:
             raise RuntimeError("MergeParallelEnv.step called before reset")
@@ -610,17 +755,15 @@ class MergeParallelEnv(ParallelEnv):
         }
 
     def records(self) -> dict[str, Any]:
-        """Stream mode: :func:`uam.stream.stream_records` of the stream so far (every aircraft of it)."""
-        self._stream_only("records")
+        """:func:`uam.stream.stream_records` of the stream so far (every aircraft of it)."""
         return stream_records(self.sim, 0)
 
     def operations(self) -> dict[str, float]:
-        """Stream mode: :func:`uam.metrics.stream_metrics` of the stream so far."""
+        """:func:`uam.metrics.stream_metrics` of the stream so far."""
         return stream_metrics(self.records(), self.sector, self.stream)
 
     def row_view(self) -> MergeSim:
-        """Stream mode: the slots as a :class:`uam.MergeSim` (what the renderer draws)."""
-        self._stream_only("row_view")
+        """The slots as a :class:`uam.MergeSim` (what the renderer draws)."""
         if self._view is None:
             v = self._view = MergeSim(self.sector)
             v.batch, v.n = self.sim, self.sim.n
@@ -629,99 +772,21 @@ class MergeParallelEnv(ParallelEnv):
         self._view.scenario = self.sim.scenarios[0]
         return self._view
 
-    def _stream_only(self, what: str) -> None:
-        if self.stream is None:
-            raise RuntimeError(f"MergeParallelEnv.{what} is for stream mode (stream=True)")
+    def _drawn(self) -> MergeSim:
+        return self.row_view()
 
-    def _paper_only(self, what: str) -> None:
-        if self.stream is not None:
-            raise RuntimeError(
-                f"MergeParallelEnv.{what} is for the paper's mode; in stream mode reset and step return them"
-            )
-
-    def _infos(self, idx: np.ndarray) -> dict[str, dict[str, bool]]:
-        """The per-agent infos of ``idx``: the same keys and types every step (see "Info")."""
-        sim = self.sim
-        success, collision = bool(sim.success), bool(sim.collision)
-        flying = sim.status[idx] == ACTIVE
-        cmd = self.commanded[idx]
-        return {
-            self.possible_agents[i]: {
-                "in_sector": bool(f),
-                "commanded": bool(c),
-                "success": success,
-                "collision": collision,
-            }
-            for i, f, c in zip(idx, flying, cmd)
-        }
-
-    # -- observations ------------------------------------------------------
-    def _members(self, idx: np.ndarray) -> np.ndarray:
-        """``idx`` as the (1, N) membership mask of :mod:`uam.local`."""
-        m = np.zeros((1, self.n_aircraft), dtype=bool)
-        m[0, idx] = True
-        return m
+    def state(self) -> np.ndarray:
+        return global_observation(self.sim)[0]
 
     def local_observations(self, idx: np.ndarray) -> np.ndarray:
-        """Observations (len(idx), 4 + 5K) of the aircraft ``idx``; zeros for one not yet arrived.
+        raise RuntimeError(
+            "MergeParallelEnv.local_observations is for the paper's mode; in stream mode reset and step return them"
+        )
 
-        Intruders are looked for among the aircraft ``idx`` (:func:`uam.local.local_observations`,
-        ties in slot order)."""
-        self._paper_only("local_observations")
-        idx = np.asarray(idx, dtype=np.int64)
-        if idx.size == 0:
-            return np.zeros((0, 4 + 5 * self.k), dtype=np.float32)
-        return local.local_observations(self.sim.batch, self._members(idx), self.k)[0, idx]
-
-    def _observations(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        obs = self.local_observations(idx)
-        return {self.possible_agents[i]: obs[r] for r, i in enumerate(idx)}
-
-    # -- rewards -----------------------------------------------------------
     def local_rewards(self, idx: np.ndarray, ev: StepEvents) -> np.ndarray:
-        """Brittain-style per-aircraft rewards of the aircraft ``idx`` after a step
-        (:func:`uam.local.local_rewards`; ``ev`` is not needed, the state has it)."""
-        self._paper_only("local_rewards")
-        idx = np.asarray(idx, dtype=np.int64)
-        if idx.size == 0:
-            return np.zeros(0)
-        cmd = np.asarray(self.commanded, dtype=bool)[None, :]
-        return local.local_rewards(self.sim.batch, self._members(idx), cmd, self.local_reward)[0, idx]
-
-    def _rewards(self, idx: np.ndarray, ev: StepEvents) -> dict[str, float]:
-        if self.team_reward:
-            if idx.size == 0:
-                return {}
-            any_cmd = np.array([bool(np.any(self.commanded))])
-            r = local.team_rewards(self.sim.batch, self._members(idx), any_cmd, self.reward_params)[0, idx]
-        else:
-            r = self.local_rewards(idx, ev)
-        return {self.possible_agents[i]: float(x) for i, x in zip(idx, r)}
-
-    # -- global view -------------------------------------------------------
-    def state(self) -> np.ndarray:
-        if self.stream is not None:
-            return global_observation(self.sim)[0]
-        return global_observation(self.sim)
-
-    def render(self, highlight: np.ndarray | None = None):
-        """Draw the sector; ``highlight`` (default: aircraft commanded this step) in orange."""
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode")
-            return None
-        from uam.render import Renderer
-
-        if self._renderer is None:
-            self._renderer = Renderer(self.sector, human=self.render_mode == "human")
-        if highlight is None:
-            highlight = np.flatnonzero(self.commanded)
-        frame = self._renderer.draw(self.sim if self.stream is None else self.row_view(), commanded=highlight)
-        return None if self.render_mode == "human" else frame
-
-    def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        raise RuntimeError(
+            "MergeParallelEnv.local_rewards is for the paper's mode; in stream mode reset and step return them"
+        )
 
 
 def _nz(a: np.ndarray) -> np.ndarray:
