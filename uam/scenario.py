@@ -312,12 +312,9 @@ _TRAFFIC, _SECTOR = TrafficParams(), SectorParams()
 _CONSTANTS: dict[tuple[int, int], tuple[TrafficParams, SectorParams, _Constants]] = {}
 
 
-def _constants(traffic: TrafficParams, sector: SectorParams) -> _Constants:
-    """What the sampler derives from its (frozen) parameters, once per pair; the checks with it."""
-    key = (id(traffic), id(sector))
-    hit = _CONSTANTS.get(key)
-    if hit is not None and hit[0] is traffic and hit[1] is sector:
-        return hit[2]
+def check_arrival_spacing(traffic: TrafficParams, sector: SectorParams) -> None:
+    """Two aircraft drawn from ``traffic`` never appear (or, in a stream, enter) inside each
+    other's inner boundary: ``min_inter_arrival`` times the slowest entry speed exceeds it."""
     slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
     check(
         traffic.min_inter_arrival * slowest > sector.inner_boundary,
@@ -326,6 +323,15 @@ def _constants(traffic: TrafficParams, sector: SectorParams) -> _Constants:
         "(so that two aircraft never appear inside the inner boundary of each other)",
         traffic.min_inter_arrival,
     )
+
+
+def _constants(traffic: TrafficParams, sector: SectorParams) -> _Constants:
+    """What the sampler derives from its (frozen) parameters, once per pair; the checks with it."""
+    key = (id(traffic), id(sector))
+    hit = _CONSTANTS.get(key)
+    if hit is not None and hit[0] is traffic and hit[1] is sector:
+        return hit[2]
+    check_arrival_spacing(traffic, sector)
     fixed = None if traffic.entry_angles is None else np.asarray(traffic.entry_angles, dtype=float)
     c = _Constants(np.asarray(sector.entry_angles, dtype=float), np.asarray(traffic.n_routes_choices), fixed)
     if len(_CONSTANTS) > 64:

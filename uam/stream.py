@@ -37,7 +37,7 @@ import numpy as np
 from uam import _kernels as K
 from uam.core import BatchSim, paper_terms
 from uam.params import RewardParams, SectorParams, StreamParams, TrafficParams, check, is_integer
-from uam.scenario import Scenario, draw_angles
+from uam.scenario import Scenario, check_arrival_spacing, draw_angles
 
 __all__ = ["StreamSim", "sample_stream", "sample_streams", "stream_records", "unimpeded_crossing"]
 
@@ -68,14 +68,7 @@ def check_stream_traffic(traffic: TrafficParams, sector: SectorParams) -> None:
         f"None or angles on the sector's grid {grid} deg",
         traffic.entry_angles,
     )
-    slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
-    check(
-        traffic.min_inter_arrival * slowest > sector.inner_boundary,
-        "TrafficParams.min_inter_arrival",
-        f"> inner_boundary / slowest entry speed = {sector.inner_boundary / slowest:g} s "
-        "(so that two aircraft never enter inside the inner boundary of each other)",
-        traffic.min_inter_arrival,
-    )
+    check_arrival_spacing(traffic, sector)
 
 
 def sample_stream(

@@ -18,7 +18,6 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium.utils.seeding import np_random
-from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 
 from uam.core import BatchSim, MergeSim, RewardComponents
@@ -38,10 +37,10 @@ from uam.scenario import Scenario
 from uam.step import NO_COMMAND, OBSERVATIONS, CentralizedStep, StepOutput
 from uam.stream import StreamSim, check_stream_traffic, sample_stream, stream_records, stream_reward_terms
 from uam.vectorize import (
+    CentralizedVectorEnv,
     centralized_spaces,
     check_vector_arguments,
     merge_infos,
-    parse_actions,
     reset_rows,
     restrict_infos,
 )
@@ -92,7 +91,7 @@ def stream_arguments(
     return {**p, "observation": observation}
 
 
-class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
+class MergeStreamVectorEnv(CentralizedVectorEnv):
     """``num_envs`` streams of ``uam/MergeStream-v0`` advanced together.
 
     ## Action Space
@@ -144,31 +143,10 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         p = stream_arguments(**kwargs)
         self.sector, self.traffic, self.reward_params = p["sector"], p["traffic"], p["reward"]
         self.stream, self.observation = p["stream"], p["observation"]
-        s = self.slots = self.stream.slots
-        self.num_envs = b = int(num_envs)
-        self.autoreset_mode = AutoresetMode(autoreset_mode)
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.render_mode = None
-        self.single_observation_space, self.single_action_space = centralized_spaces(self.observation, s)
-        self.observation_space = batch_space(self.single_observation_space, b)
-        self.action_space = batch_space(self.single_action_space, b)
-        self.sim = StreamSim(self.sector, self.stream, self.traffic, b, backend=backend)
-        self.step_fn = CentralizedStep(self.sim, self.reward_params, self.observation, stream_reward_terms)
-        self.memory = self.step_fn.memory
-        self._rngs: list[np.random.Generator | None] = [None] * b
-        self._obs = np.zeros((b, self.single_observation_space.shape[0]), dtype=np.float32)
-        self._autoreset = np.zeros(b, dtype=bool)
-        self._started = False
-
-    @property
-    def n_actions(self) -> np.ndarray:
-        """Commands (actions != 0) in each sub-env's episode so far."""
-        return self.step_fn.n_actions
-
-    @property
-    def n_invalid(self) -> np.ndarray:
-        """Commands that changed nothing, per sub-env."""
-        return self.step_fn.n_invalid
+        self.slots = self.stream.slots
+        sim = StreamSim(self.sector, self.stream, self.traffic, int(num_envs), backend=backend)
+        self._bind(sim, CentralizedStep(sim, self.reward_params, self.observation, stream_reward_terms), num_envs,
+                   autoreset_mode)  # fmt: skip
 
     # -- episodes ----------------------------------------------------------
 
@@ -183,8 +161,6 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         self.sim.load(rows, scenarios, validate=not drawn)
         self.step_fn.clear(rows)
 
-    def _observe(self) -> np.ndarray:
-        return self.step_fn.observe(self._obs)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         rows, scenarios = reset_rows(self._rngs, seed, options)
@@ -194,8 +170,6 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
         return self._observe().copy(), self._step_infos(rows, reset=True)
 
     # -- one step ----------------------------------------------------------
-    def _parse_actions(self, actions) -> np.ndarray:
-        return parse_actions(actions, self.num_envs, 2 * self.slots)
 
     def _advance(self, actions):
         if not self._started:
@@ -290,13 +264,6 @@ class MergeStreamVectorEnv(gymnasium.vector.VectorEnv):
             "_losses": mask.copy(),
         }
 
-    def action_masks(self) -> np.ndarray:
-        """Valid actions of every sub-env ``(num_envs, 2S + 1)``: no-op always; a command when
-        its slot's aircraft is in the sector and can still change speed that way."""
-        return self.step_fn.masks()
-
-    def close_extras(self, **kwargs: Any) -> None:
-        pass
 
 
 class MergeStreamEnv(gymnasium.Env):

@@ -12,10 +12,8 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
 import numpy as np
 from gymnasium.utils.seeding import np_random
-from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 
 from uam.core import BatchSim
@@ -24,10 +22,9 @@ from uam.scenario import Scenario, sample_scenario
 from uam.step import NO_COMMAND, OBSERVATIONS, CentralizedStep
 from uam.vectorize import (
     STEP_INFO_KEYS,
-    centralized_spaces,
+    CentralizedVectorEnv,
     check_vector_arguments,
     merge_infos,
-    parse_actions,
     reset_rows,
     restrict_infos,
     unbatch_info,
@@ -36,7 +33,7 @@ from uam.vectorize import (
 __all__ = ["MergeVectorEnv", "unbatch_info"]
 
 
-class MergeVectorEnv(gymnasium.vector.VectorEnv):
+class MergeVectorEnv(CentralizedVectorEnv):
     """``num_envs`` copies of ``uam/Merge-v0`` advanced together.
 
     Sub-env i behaves exactly as a :class:`uam.CentralizedController` with the
@@ -101,35 +98,8 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         )
         self.observation = observation
         n = self.n_aircraft = self.traffic.n_aircraft
-        self.num_envs = b = int(num_envs)
-        self.autoreset_mode = AutoresetMode(autoreset_mode)
-        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.render_mode = None
-        self.single_observation_space, self.single_action_space = centralized_spaces(observation, n)
-        self.observation_space = batch_space(self.single_observation_space, b)
-        self.action_space = batch_space(self.single_action_space, b)
-        self.sim = BatchSim(self.sector, n, b, backend=backend)
-        self.step_fn = CentralizedStep(self.sim, self.reward_params, observation)
-        self.memory = self.step_fn.memory
-        self._rngs: list[np.random.Generator | None] = [None] * b
-        self._obs = np.zeros((b, self.single_observation_space.shape[0]), dtype=np.float32)
-        self._autoreset = np.zeros(b, dtype=bool)
-        self._started = False
-
-    @property
-    def n_actions(self) -> np.ndarray:
-        """Commands (actions != 0) in each sub-env's episode so far."""
-        return self.step_fn.n_actions
-
-    @property
-    def n_invalid(self) -> np.ndarray:
-        """Commands that changed nothing, per sub-env."""
-        return self.step_fn.n_invalid
-
-    @property
-    def n_inactive(self) -> np.ndarray:
-        """Commands to aircraft not in the sector, per sub-env."""
-        return self.step_fn.n_inactive
+        sim = BatchSim(self.sector, n, int(num_envs), backend=backend)
+        self._bind(sim, CentralizedStep(sim, self.reward_params, observation), num_envs, autoreset_mode)
 
     # -- episodes ----------------------------------------------------------
 
@@ -144,8 +114,6 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         self.sim.load(rows, scenarios, validate=not drawn)  # drawn from traffic checked against the sector
         self.step_fn.clear(rows)
 
-    def _observe(self) -> np.ndarray:
-        return self.step_fn.observe(self._obs)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         rows, scenarios = reset_rows(self._rngs, seed, options)
@@ -186,9 +154,6 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         }
 
     # -- one step ----------------------------------------------------------
-    def _parse_actions(self, actions) -> np.ndarray:
-        return parse_actions(actions, self.num_envs, 2 * self.n_aircraft)
-
     def _advance(self, actions) -> tuple[np.ndarray, ...]:
         """The step's arrays: (fresh, slot, valid, terms, rewards, terminated, obs)."""
         if not self._started:
@@ -285,13 +250,4 @@ class MergeVectorEnv(gymnasium.vector.VectorEnv):
         for k in list(out):
             out[f"_{k}"] = end.copy()
         return out
-
-    def action_masks(self) -> np.ndarray:
-        """Valid actions of every sub-env, ``(num_envs, 2N + 1)`` (see
-        :meth:`uam.CentralizedMergeEnv.action_masks`)."""
-        return self.step_fn.masks()
-
-    def close_extras(self, **kwargs: Any) -> None:
-        pass
-
 

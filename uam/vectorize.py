@@ -12,13 +12,15 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium.utils.seeding import np_random
+from gymnasium.vector.utils import batch_space
 from gymnasium.vector.vector_env import AutoresetMode
 
 from uam.params import check
 from uam.scenario import Scenario
-from uam.step import observation_size
+from uam.step import CentralizedStep, observation_size
 
 __all__ = [
+    "CentralizedVectorEnv",
     "STEP_INFO_KEYS",
     "centralized_spaces",
     "check_vector_arguments",
@@ -36,6 +38,59 @@ def centralized_spaces(observation: str, n_slots: int) -> tuple[gymnasium.spaces
     ``Box(-1, 1, (3N,) or (5N,), float32)`` and ``Discrete(2N + 1)``."""
     d = observation_size(observation, n_slots)
     return gymnasium.spaces.Box(-1.0, 1.0, (d,), dtype=np.float32), gymnasium.spaces.Discrete(2 * n_slots + 1)
+
+
+class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
+    """What ``uam/Merge-v0``'s and ``uam/MergeStream-v0``'s vector envs share: ``num_envs``
+    episodes of one simulator under one :class:`uam.step.CentralizedStep` (``step_fn``), the
+    spaces over its slots, one generator per sub-env, the counters and the masks. Each env
+    draws, loads and reports its own episodes."""
+
+    def _bind(self, sim, step_fn: CentralizedStep, num_envs: int, autoreset_mode) -> None:
+        b = self.num_envs = int(num_envs)
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = None
+        self.single_observation_space, self.single_action_space = centralized_spaces(step_fn.observation, sim.n)
+        self.observation_space = batch_space(self.single_observation_space, b)
+        self.action_space = batch_space(self.single_action_space, b)
+        self.sim = sim
+        self.step_fn = step_fn
+        self.memory = step_fn.memory
+        self._rngs: list[np.random.Generator | None] = [None] * b
+        self._obs = np.zeros((b, self.single_observation_space.shape[0]), dtype=np.float32)
+        self._autoreset = np.zeros(b, dtype=bool)
+        self._started = False
+
+    @property
+    def n_actions(self) -> np.ndarray:
+        """Commands (actions != 0) in each sub-env's episode so far."""
+        return self.step_fn.n_actions
+
+    @property
+    def n_invalid(self) -> np.ndarray:
+        """Commands that changed nothing, per sub-env."""
+        return self.step_fn.n_invalid
+
+    @property
+    def n_inactive(self) -> np.ndarray:
+        """Commands to aircraft not in the sector, per sub-env."""
+        return self.step_fn.n_inactive
+
+    def _observe(self) -> np.ndarray:
+        return self.step_fn.observe(self._obs)
+
+    def _parse_actions(self, actions) -> np.ndarray:
+        return parse_actions(actions, self.num_envs, 2 * self.sim.n)
+
+    def action_masks(self) -> np.ndarray:
+        """Valid actions of every sub-env, ``(num_envs, 2N + 1)`` (sb3-contrib convention): no-op
+        always; a command when its slot's aircraft is in the sector and its cleared speed can
+        still change that way (:func:`uam.step.action_masks`)."""
+        return self.step_fn.masks()
+
+    def close_extras(self, **kwargs: Any) -> None:
+        pass
 
 
 def check_vector_arguments(num_envs, autoreset_mode, render_mode) -> None:
