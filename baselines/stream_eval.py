@@ -93,7 +93,7 @@ def fly_streams(
         while not sim.done.all():
             live = ~sim.done
             a = _act(controller, obs, venv.action_masks())
-            *_, rewards, _, _, obs = venv._advance(np.where(live, a, 0))
+            *_, rewards, _, _, obs = venv.advance(np.where(live, a, 0))
             ret += rewards
             if bar is not None:
                 bar.update(int(live.sum()))

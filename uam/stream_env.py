@@ -171,7 +171,11 @@ class MergeStreamVectorEnv(CentralizedVectorEnv):
 
     # -- one step ----------------------------------------------------------
 
-    def _advance(self, actions):
+    def advance(self, actions) -> tuple[np.ndarray, ...]:
+        """One step without Gymnasium's info dicts and without autoreset of the sub-envs that end
+        now: ``(fresh, slot, valid, terms, rewards, terminated, truncated, obs)`` (``fresh``: the
+        sub-envs reset by a pending NextStep autoreset, whose actions were ignored). For flyers
+        that manage episodes themselves (``uam_baselines``' stream evaluation)."""
         if not self._started:
             raise RuntimeError("MergeStreamVectorEnv.step called before reset")
         a = self._parse_actions(actions)
@@ -194,7 +198,7 @@ class MergeStreamVectorEnv(CentralizedVectorEnv):
         """A step without info dicts, for learners: ``(obs, rewards, done, final)``; sub-envs
         that ended (terminated or truncated) are reset in this same step, ``final["rows"]``
         lists them with their ``operations`` (one dict each) and last ``obs``."""
-        _, _, _, _, rewards, terminated, truncated, obs = self._advance(actions)
+        _, _, _, _, rewards, terminated, truncated, obs = self.advance(actions)
         done = terminated | truncated
         rows = np.flatnonzero(done)
         final: dict[str, Any] = {"rows": rows}
@@ -208,7 +212,7 @@ class MergeStreamVectorEnv(CentralizedVectorEnv):
         return obs.copy(), rewards, done, final
 
     def step(self, actions):
-        fresh, slot, valid, terms, rewards, terminated, truncated, obs = self._advance(actions)
+        fresh, slot, valid, terms, rewards, terminated, truncated, obs = self.advance(actions)
         b = self.num_envs
         infos = self._step_infos(np.arange(b), reset=False, slot=slot, valid=valid, terms=terms)
         end = terminated | truncated
