@@ -63,9 +63,11 @@ class CentralizedMergeEnv(gymnasium.Env):
     ## Observation Space
     ``Box(-1, 1, (3N,), float32)`` (Eq. 20), or with ``observation="compliance"``
     ``(5N,)``: the same 3N values, then for each slot the last command that should
-    have changed its speed (-1, 0 none, +1) and whether the speed followed it (+1,
+    have changed its speed (-1, 0 none, +1) and whether the speed moved that way (+1,
     -1 ignored, 0 none): a blocked aircraft becomes visible after one command
-    (:class:`CommandMemory`). Slot i = aircraft i:
+    (:class:`CommandMemory`). ``"cleared"`` (4N) adds after the 3N each slot's cleared
+    speed, scaled as the speed; ``"cleared+compliance"`` (6N) both, cleared first
+    (:func:`uam.step.observation_blocks`). Slot i = aircraft i:
 
     | index | feature | range mapped to [-1, 1] |
     |---|---|---|
@@ -134,6 +136,12 @@ class CentralizedMergeEnv(gymnasium.Env):
       (was ``active`` only); bad actions and ``options`` raise ``ValueError``
       (``step(inf)`` was an ``OverflowError``, ``np.bool_`` and integral floats
       were accepted).
+    * v0, options (defaults unchanged, the paper bit for bit): ``accel``
+      (``SectorParams.accel``, m/s^2: a command moves the cleared speed, the speed
+      follows at most ``accel`` a second; masks and invalid counts judge the cleared
+      speed), ``observation="cleared"`` (4N: the cleared speed beside the speed) and
+      ``"cleared+compliance"`` (6N). The class is now ``CentralizedMergeEnv``
+      (``CentralizedController`` is a deprecated alias).
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
