@@ -212,7 +212,8 @@ def test_sb3_vecenv_over_the_core_matches_dummyvecenv_of_single_envs():
     """SB3's conventions: same-step reset, terminal_observation, seed(s) = single envs s + i."""
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv
-    from uam_baselines.vec import MergeSB3VecEnv
+
+    from uam_baselines.learn.vec import MergeSB3VecEnv
 
     b = 4
     fast = MergeSB3VecEnv(b)
@@ -243,7 +244,8 @@ def test_ppo_and_maskable_ppo_learn_on_the_sb3_vecenv():
     from sb3_contrib import MaskablePPO
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor
-    from uam_baselines.vec import MergeSB3VecEnv
+
+    from uam_baselines.learn.vec import MergeSB3VecEnv
 
     for algo in (PPO, MaskablePPO):
         vec = VecMonitor(MergeSB3VecEnv(8, n_aircraft=2))

@@ -9,9 +9,11 @@ import time
 from pathlib import Path
 
 import pytest
-from uam_baselines.centralized import CentralizedConfig
-from uam_baselines.cli import Parser, add_config_args, add_traffic_args
-from uam_baselines.decentralized import DecentralizedConfig
+
+from uam_baselines.cli import add_traffic_args
+from uam_baselines.flags import Parser, add_config_args
+from uam_baselines.learn.ppo_centralized import CentralizedConfig
+from uam_baselines.learn.ppo_decentralized import DecentralizedConfig
 
 SHORT = [
     "--n-steps",

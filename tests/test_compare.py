@@ -5,8 +5,9 @@ import subprocess
 import sys
 
 import pytest
-from uam_baselines.compare import compare
-from uam_baselines.zoo import DEFAULT_COMPARISON
+
+from uam_baselines.controllers.registry import DEFAULT_COMPARISON
+from uam_baselines.report.compare import compare
 
 FILES = [
     "summary.md",

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from uam_baselines.evaluate import evaluate
-from uam_baselines.rules import FCFS, MVP, FCFSBlockage
-from uam_baselines.runner import Condition, scenarios_for
 
 import uam
 from uam.centralized import OBSERVATIONS, observation_size
 from uam.metrics import summarize
 from uam.vector import MergeVectorEnv
+from uam_baselines.controllers.rules import FCFS, MVP, FCFSBlockage
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.runner import Condition, scenarios_for
 
 
 class Tracker:

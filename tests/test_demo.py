@@ -10,8 +10,9 @@ import sys
 
 import pytest
 from PIL import Image
-from uam_baselines.centralized import CentralizedConfig, train_centralized
-from uam_baselines.zoo import PRETRAINED
+
+from uam_baselines.controllers.registry import PRETRAINED
+from uam_baselines.learn.ppo_centralized import CentralizedConfig, train_centralized
 
 
 def demo(*args, warnings_as_errors=False, timeout=300):

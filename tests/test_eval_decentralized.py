@@ -5,7 +5,6 @@ import math
 
 import numpy as np
 import pytest
-from uam_baselines.evaluate import evaluate
 
 import uam
 from uam import local
@@ -14,6 +13,7 @@ from uam.core import ACTIVE, COLLIDED, LEFT, WAITING, BatchSim, changes_speed
 from uam.metrics import ActionLog, episode_record
 from uam.params import LocalRewardParams, TrafficParams
 from uam.scenario import EXIT
+from uam_baselines.evaluation.evaluate import evaluate
 
 
 class HashController:
@@ -105,7 +105,7 @@ def test_random_controller_matches_per_episode_loop(case):
 @pytest.mark.parametrize("kw", [{}, {"team_reward": True}], ids=["local", "team"])
 def test_shipped_policy_matches_per_episode_loop(kw):
     pytest.importorskip("torch")
-    from uam_baselines.zoo import make_controller
+    from uam_baselines.controllers.registry import make_controller
 
     ctl = make_controller("d2ma")
     scen = uam.sample_scenarios(2023, 30 if not kw else 10)

@@ -1,6 +1,6 @@
 """experiments writes one report with every figure it promises."""
 
-from uam_baselines.experiments import ExperimentPlan, plan_conditions, run_experiments
+from uam_baselines.report.experiments import ExperimentPlan, plan_conditions, run_experiments
 
 FIGS = [
     "training_curves.png",

@@ -12,12 +12,11 @@ import pytest
 
 pytest.importorskip("sb3_contrib")
 
-from uam_baselines.evaluate import evaluate  # noqa: E402
-from uam_baselines.imitation import IMITATION_COLUMNS, make_expert  # noqa: E402
-from uam_baselines.policy_io import read_tensors  # noqa: E402
-from uam_baselines.zoo import make_controller  # noqa: E402
-
 import uam  # noqa: E402
+from uam_baselines.controllers.registry import make_controller  # noqa: E402
+from uam_baselines.evaluation.evaluate import evaluate  # noqa: E402
+from uam_baselines.learn.imitation import IMITATION_COLUMNS, make_expert  # noqa: E402
+from uam_baselines.policies.policy_io import read_tensors  # noqa: E402
 
 TINY = [
     "--steps",
@@ -113,7 +112,7 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
     # the same weights as what the card's last evaluation flew: the best round's return, reproduced
     with open(dagger / "evaluations.csv") as f:
         rows = list(csv.DictReader(f))
-    from uam_baselines.imitation import EVAL_SEED
+    from uam_baselines.learn.config import EVAL_SEED
 
     held_out = uam.sample_scenarios(EVAL_SEED, 20)
     again = np.mean([r["return"] for r in evaluate(ctl, held_out)])
@@ -149,7 +148,7 @@ def test_bad_imitation_flags_exit_2_naming_the_flag(tmp_path, capsys, monkeypatc
 
 @pytest.mark.parametrize("observation", ["paper", "compliance"])
 def test_every_listed_expert_can_be_built(observation):
-    from uam_baselines.imitation import EXPERTS
+    from uam_baselines.learn.imitation import EXPERTS
 
     for name in EXPERTS:
         assert make_expert(name, observation).observation == observation

@@ -27,26 +27,15 @@ is used: its untrained networks succeed in 0.51 (PPO), 0.425 (MaskablePPO) and
 """
 
 import pytest
-from uam_baselines.centralized import (
-    CentralizedConfig,
-    SB3Centralized,
-    load_centralized,
-    make_vec_env,
-    train_centralized,
-)
-from uam_baselines.common import set_torch_threads
-from uam_baselines.decentralized import (
-    DecentralizedConfig,
-    SB3Decentralized,
-    load_decentralized,
-    make_pool_vec_env,
-    train_decentralized,
-)
-from uam_baselines.evaluate import evaluate
-from uam_baselines.rules import NoAction
 
 import uam
 from uam.metrics import summarize
+from uam_baselines.controllers.learned import SB3Centralized, SB3Decentralized, load_centralized, load_decentralized
+from uam_baselines.controllers.rules import NoAction
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.learn.ppo_centralized import CentralizedConfig, make_vec_env, train_centralized
+from uam_baselines.learn.ppo_decentralized import DecentralizedConfig, make_pool_vec_env, train_decentralized
+from uam_baselines.learn.training import set_torch_threads
 
 TRAFFIC = uam.TrafficParams(n_aircraft=2, inter_arrival_mean=3.0, min_inter_arrival=3.0, entry_angles=(165.0, 195.0))
 TEST_SEED = 2024  # held-out scenarios (training traffic comes from the run's seed, evaluation during training off)

@@ -6,13 +6,13 @@ import re
 import gymnasium
 import numpy as np
 import pytest
-from uam_baselines.evaluate import evaluate
-from uam_baselines.rules import FCFS, NoAction
 
 import uam
 from uam import _kernels
 from uam.core import REWARD_TERMS
 from uam.params import OBJECTIVES, RewardParams
+from uam_baselines.controllers.rules import FCFS, NoAction
+from uam_baselines.evaluation.evaluate import evaluate
 
 DT = uam.SectorParams().dt
 P_CMD = (0.0, 0.02, 0.05, 0.3)  # per episode / sub-env: no command ... many (successes and collisions)

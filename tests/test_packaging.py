@@ -77,7 +77,11 @@ def test_wheel_in_fresh_venv_runs_compare_quick(wheel, tmp_path):
     work = tmp_path / "elsewhere"
     work.mkdir()
     where = subprocess.run(
-        [str(py), "-c", "import uam, uam_baselines.zoo as z; print(uam.__file__); print(z.PRETRAINED)"],
+        [
+            str(py),
+            "-c",
+            "import uam, uam_baselines.controllers.registry as z; print(uam.__file__); print(z.PRETRAINED)",
+        ],
         capture_output=True,
         text=True,
         cwd=work,

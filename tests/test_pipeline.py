@@ -1,7 +1,8 @@
 """The SuperSuit pipeline: copies differ, seeds reproduce, empty slots stay few."""
 
 import numpy as np
-from uam_baselines.decentralized import AircraftPool, DecentralizedConfig, make_pool_vec_env
+
+from uam_baselines.learn.ppo_decentralized import AircraftPool, DecentralizedConfig, make_pool_vec_env
 
 
 def _rollout(vec, steps, seed):

@@ -12,12 +12,12 @@ import cloudpickle
 import numpy as np
 import pytest
 import torch
-from uam_baselines.centralized import CentralizedConfig, load_centralized, make_vec_env, train_centralized
-from uam_baselines.decentralized import load_decentralized
-from uam_baselines.policy_io import load_model_for_resume, policy_spec
-from uam_baselines.zoo import PRETRAINED, make_controller, policy_label
 
 import uam
+from uam_baselines.controllers.learned import load_centralized, load_decentralized
+from uam_baselines.controllers.registry import PRETRAINED, make_controller, policy_label
+from uam_baselines.learn.ppo_centralized import CentralizedConfig, make_vec_env, train_centralized
+from uam_baselines.policies.policy_io import load_model_for_resume, policy_spec
 
 TINY = dict(total_timesteps=1024, n_steps=256, eval_freq=512, eval_episodes=2, checkpoint_freq=512, n_envs=1)
 
@@ -305,7 +305,7 @@ def test_policy_label():
     assert policy_label("runs/ppo_seed3/best_model.zip") == "ppo_seed3"
     assert policy_label(Path("runs/ppo_seed3/final_model.zip")) == "ppo_seed3@final"
     assert policy_label("runs/ppo_seed3/checkpoints/ckpt_4096_steps.zip") == "ppo_seed3@ckpt_4096"
-    assert policy_label("baselines/pretrained/ppo_masked.zip") == "ppo_masked"
+    assert policy_label("baselines/uam_baselines/pretrained/ppo_masked.zip") == "ppo_masked"
     assert policy_label("elsewhere/ckpt_4096_steps.zip") == "ckpt_4096_steps"
     assert policy_label("shared.zip") == "shared"
 

@@ -4,13 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from uam_baselines.centralized import load_centralized
-from uam_baselines.decentralized import load_decentralized
-from uam_baselines.evaluate import evaluate
-from uam_baselines.zoo import CONTROLLERS, PRETRAINED, make_controller
 
 import uam
 from uam.metrics import summarize
+from uam_baselines.controllers.learned import load_centralized, load_decentralized
+from uam_baselines.controllers.registry import CONTROLLERS, PRETRAINED, make_controller
+from uam_baselines.evaluation.evaluate import evaluate
 
 SHIPPED = [v[2] for v in CONTROLLERS.values() if v[2]]
 
@@ -73,7 +72,8 @@ def _sb3_reference(stem: str):
     import torch
     from sb3_contrib import MaskablePPO
     from stable_baselines3 import PPO
-    from uam_baselines.decentralized import IntruderAttention
+
+    from uam_baselines.policies.extractors import IntruderAttention
 
     card = json.loads((PRETRAINED / f"{stem}.json").read_text())
     algo = MaskablePPO if card["algorithm"] == "MaskablePPO" else PPO
@@ -89,6 +89,24 @@ def _sb3_reference(stem: str):
                 features_extractor_kwargs=dict(embed=32, heads=2),
             )
         }
+    fe = (card.get("policy") or {}).get("features_extractor")
+    if fe and fe["class"] in ("SlotAttention", "SlotEquivariant"):
+        # pickled as uam_baselines.slots.*, the name before the subpackages (uam_baselines.policies.slots)
+        from uam_baselines.policies import slots
+
+        fe = dict(fe)
+        entry = card["policy"]
+        custom = {
+            "policy_kwargs": dict(
+                net_arch=dict(entry["net_arch"]),
+                activation_fn=torch.nn.ReLU if entry["activation"] == "relu" else torch.nn.Tanh,
+                ortho_init=entry["ortho_init"],
+                features_extractor_class=getattr(slots, fe.pop("class")),
+                features_extractor_kwargs=fe,
+            )
+        }
+        if entry["features_extractor"]["class"] == "SlotEquivariant":
+            custom["policy_class"] = slots.SlotPolicy
     return algo.load(PRETRAINED / f"{stem}.zip", device="cpu", custom_objects=custom)
 
 

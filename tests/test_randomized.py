@@ -11,11 +11,12 @@ from collections import Counter
 import gymnasium
 import numpy as np
 import pytest
-from uam_baselines.cli import Parser, add_traffic_args, traffic_from_args
 
 import uam
 from uam.params import SectorParams, TrafficParams
 from uam.scenario import TRAFFIC_PRESETS
+from uam_baselines.cli import add_traffic_args, traffic_from_args
+from uam_baselines.flags import Parser
 
 N_SCEN = 3000
 

@@ -7,8 +7,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from uam_baselines.centralized import RECIPES, CentralizedConfig  # noqa: E402
 from uam_baselines.cli import training_parser  # noqa: E402
+from uam_baselines.learn.ppo_centralized import RECIPES, CentralizedConfig  # noqa: E402
 
 
 def test_recipe_fast_sets_defaults_and_flags_override(tmp_path):

@@ -1,4 +1,4 @@
-"""The report's conditions and paper figures each come from one place (uam_baselines.paper);
+"""The report's conditions and paper figures each come from one place (uam_baselines.evaluation.paper);
 the "Training in minutes" and "Across training seeds" sections from small synthetic logs."""
 
 import csv
@@ -6,15 +6,16 @@ import math
 from dataclasses import replace
 
 import pytest
-from uam_baselines import compare, experiments, paper
-from uam_baselines.common import write_card
-from uam_baselines.experiments import ExperimentPlan, plan_conditions, run_experiments
-from uam_baselines.paper import CONDITIONS, condition, condition_label, parse_condition_label
-from uam_baselines.runner import Condition
-from uam_baselines.seeds import summarize_seeds
 
 from uam.metrics import across_seeds
 from uam.scenario import traffic_preset
+from uam_baselines.evaluation import paper
+from uam_baselines.evaluation.paper import CONDITIONS, condition, condition_label, parse_condition_label
+from uam_baselines.evaluation.runner import Condition
+from uam_baselines.learn.seeds import summarize_seeds
+from uam_baselines.policies.cards import write_card
+from uam_baselines.report import compare, experiments
+from uam_baselines.report.experiments import ExperimentPlan, plan_conditions, run_experiments
 
 TINY = ExperimentPlan(
     lambdas=(20,),
@@ -247,7 +248,7 @@ def test_training_speed_lines(tmp_path, monkeypatch):
 
 
 def test_seeds_section_reads_seeds_json(tmp_path):
-    """seeds.json as baselines/seeds.py writes it (nulls for no crossing time); and, without one,
+    """seeds.json as baselines/uam_baselines/learn/seeds.py writes it (nulls for no crossing time); and, without one,
     the seeds' evaluations.csv through uam.metrics.across_seeds."""
     run = tmp_path / "run"
     finals = [(0.9, 52.0), (0.95, 50.0), (1.0, 48.0), (0.0, math.nan)]

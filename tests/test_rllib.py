@@ -26,7 +26,8 @@ from ray.rllib.utils.metrics import (  # noqa: E402
     NUM_EPISODES_LIFETIME,
 )
 from ray.rllib.utils.pre_checks.env import check_multiagent_environments  # noqa: E402
-from uam_baselines.rllib import (  # noqa: E402
+
+from uam_baselines.integrations.rllib import (  # noqa: E402
     MERGE_ENV,
     MERGE_MULTI_AGENT_ENV,
     SHARED_POLICY,

@@ -4,14 +4,14 @@ condition of issue 10's targets (small samples here; the full figures are in its
 import gymnasium
 import numpy as np
 import pytest
-from uam_baselines import paper
-from uam_baselines.evaluate import evaluate
-from uam_baselines.rules import FCFS
-from uam_baselines.runner import scenarios_for
-from uam_baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON, make_controller
 
 import uam
 from uam.metrics import summarize
+from uam_baselines.controllers.registry import CONTROLLERS, DEFAULT_COMPARISON, make_controller
+from uam_baselines.controllers.rules import FCFS
+from uam_baselines.evaluation import paper
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.runner import scenarios_for
 
 # (kind, value, episodes, floor): floors well under the measured rates (card "targets"), above what a
 # policy that ignores the compliance features or the traffic would reach

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from uam_baselines.evaluate import evaluate
-from uam_baselines.rules import FCFS, MVP, NoAction
 
 import uam
 from uam.metrics import summarize
+from uam_baselines.controllers.rules import FCFS, MVP, NoAction
+from uam_baselines.evaluation.evaluate import evaluate
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 """The batched FCFS and MVP decide exactly as the per-observation code they replaced.
 
 ``RefFCFS`` and ``RefMVP`` below are copies of the per-observation ``act_one``
-implementations (baselines/rules.py before batching; the decision code
+implementations (baselines/uam_baselines/controllers/rules.py before batching; the decision code
 unchanged, docstrings and argument checks left out); they define the
 behaviour, including every tie-break. numpy's default ``argsort`` is not stable
 on SIMD builds, so the MVP tie order is the one that sort gives, not slot order. The observations are real flown
@@ -13,11 +13,11 @@ import time
 
 import numpy as np
 import pytest
-from uam_baselines.rules import FCFS, MVP, NoAction
 
 import uam
 from uam.centralized import decode_observation
 from uam.params import SectorParams
+from uam_baselines.controllers.rules import FCFS, MVP, NoAction
 
 # ----------------------------------------------------------------------------
 # Reference: the per-observation implementation, copied unchanged.

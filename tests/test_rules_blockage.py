@@ -4,12 +4,12 @@ import json
 
 import numpy as np
 import pytest
-from uam_baselines.evaluate import evaluate
-from uam_baselines.rules import FCFS, FCFSBlockage
-from uam_baselines.runner import Condition, scenarios_for
-from uam_baselines.zoo import CONTROLLERS, DEFAULT_COMPARISON, make_controller
 
 from uam.metrics import summarize
+from uam_baselines.controllers.registry import CONTROLLERS, DEFAULT_COMPARISON, make_controller
+from uam_baselines.controllers.rules import FCFS, FCFSBlockage
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.runner import Condition, scenarios_for
 
 
 class _Logged(FCFSBlockage):

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from uam_baselines import seeds as seeds_mod
 
 from uam.metrics import across_seeds, interquartile_mean
+from uam_baselines.learn import seeds as seeds_mod
 
 FAST = [
     "--steps",

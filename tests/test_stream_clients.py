@@ -20,13 +20,13 @@ import pytest
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation, RecordEpisodeStatistics, TimeLimit
 from gymnasium.wrappers.vector import RecordEpisodeStatistics as VectorRecordEpisodeStatistics
-from uam_baselines.rules import FCFS
 
 import uam
 from uam.metrics import stream_metrics
 from uam.params import StreamParams
 from uam.stream import stream_records
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv
+from uam_baselines.controllers.rules import FCFS
 
 ID = "uam/MergeStream-v0"
 H = 120  # horizon [s] = steps (dt = 1 s)
@@ -509,7 +509,7 @@ def test_aircraft_pool_flies_stream_sectors_across_the_horizon():
     terminated: SB3 bootstraps them), the sector starts its next stream, and SuperSuit's vector
     env flies the pool through it."""
     ss = pytest.importorskip("supersuit")
-    from uam_baselines.decentralized import AircraftPool
+    from uam_baselines.learn.ppo_decentralized import AircraftPool
 
     kw = dict(stream=True, demand=900.0, horizon=60.0, slots=5)
     pool = AircraftPool(n_slots=12, n_sectors=2, **kw)

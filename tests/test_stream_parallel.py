@@ -330,9 +330,8 @@ def test_render_state_and_copies():
 # -- a shipped decentralized policy in the stream -----------------------------------------------
 def test_a_shipped_decentralized_policy_flies_streams():
     pytest.importorskip("torch")
-    from uam_baselines.stream_decentralized import fly_streams_decentralized
-
     from uam.metrics import stream_metrics
+    from uam_baselines.evaluation.stream_decentralized import fly_streams_decentralized
 
     sp = StreamParams(demand=900.0, horizon=300.0)
     scenarios = uam.sample_streams(7, 2, sp)

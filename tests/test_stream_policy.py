@@ -15,16 +15,17 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from sb3_contrib import MaskablePPO  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
-from uam_baselines.capacity import capacity_of  # noqa: E402
-from uam_baselines.centralized import load_centralized  # noqa: E402
-from uam_baselines.slots import SlotEquivariant, SlotPolicy  # noqa: E402
-from uam_baselines.stream_eval import fly_streams, stream_rule  # noqa: E402
 
 import uam  # noqa: E402
 from uam.metrics import stream_metrics  # noqa: E402
 from uam.params import SectorParams, StreamParams  # noqa: E402
 from uam.stream import sample_streams  # noqa: E402
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv  # noqa: E402
+from uam_baselines.controllers.learned import load_centralized  # noqa: E402
+from uam_baselines.controllers.registry import make_controller  # noqa: E402
+from uam_baselines.evaluation.stream_centralized import fly_streams  # noqa: E402
+from uam_baselines.policies.slots import SlotEquivariant, SlotPolicy  # noqa: E402
+from uam_baselines.report.capacity import capacity_of  # noqa: E402
 
 
 def cli(module, *args, timeout=300):
@@ -46,7 +47,7 @@ def _states(seed: int, slots: int, b: int = 4, steps: int = 150):
     """Stream observations and masks at a demand that fills the sector."""
     v = MergeStreamVectorEnv(b, slots=slots, demand=1500)
     obs, _ = v.reset(seed=seed)
-    rule = stream_rule("fcfs")
+    rule = make_controller("fcfs", env="uam/MergeStream-v0")
     for _ in range(steps):
         obs, *_ = v.step_arrays(rule.act(obs))
     return obs.copy(), v.action_masks()
@@ -158,14 +159,14 @@ def test_dagger_in_the_stream_writes_a_size_free_policy(stream_run):
         n += 1
     assert n > 10 and info["success"] != info["collision"]  # a tiny policy: it flies, not necessarily well
     # and through the evaluator every CLI uses (uam-compare, ship): N = 10 is not refused as "trained for N = 6"
-    from uam_baselines.evaluate import evaluate
+    from uam_baselines.evaluation.evaluate import evaluate
 
     recs = evaluate(ctl, uam.sample_scenarios(0, 5))
     assert len(recs) == 5 and all(r["success"] != r["collision"] for r in recs)
 
 
 def test_a_fixed_size_policy_refuses_another_slot_count(stream_run, tmp_path):
-    ctl = load_centralized("baselines/pretrained/ppo_masked.zip")
+    ctl = load_centralized("baselines/uam_baselines/pretrained/ppo_masked.zip")
     stream = StreamParams(demand=600, slots=20, horizon=100)
     with pytest.raises(ValueError, match="slots"):
         fly_streams(ctl, sample_streams(0, 1, stream), stream)
@@ -258,8 +259,8 @@ def test_uam_demo_stream_writes_a_gif(tmp_path):
 def test_a_broken_stream_card_fails_naming_the_field(tmp_path, edit, needle):
     import shutil
 
-    shutil.copy("baselines/pretrained/stream.zip", tmp_path / "mine.zip")
-    card = json.loads(open("baselines/pretrained/stream.json").read())
+    shutil.copy("baselines/uam_baselines/pretrained/stream.zip", tmp_path / "mine.zip")
+    card = json.loads(open("baselines/uam_baselines/pretrained/stream.json").read())
     edit(card)
     (tmp_path / "mine.json").write_text(json.dumps(card))
     with pytest.raises(ValueError, match=needle):

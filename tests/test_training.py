@@ -8,12 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from uam_baselines.centralized import load_centralized
-from uam_baselines.decentralized import load_decentralized
-from uam_baselines.evaluate import evaluate
 
 import uam
 from uam.metrics import summarize
+from uam_baselines.controllers.learned import load_centralized, load_decentralized
+from uam_baselines.evaluation.evaluate import evaluate
 
 SHORT = [
     "--steps",

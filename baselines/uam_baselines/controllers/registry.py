@@ -1,0 +1,181 @@
+"""Controllers by name: the one registry of the rules, the shipped policies and policy files.
+
+:func:`make_controller` returns a controller made for the env it is to fly
+(``env``: ``"uam/Merge-v0"``, the paper's episodes, by default, or
+``"uam/MergeStream-v0"``, continuous operations; an env id or an env object). In the
+stream, slots are recycled, so slot order is no longer arrival order: a rule is made
+with ``order="merge"`` there (slots sorted by position along the path), and
+FCFS-blockage reads the compliance observation. A rule made for the paper's
+episodes (``order="slot"``) is refused by the stream's evaluator
+(:func:`uam_baselines.evaluation.stream_centralized.fly_streams`) with one line.
+
+A policy file is a ``.zip`` with its card: ``<name>.json`` beside it (shipped
+policies), else the run's ``card.json`` (a trainer's ``RUN/best_model.zip``,
+``RUN/final_model.zip`` and ``RUN/checkpoints/ckpt_<N>_steps.zip``). It is loaded
+as data, never as code (:mod:`uam_baselines.policies.policy_io`).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from uam.centralized import CentralizedController
+from uam.params import check
+from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv
+from uam.vector import MergeVectorEnv
+from uam_baselines.controllers.learned import load_centralized, load_decentralized
+from uam_baselines.controllers.rules import FCFS, MVP, FCFSBlockage, NoAction
+from uam_baselines.policies.cards import policy_files
+
+__all__ = [
+    "PRETRAINED",
+    "CONTROLLERS",
+    "RULE_NAMES",
+    "DEFAULT_COMPARISON",
+    "MERGE",
+    "STREAM",
+    "ENVS",
+    "env_id",
+    "make_rule",
+    "make_controller",
+    "load_policy",
+    "policy_label",
+    "pretrained_path",
+]
+
+PRETRAINED = Path(__file__).resolve().parent.parent / "pretrained"
+"""The shipped policies and their cards (package data: ``baselines/uam_baselines/pretrained/``)."""
+
+MERGE = "uam/Merge-v0"
+"""The paper's episodes (N aircraft, slot = arrival order)."""
+STREAM = "uam/MergeStream-v0"
+"""Continuous operations (S slots, recycled)."""
+ENVS = (MERGE, STREAM)
+
+
+class Entry(NamedTuple):
+    """A controller of the registry."""
+
+    display: str
+    """Name in tables and plots."""
+    kind: str
+    """``"rule"`` or ``"policy"`` (a shipped file)."""
+    stem: str | None
+    """File stem under ``pretrained/`` for a policy."""
+    rule: type | None = None
+    """The class of a rule (:mod:`uam_baselines.controllers.rules`)."""
+
+
+CONTROLLERS = {
+    "none": Entry("NoAction", "rule", None, NoAction),
+    "fcfs": Entry("FCFS", "rule", None, FCFS),
+    "mvp": Entry("MVP", "rule", None, MVP),
+    "fcfs-blockage": Entry("FCFS-blockage", "rule", None, FCFSBlockage),
+    "ppo": Entry("PPO (paper)", "policy", "ppo"),
+    "masked": Entry("Masked PPO", "policy", "ppo_masked"),
+    "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
+    "robust": Entry("Robust (DAgger, attention)", "policy", "robust"),
+    "stream": Entry("Stream (DAgger, equivariant)", "policy", "stream"),
+    "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
+    "d2ma": Entry("D2MA", "policy", "d2ma"),
+    "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
+}
+RULE_NAMES = tuple(name for name, entry in CONTROLLERS.items() if entry.kind == "rule")
+"""The rules of the registry."""
+DEFAULT_COMPARISON = [
+    "none",
+    "fcfs",
+    "mvp",
+    "fcfs-blockage",
+    "ppo",
+    "masked",
+    "fast",
+    "robust",
+    "stream",
+    "d2ma",
+    "d2mav-a",
+]
+
+
+def env_id(env: Any) -> str:
+    """The id of the env a controller is to fly: ``env`` itself (one of :data:`ENVS`), or that of
+    an env object (``gymnasium.make`` / ``make_vec``'d or built directly)."""
+    if isinstance(env, str):
+        check(env in ENVS, "env", f"one of {list(ENVS)} (or an env of one of them)", env)
+        return env
+    u = getattr(env, "unwrapped", env)
+    if isinstance(u, (MergeStreamEnv, MergeStreamVectorEnv)):
+        return STREAM
+    if isinstance(u, (CentralizedController, MergeVectorEnv)):
+        return MERGE
+    check(False, "env", f"one of {list(ENVS)} or an env of one of them", type(u).__name__)
+    return MERGE  # pragma: no cover - check raised
+
+
+def make_rule(name: str, env: Any = MERGE, observation: str | None = None):
+    """The rule ``name`` (one of :data:`RULE_NAMES`) made for ``env``: in the paper's episodes it
+    orders the slots by arrival (``order="slot"``), in the stream by position (``order="merge"``).
+    ``observation`` (default ``"paper"``; in the stream FCFS-blockage reads ``"compliance"``,
+    which it needs there)."""
+    check(name in RULE_NAMES, "rule", f"one of {sorted(RULE_NAMES)}", name)
+    stream = env_id(env) == STREAM
+    obs = observation or ("compliance" if stream and name == "fcfs-blockage" else "paper")
+    return CONTROLLERS[name].rule(observation=obs, order="merge" if stream else "slot")
+
+
+def pretrained_path(stem: str) -> Path:
+    return PRETRAINED / f"{stem}.zip"
+
+
+def load_policy(path: str | Path):
+    """Load a centralized or decentralized policy file; its card says which.
+
+    Raises ``ValueError`` naming the file and what was looked for if the file is
+    missing, has no card, or its card and weights disagree."""
+    _, _, card = policy_files(path)
+    if card["kind"] == "decentralized":
+        return load_decentralized(path)
+    return load_centralized(path)
+
+
+_RUN_MODELS = {"best_model": "", "final_model": "@final"}
+_CKPT = re.compile(r"ckpt_(\d+)_steps")
+
+
+def policy_label(path: str | Path) -> str:
+    """A short display name for a policy file: the run folder's name for a run's
+    models (``runs/ppo_seed3/best_model.zip`` -> ``ppo_seed3``, ``final_model.zip`` ->
+    ``ppo_seed3@final``, ``checkpoints/ckpt_4096_steps.zip`` -> ``ppo_seed3@ckpt_4096``),
+    else the file's stem (``pretrained/ppo.zip`` -> ``ppo``)."""
+    p = Path(path)
+    stem = p.stem
+    parent = p.absolute().parent
+    if stem in _RUN_MODELS and parent.name:
+        return parent.name + _RUN_MODELS[stem]
+    m = _CKPT.fullmatch(stem)
+    if m and parent.name == "checkpoints" and parent.parent.name:
+        return f"{parent.parent.name}@ckpt_{m.group(1)}"
+    return stem
+
+
+def make_controller(name: str, env: Any = MERGE):
+    """A controller by registry name (:data:`CONTROLLERS`) or by the path of a policy ``.zip``
+    (named by :func:`policy_label`), made for ``env`` (module docstring): a rule by
+    :func:`make_rule`; a policy flies either env as it was trained (a fixed-size policy only
+    its own slot count, which the stream's evaluator checks).
+
+    Raises ``ValueError`` for an unknown name or env, or a policy file that does not load
+    (naming the file and what was looked for)."""
+    if name in RULE_NAMES:
+        return make_rule(name, env)
+    env_id(env)  # an unknown env fails here
+    if name in CONTROLLERS:
+        ctl = load_policy(pretrained_path(CONTROLLERS[name].stem))
+        ctl.name = CONTROLLERS[name].display
+        return ctl
+    check(str(name).endswith(".zip"), "controller", f"one of {sorted(CONTROLLERS)} or a path to a policy .zip", name)
+    ctl = load_policy(name)
+    ctl.name = policy_label(name)
+    return ctl

@@ -1,0 +1,319 @@
+"""Run any controller over a list of Scenarios -> one record per episode.
+
+Every controller flies the same list of scenarios, so comparisons are paired.
+Episodes run in lock-step batches so that a neural policy is queried once per
+step for the whole batch.
+
+A controller is any object with ``kind`` and ``act``:
+
+* ``kind == "centralized"``: ``act(obs (B, 3N), masks (B, 2N+1)) -> actions (B,)``
+  in the paper's action space (:class:`uam.CentralizedController`);
+* ``kind == "decentralized"``: ``act(obs (M, D)) -> actions (M,)`` in {0, 1, 2},
+  one row per aircraft in the sector (:class:`uam.MergeParallelEnv`), and an
+  attribute ``env_kwargs`` (e.g. ``{"k_intruders": 4}``) for the env it expects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from uam import local
+from uam.centralized import CentralizedController, CommandMemory, action_masks, fold_actions
+from uam.core import ACTIVE, BatchSim, changes_speed, team_reward_terms
+from uam.metrics import BIN_WIDTH, ActionLog, episode_record
+from uam.parallel import MergeParallelEnv
+from uam.params import OBJECTIVES, RewardParams, check
+from uam.scenario import Scenario
+from uam_baselines.progress import progress_bar as _progress
+
+__all__ = ["evaluate", "DEFAULT_BATCH"]
+
+DEFAULT_BATCH = 1000
+
+
+def evaluate(
+    controller: Any,
+    scenarios: Sequence[Scenario],
+    env_kwargs: dict | None = None,
+    batch: int = DEFAULT_BATCH,
+    progress: bool = False,
+    desc: str | None = None,
+    episode_offset: int = 0,
+) -> list[dict]:
+    """Fly ``controller`` over ``scenarios``; returns records in scenario order.
+
+    ``env_kwargs`` go to the env (e.g. ``sector=``); ``episode_offset`` is added
+    to the episode numbers in the records (for chunks of a longer list).
+    """
+    kind = getattr(controller, "kind", None)
+    check(kind in ("centralized", "decentralized"), "controller.kind", "'centralized' or 'decentralized'", kind)
+    check(isinstance(batch, int) and batch >= 1, "batch", "an integer >= 1", batch)
+    if not scenarios:
+        return []
+    n = scenarios[0].n_aircraft
+    check(
+        all(s.n_aircraft == n for s in scenarios),
+        "scenarios",
+        f"scenarios of one aircraft count ({n})",
+        sorted({s.n_aircraft for s in scenarios}),
+    )
+    want = getattr(controller, "n_aircraft", None)
+    check(
+        want is None or want == n,
+        "scenarios",
+        f"scenarios of {want} aircraft (the policy {getattr(controller, 'name', '')!r} was trained for N = {want})",
+        f"{n} aircraft",
+    )
+    bar = _progress(len(scenarios), desc, progress)
+    run = _run_centralized if kind == "centralized" else _run_decentralized
+    try:
+        recs = run(controller, scenarios, dict(env_kwargs or {}), min(batch, len(scenarios)), bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    for r in recs:
+        r["episode"] += episode_offset
+    return sorted(recs, key=lambda r: r["episode"])
+
+
+class _ObjectiveReturns:
+    """Each episode's return under every objective of :data:`uam.params.OBJECTIVES` (their
+    default weights), whatever reward the env pays: ``return_paper``, ``return_delay`` in
+    the records. A step's action term counts once whatever the number of commands."""
+
+    def __init__(self, batch: int):
+        self.params = {name: RewardParams(objective=name) for name in OBJECTIVES}
+        self.ret = {name: np.zeros(batch) for name in OBJECTIVES}
+
+    def add(self, sim: BatchSim, commanded: np.ndarray, rows: np.ndarray) -> None:
+        for name, rp in self.params.items():
+            t = team_reward_terms(sim, commanded, rp)
+            np.add(self.ret[name], t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=self.ret[name], where=rows)
+
+    def clear(self, rows: np.ndarray) -> None:
+        for r in self.ret.values():
+            r[rows] = 0.0
+
+    def fields(self, b: int) -> dict[str, float]:
+        return {f"return_{name}": float(r[b]) for name, r in self.ret.items()}
+
+
+class _Row(NamedTuple):
+    """One finished episode of a batch, as :func:`uam.metrics.episode_record` reads it."""
+
+    crossing_times: np.ndarray
+    success: bool
+    collision: bool
+    steps: int
+    n: int
+
+
+def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
+    """Lock-step episodes on the batched core, with the centralizer's own folding
+    (:func:`uam.centralized.fold_actions`, :func:`uam.core.team_reward_terms`,
+    :func:`uam.core.global_observation`): the records of :class:`uam.CentralizedController`."""
+    n = scenarios[0].n_aircraft
+    kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}  # the env the policy was trained on
+    one = CentralizedController(n_aircraft=n, **kw)  # resolves and checks the env's parameters
+    sector, rp, observation = one.sector, one.reward_params, one.observation
+    one.close()
+    sim = BatchSim(sector, n, batch)
+    memory = CommandMemory(batch, n)
+    returns = _ObjectiveReturns(batch)
+    deltas = np.zeros((batch, n), dtype=np.int64)
+    episode = np.full(batch, -1)
+    ret = np.zeros(batch)
+    n_act = np.zeros(batch, dtype=np.int64)
+    n_inv = np.zeros(batch, dtype=np.int64)
+    n_ina = np.zeros(batch, dtype=np.int64)
+    log0 = ActionLog(sector.crossing_distance)
+    up = np.zeros((batch, log0.n_bins), dtype=np.int64)
+    down = np.zeros_like(up)
+    records: list[dict] = []
+    nxt = 0
+
+    def load(rows: np.ndarray) -> None:
+        nonlocal nxt
+        k = min(rows.size, len(scenarios) - nxt)
+        take, rest = rows[:k], rows[k:]
+        if k:
+            sim.load(take, scenarios[nxt : nxt + k])
+            episode[take] = np.arange(nxt, nxt + k)
+            nxt += k
+            for arr in (ret, n_act, n_inv, n_ina):
+                arr[take] = 0
+            up[take] = 0
+            down[take] = 0
+            memory.clear(take)
+            returns.clear(take)
+        episode[rest] = -1
+
+    load(np.arange(batch))
+    live = episode >= 0
+    obs = memory.observe(sim, observation)
+    while live.any():
+        rows = np.flatnonzero(live)
+        masks = action_masks(sim, sector)
+        a = np.zeros(batch, dtype=np.int64)
+        a[rows] = np.asarray(controller.act(obs[rows], masks[rows])).reshape(-1)
+        slot, delta, valid, inactive = fold_actions(sim, a, deltas)
+        cmd = slot >= 0
+        n_act += cmd
+        n_inv += cmd & ~valid
+        n_ina += inactive
+        good = np.flatnonzero(cmd & valid)  # the commands that change a speed, by distance flown
+        if good.size:
+            bins = np.minimum(sim.progress[good, slot[good]] // BIN_WIDTH, log0.n_bins - 1).astype(np.int64)
+            np.add.at(up, (good[delta[good] > 0], bins[delta[good] > 0]), 1)
+            np.add.at(down, (good[delta[good] < 0], bins[delta[good] < 0]), 1)
+        if observation == "compliance":
+            memory.before_step(sim, slot, delta, valid, rows=live)
+        sim.step(deltas, rows=live)
+        memory.after_step(sim)
+        t = team_reward_terms(sim, cmd, rp)
+        np.add(ret, t[:, 0] + t[:, 1] + t[:, 2] + t[:, 3], out=ret, where=live)
+        returns.add(sim, cmd, live)
+        ended = np.flatnonzero(live & sim.terminated)
+        ct = sim.crossing_times
+        for b in ended.tolist():
+            log = ActionLog(sector.crossing_distance)
+            log.up, log.down = up[b].copy(), down[b].copy()
+            row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
+            rec = episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log, int(n_ina[b]))
+            records.append({**rec, **returns.fields(b)})
+            if bar is not None:
+                bar.update(1)
+        if ended.size:
+            load(ended)
+            live = episode >= 0
+        obs = memory.observe(sim, observation)
+    return records
+
+
+def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
+    """Lock-step episodes on the batched core, with :class:`uam.MergeParallelEnv`'s own rules
+    (:mod:`uam.local`): the records of flying each scenario through that env's dicts.
+
+    As the env does: the controller is asked for every agent; with ``skip_idle`` (default)
+    seconds with no aircraft in the sector are flown without asking (they count in
+    ``length``); with ``skip_idle=False`` aircraft that have not arrived are agents too (they
+    observe zeros and have no say, but a non-hold action of theirs counts, as invalid).
+    Observations and rewards are computed among the aircraft the env reports when its
+    ``step`` returns (the agents before the step and the arrivals), so the return includes
+    the rewards of aircraft on the step they leave or collide, and the intruders seen
+    include an aircraft that has just left. Idle seconds are flown as lock-step steps of
+    their own: a row whose ``step`` (or ``reset``) has not returned yet just has no agents.
+    """
+    n = scenarios[0].n_aircraft
+    kw = {**getattr(controller, "env_kwargs", {}), **env_kwargs}
+    one = MergeParallelEnv(n_aircraft=n, **kw)  # resolves and checks the env's parameters
+    sector, k, skip, team = one.sector, one.k, one.skip_idle, one.team_reward
+    lp, rp = one.local_reward, one.reward_params
+    one.close()
+    sim = BatchSim(sector, n, batch)
+    returns = _ObjectiveReturns(batch)
+    episode = np.full(batch, -1)
+    ret = np.zeros(batch)
+    n_act = np.zeros(batch, dtype=np.int64)
+    n_inv = np.zeros(batch, dtype=np.int64)
+    log0 = ActionLog(sector.crossing_distance)
+    up = np.zeros((batch, log0.n_bins), dtype=np.int64)
+    down = np.zeros_like(up)
+    members = np.zeros((batch, n), dtype=bool)  # whom the env reported when step/reset last returned
+    before = np.zeros((batch, n), dtype=bool)  # the agents at each row's last commanded step
+    commanded = np.zeros((batch, n), dtype=bool)  # and the speed changes it asked for
+    fresh = np.zeros(batch, dtype=bool)  # loaded, reset not returned yet (idle seconds to fly)
+    records: list[dict] = []
+    nxt = 0
+
+    def agents() -> np.ndarray:
+        """(B, N): the env's ``agents``: in the sector (or not finished, without skip_idle); none once over."""
+        a = sim.active.copy() if skip else sim.status <= ACTIVE
+        a &= ~sim.terminated[:, None]
+        return a
+
+    def finish(rows: np.ndarray) -> None:
+        ct = sim.crossing_times
+        for b in rows.tolist():
+            log = ActionLog(sector.crossing_distance)
+            log.up, log.down = up[b].copy(), down[b].copy()
+            row = _Row(ct[b], bool(sim.success[b]), bool(sim.collision[b]), int(sim.steps[b]), n)
+            rec = episode_record(row, int(episode[b]), float(ret[b]), int(n_act[b]), int(n_inv[b]), log)
+            records.append({**rec, **returns.fields(b)})
+            if bar is not None:
+                bar.update(1)
+
+    def load(rows: np.ndarray) -> None:
+        """The next scenarios into ``rows`` (the env's reset, up to its idle seconds)."""
+        nonlocal nxt
+        m = min(rows.size, len(scenarios) - nxt)
+        take, rest = rows[:m], rows[m:]
+        episode[rest] = -1
+        if not m:
+            return
+        sim.load(take, scenarios[nxt : nxt + m])
+        episode[take] = np.arange(nxt, nxt + m)
+        nxt += m
+        for arr in (ret, n_act, n_inv):
+            arr[take] = 0
+        up[take] = 0
+        down[take] = 0
+        returns.clear(take)
+        members[take] = agents()[take]
+        fresh[take] = ~members[take].any(axis=1)  # with skip_idle, reset flies on to the first arrival
+
+    load(np.arange(batch))
+    deltas = np.zeros((batch, n), dtype=np.int64)
+    act = np.ones((batch, n), dtype=np.int64)
+    while True:
+        live = episode >= 0
+        if not live.any():
+            break
+        ask = agents()  # none in a row still flying the idle seconds of its step or reset
+        ask &= live[:, None]
+        deltas[...] = 0
+        if ask.any():
+            obs = local.local_observations(sim, members, k, owners=ask)
+            act[...] = 1
+            act[ask] = np.asarray(controller.act(obs[ask])).reshape(-1)
+            delta = act - 1
+            cmd = ask & (delta != 0)
+            valid = cmd & changes_speed(sim.active, sim.speed, delta, sector)
+            n_act += cmd.sum(axis=1)
+            n_inv += (cmd & ~valid).sum(axis=1)
+            b, i = np.nonzero(valid)  # the commands that change a speed, by distance flown
+            if b.size:
+                bins = np.minimum(sim.progress[b, i] // BIN_WIDTH, log0.n_bins - 1).astype(np.int64)
+                d = delta[b, i]
+                np.add.at(up, (b[d > 0], bins[d > 0]), 1)
+                np.add.at(down, (b[d < 0], bins[d < 0]), 1)
+            np.multiply(delta, sim.active & ask, out=deltas)  # an aircraft not in the sector has no say
+        asking = ask.any(axis=1)  # the rows stepped by the env's step now
+        before[asking] = ask[asking]
+        commanded[asking] = deltas[asking] != 0
+        sim.step(deltas, rows=live)
+        returns.add(sim, (deltas != 0).any(axis=1), live)
+        # rows whose env.step/reset returns now (with skip_idle, only once an aircraft is in the sector)
+        done = live & (sim.terminated | sim.active.any(axis=1)) if skip else live
+        stepped = done & ~fresh
+        if stepped.any():
+            # the env reports these (not an aircraft arriving as the episode ends)
+            np.logical_or(before, sim.arrived & ~sim.terminated[:, None], out=members, where=stepped[:, None])
+            rep = members & stepped[:, None]
+            if team:
+                r = local.team_rewards(sim, rep, commanded.any(axis=1), rp)
+            else:
+                r = local.local_rewards(sim, rep, commanded, lp)
+            np.add(ret, r.cumsum(axis=1)[:, -1], out=ret, where=stepped)  # the agents' rewards, in slot order
+        reset = done & fresh
+        if reset.any():
+            members[reset] = agents()[reset]
+            fresh &= ~reset
+        ended = np.flatnonzero(live & sim.terminated)
+        if ended.size:
+            finish(ended)
+            load(ended)
+    return records

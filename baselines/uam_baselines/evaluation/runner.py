@@ -1,0 +1,231 @@
+"""Paired evaluation of many controllers, in parallel over cores or on Ray.
+
+Work is cut into tasks of fixed size (``CHUNK`` episodes of one controller
+under one condition). A task names its controller and rebuilds its scenarios
+from ``(seed, episode index)``, so any worker, local or on a Ray cluster,
+computes exactly the same records: results do not depend on the backend or
+the number of workers.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from uam.params import TrafficParams, check
+from uam.scenario import Scenario, sample_scenario
+from uam_baselines.controllers.registry import make_controller
+from uam_baselines.evaluation.evaluate import evaluate
+
+__all__ = [
+    "Condition",
+    "scenarios_for",
+    "run_conditions",
+    "run_task",
+    "run_pool",
+    "init_worker",
+    "CHUNK",
+    "default_workers",
+]
+
+CHUNK = 1000
+"""Episodes per task (fixed, so batches and hence results never depend on the workers)."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One evaluation condition: a traffic distribution and an optional perturbation.
+
+    Attributes:
+        traffic: the scenario distribution.
+        seed: scenario ``k`` is drawn from ``default_rng([seed, k])``.
+        episodes: number of scenarios.
+        blocked: ``"random"`` blocks one aircraft per episode, drawn uniformly
+            (the paper's experiment III); ``None`` blocks nobody.
+        entry_speed: ``(aircraft index, speed)`` to change one aircraft's entry
+            speed (the paper's Figure 11, aircraft ID 5 = index 4).
+        label: free text carried into the records.
+    """
+
+    traffic: TrafficParams = field(default_factory=TrafficParams)
+    seed: int = 0
+    episodes: int = 1000
+    blocked: str | None = None
+    entry_speed: tuple[int, float] | None = None
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
+        check(self.blocked in (None, "random"), "blocked", "None or 'random'", self.blocked)
+
+
+def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> list[Scenario]:
+    stop = cond.episodes if stop is None else stop
+    out = []
+    for k in range(start, stop):
+        sc = sample_scenario(np.random.default_rng([cond.seed, k]), cond.traffic)
+        if cond.blocked == "random":
+            sc = sc.with_blocked(int(np.random.default_rng([cond.seed, k, 1]).integers(sc.n_aircraft)))
+        if cond.entry_speed is not None:
+            sc = sc.with_entry_speed(int(cond.entry_speed[0]), float(cond.entry_speed[1]))
+        out.append(sc)
+    return out
+
+
+_CACHE: dict[str, object] = {}
+
+
+def _controller(name: str):
+    ctl = _CACHE.get(name)
+    if ctl is None:
+        ctl = _CACHE[name] = make_controller(name)
+    return ctl
+
+
+def run_task(task: tuple[str, dict, int, int]) -> list[dict]:
+    """Evaluate one controller on episodes ``[start, stop)`` of a condition."""
+    name, cond_dict, start, stop = task
+    cond_dict = dict(cond_dict)
+    cond_dict["traffic"] = TrafficParams(
+        **{k: tuple(v) if isinstance(v, list) else v for k, v in cond_dict["traffic"].items()}
+    )
+    if cond_dict.get("entry_speed") is not None:
+        cond_dict["entry_speed"] = tuple(cond_dict["entry_speed"])
+    cond = Condition(**cond_dict)
+    recs = evaluate(_controller(name), scenarios_for(cond, start, stop), episode_offset=start)
+    for r in recs:
+        r["controller"] = name
+    return recs
+
+
+def _init_pool_worker() -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the pool, workers stay quiet
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    init_worker()
+
+
+def init_worker() -> None:
+    """A worker's torch (if installed) on one thread: small networks run fastest so."""
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def default_workers() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def run_conditions(
+    controllers: Sequence[str],
+    conditions: Sequence[Condition],
+    workers: int | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
+    progress: bool = True,
+    desc: str = "episodes",
+) -> list[list[dict]]:
+    """Records for every (condition, controller): ``out[c]`` is a list of the
+    records of condition ``c`` over all controllers, ``record["controller"]``
+    naming each. Every controller flies the same scenarios of a condition."""
+    check(backend in ("local", "ray"), "backend", "'local' or 'ray'", backend)
+    workers = workers or default_workers()
+    check(isinstance(workers, int) and workers >= 1, "workers", "an integer >= 1", workers)
+    tasks, owners = [], []
+    for ci, cond in enumerate(conditions):
+        d = asdict(cond)
+        for name in controllers:
+            for s in range(0, cond.episodes, CHUNK):
+                tasks.append((name, d, s, min(s + CHUNK, cond.episodes)))
+                owners.append(ci)
+    total = sum(t[3] - t[2] for t in tasks)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, desc=desc, unit="ep")
+    results: list[list[dict]] = [[] for _ in conditions]
+
+    def collect(i: int, recs: list[dict]) -> None:
+        for r in recs:
+            r["condition"] = conditions[owners[i]].label
+        results[owners[i]].extend(recs)
+        if bar is not None:
+            bar.update(len(recs))
+
+    try:
+        if backend == "ray":
+            _run_ray(tasks, collect, workers, ray_address)
+        elif workers == 1:
+            init_worker()
+            for i, t in enumerate(tasks):
+                collect(i, run_task(t))
+        else:
+            run_pool(tasks, collect, workers)
+    finally:
+        if bar is not None:
+            bar.close()
+    for recs in results:
+        recs.sort(key=lambda r: (controllers.index(r["controller"]), r["episode"]))
+    return results
+
+
+def _indexed_task(item: tuple[int, tuple, Callable]) -> tuple[int, list[dict]]:
+    return item[0], item[2](item[1])
+
+
+def run_pool(tasks, collect: Callable[[int, list], None], workers: int, fn: Callable = run_task) -> None:
+    """Tasks over a process pool (``fn(task)`` each, a module-level function; default
+    :func:`run_task`); on Ctrl-C (KeyboardInterrupt in the parent) the
+    workers are terminated and joined before the interrupt goes on, so no process
+    outlives the command."""
+    # forkserver: workers start from a clean process, never a fork of one whose
+    # torch/OpenMP thread pools are already running (a fork of those can hang)
+    ctx = multiprocessing.get_context("forkserver")
+    pool = ctx.Pool(processes=min(workers, len(tasks)), initializer=_init_pool_worker)
+    try:
+        for i, recs in pool.imap_unordered(_indexed_task, [(i, t, fn) for i, t in enumerate(tasks)]):
+            collect(i, recs)
+    except BaseException:
+        pool.terminate()
+        pool.join()
+        raise
+    pool.close()
+    pool.join()
+
+
+def _run_ray(tasks, collect: Callable[[int, list], None], workers: int, address: str | None) -> None:
+    try:
+        import ray
+    except ImportError as e:  # pragma: no cover - depends on the extra
+        raise ImportError("--backend ray needs the ray extra: pip install 'uam-merge[ray]'") from e
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_task)
+        refs = {remote.remote(t): i for i, t in enumerate(tasks)}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                collect(refs[ref], ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_task(task):
+    init_worker()
+    return run_task(task)

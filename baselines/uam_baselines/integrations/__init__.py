@@ -1,0 +1,1 @@
+"""Adapters of the ``uam`` environments for other libraries (RLlib)."""

@@ -1,0 +1,511 @@
+"""A centralized policy taught by a rule: DAgger (Ross, Gordon & Bagnell 2011) on the batched core.
+
+Each round flies ``n_envs`` episodes for ``steps_per_round`` steps. On every step the
+expert (a rule of :mod:`uam_baselines.controllers.rules`) says what it would do; the action flown is
+the expert's with probability ``expert_share ** round`` (round 0 = the expert only),
+else the policy's own. Every visited state is kept with the expert's action (the
+aggregated data set, at most ``max_samples``, oldest dropped first), and the policy is
+fitted to it by masked cross-entropy. So the policy learns what to do in the states
+*it* reaches, not only in the expert's.
+
+The policy is a sb3-contrib ``MaskablePPO`` model (its actor; the critic is left as
+initialised), saved as any trained policy is, with a card, so every loader and
+``uam-train-centralized --init-from`` (PPO fine-tuning) read it. It flies the env of
+``env_kwargs`` in its card: by default the ``"compliance"`` observation (with which a
+memoryless network can see a blocked aircraft) and the ``"delay"`` objective (the
+returns logged in ``evaluations.csv``).
+
+Files in the run folder: ``card.json``, ``evaluations.csv`` (one row per round: the
+columns of the PPO trainers plus ``accuracy``, the share of the round's new states
+where the policy already chose the expert's action, and ``expert_share``),
+``best_model.zip`` (highest mean return), ``final_model.zip``, ``checkpoints/``
+(every round). Ctrl-C stops after the current step, saves and marks the card
+``"interrupted"``; ``resume`` continues from the newest checkpoint with a fresh data
+set (the aggregated states are not saved).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uam.centralized import OBSERVATIONS, CentralizedController, observation_size
+from uam.metrics import stream_metrics, summarize
+from uam.params import OBJECTIVES, SectorParams, StreamParams, TrafficParams, check
+from uam.scenario import sample_scenarios
+from uam.stream import sample_streams
+from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv, stream_arguments
+from uam.vector import MergeVectorEnv
+from uam_baselines.controllers.learned import SB3Centralized
+from uam_baselines.controllers.registry import MERGE, STREAM, make_rule
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.stream_centralized import fly_streams
+from uam_baselines.flags import config_field
+from uam_baselines.learn.config import EVAL_COLUMNS, EVAL_SEED, check_counts
+from uam_baselines.learn.runs import (
+    EvaluationLog,
+    SaveAndStop,
+    checkpoint_path,
+    checkpoints,
+    evaluation_row,
+    finish_run,
+    save_atomic,
+)
+from uam_baselines.learn.training import set_torch_threads
+from uam_baselines.policies import slots
+from uam_baselines.policies.cards import policy_card_entry, read_card, write_card
+from uam_baselines.policies.policy_io import read_tensors
+
+__all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
+
+EXPERTS = ("fcfs", "fcfs-blockage", "mvp")
+"""The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
+
+IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
+STREAM_COLUMNS = ["los_per_flight_hour", "mean_delay", "throughput_per_hour"]
+"""The extra columns of a stream run's ``evaluations.csv`` (:func:`uam.metrics.stream_metrics`)."""
+ENCODERS = ("attention", "mlp", "equivariant")
+
+
+@dataclass
+class ImitationConfig:
+    """Recipe of a DAgger run (see the module docstring)."""
+
+    total_timesteps: int = config_field(
+        3_000_000,
+        "environment steps collected over all rounds (rounds = this / (n_envs * steps_per_round))",
+        flag="--steps",
+    )
+    seed: int = config_field(0, "seeds the network, the minibatches, the mixing and the training traffic (>= 0)")
+    n_aircraft: int = config_field(10, "aircraft per episode (N)")
+    expert: str = config_field("fcfs-blockage", "the rule imitated", choices=EXPERTS)
+    observation: str = config_field(
+        "compliance", "the policy's observation (uam/Merge-v0 observation=)", choices=OBSERVATIONS
+    )
+    objective: str = config_field("delay", "the reward of the env, logged as mean_return", choices=tuple(OBJECTIVES))
+    n_envs: int = config_field(256, "episodes flown at once on the batched core")
+    steps_per_round: int = config_field(512, "steps per episode slot per round")
+    expert_share: float = config_field(
+        0.5, "round k flies the expert's action with probability expert_share**k, in [0, 1)"
+    )
+    n_epochs: int = config_field(2, "passes over the aggregated data set per round")
+    batch_size: int = config_field(4096, "minibatch size")
+    learning_rate: float = config_field(1e-3, "Adam learning rate", flag="--lr")
+    blocked_weight: float = config_field(
+        4.0,
+        "loss weight of the states in which an aircraft has been seen ignoring a command (compliance "
+        "observation; they are few and the plan around that aircraft is the hard part), >= 1",
+    )
+    max_samples: int = config_field(4_000_000, "size of the aggregated data set (oldest states dropped first)")
+    net_arch: list[int] = config_field([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
+    activation: str = config_field("relu", "activation of the hidden layers", choices=("tanh", "relu"))
+    encoder: str = config_field(
+        "attention",
+        "'attention': self-attention over the aircraft slots (uam_baselines.policies.slots.SlotAttention), the actor "
+        "a linear head on the slot embeddings and the critic --net-arch on them; 'mlp': --net-arch for both; "
+        "'equivariant': attention over the occupied slots with one pair of logits per slot "
+        "(uam_baselines.policies.slots.SlotPolicy), the same network for any number of slots",
+        choices=ENCODERS,
+    )
+    embed: int = config_field(64, "slot embedding width (attention)")
+    heads: int = config_field(4, "attention heads (attention; divides --embed)")
+    layers: int = config_field(2, "self-attention blocks (attention)")
+    max_updates: int = config_field(
+        400, "at most this many minibatches per round (0: n_epochs passes over the data set)"
+    )
+    eval_episodes: int = config_field(1000, "held-out seeded episodes evaluated after every round (paper's episodes)")
+    env: str = config_field(
+        "merge",
+        "'merge': the paper's episodes (uam/Merge-v0); 'stream': continuous operations (uam/MergeStream-v0) "
+        "with --slots slots and a demand drawn per episode in [--demand-min, --demand-max]",
+        choices=("merge", "stream"),
+    )
+    slots: int = config_field(10, "observation slots S in the stream (the policy's N)")
+    demand_min: float = config_field(60.0, "lowest demand of a training stream [aircraft per hour]")
+    demand_max: float = config_field(1800.0, "highest demand of a training stream [aircraft per hour]")
+    horizon: float = config_field(3600.0, "length of a training stream [s]")
+    eval_horizon: float = config_field(1800.0, "length of an evaluation stream [s]")
+    eval_streams: int = config_field(
+        16, "held-out seeded streams evaluated after every round (stream; demand as in training)"
+    )
+    traffic: TrafficParams = field(default_factory=TrafficParams)
+    """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
+
+    INT_FIELDS = (
+        "total_timesteps",
+        "n_aircraft",
+        "n_envs",
+        "steps_per_round",
+        "n_epochs",
+        "batch_size",
+        "max_samples",
+        "eval_episodes",
+        "embed",
+        "heads",
+        "layers",
+        "slots",
+        "eval_streams",
+    )
+
+    def __post_init__(self) -> None:
+        n = "ImitationConfig"
+        check_counts(self)
+        check(self.expert in EXPERTS, f"{n}.expert", f"one of {list(EXPERTS)}", self.expert)
+        check(self.observation in OBSERVATIONS, f"{n}.observation", f"one of {list(OBSERVATIONS)}", self.observation)
+        check(self.objective in OBJECTIVES, f"{n}.objective", f"one of {sorted(OBJECTIVES)}", self.objective)
+        check(0 <= self.expert_share < 1, f"{n}.expert_share", "in [0, 1)", self.expert_share)
+        check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
+        check(self.blocked_weight >= 1, f"{n}.blocked_weight", ">= 1", self.blocked_weight)
+        check(
+            len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
+            f"{n}.net_arch",
+            "one or more integers >= 1",
+            self.net_arch,
+        )
+        check(self.activation in ("tanh", "relu"), f"{n}.activation", "'tanh' or 'relu'", self.activation)
+        check(self.encoder in ENCODERS, f"{n}.encoder", f"one of {list(ENCODERS)}", self.encoder)
+        check(self.env in ("merge", "stream"), f"{n}.env", "'merge' or 'stream'", self.env)
+        check(
+            0 < self.demand_max < float("inf"),
+            f"{n}.demand_max",
+            "a finite number > 0 [aircraft per hour]",
+            self.demand_max,
+        )
+        check(0 < self.demand_min <= self.demand_max, f"{n}.demand_min", f"in (0, demand_max = {self.demand_max}]",
+              self.demand_min)  # fmt: skip
+        check(self.horizon > 0, f"{n}.horizon", "> 0 s", self.horizon)
+        check(self.eval_horizon > 0, f"{n}.eval_horizon", "> 0 s", self.eval_horizon)
+        check(self.embed % self.heads == 0, f"{n}.embed", f"a multiple of heads ({self.heads})", self.embed)
+        check(
+            isinstance(self.max_updates, int) and not isinstance(self.max_updates, bool) and self.max_updates >= 0,
+            f"{n}.max_updates",
+            "an integer >= 0",
+            self.max_updates,
+        )
+        check(isinstance(self.traffic, TrafficParams), f"{n}.traffic", "a uam.TrafficParams", self.traffic)
+        if self.env == "stream":
+            self.n_aircraft = self.slots  # the policy's N is the slot count
+            stream_arguments(**self.env_arguments())  # the traffic must fit the sector and the stream
+            return
+        if self.traffic.n_aircraft != self.n_aircraft:
+            self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
+        CentralizedController(**self.env_arguments()).close()  # the traffic must fit the sector
+
+    @property
+    def env_kwargs(self) -> dict[str, Any]:
+        """The ``uam/Merge-v0`` options the policy flies (written to its card)."""
+        return {"observation": self.observation, "objective": self.objective}
+
+    def env_arguments(self) -> dict[str, Any]:
+        if self.env == "stream":
+            return {"traffic": self.traffic, "stream": self.stream_params(self.horizon), **self.env_kwargs}
+        return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
+
+    def stream_params(self, horizon: float) -> StreamParams:
+        """The training (or, with ``eval_horizon``, the evaluation) streams."""
+        return StreamParams(slots=self.slots, demand_range=(self.demand_min, self.demand_max), horizon=horizon)
+
+    def policy_entry(self) -> dict[str, Any]:
+        """The card's ``"policy"`` entry (what a loader rebuilds the network from)."""
+        if self.encoder == "equivariant":
+            per = 3 if self.observation == "paper" else 5
+            fe = {"class": "SlotEquivariant", "per_slot": per, "embed": self.embed, "heads": self.heads}
+            fe["layers"] = self.layers
+            return policy_card_entry([], fe, self.activation)
+        if self.encoder == "attention":
+            fe = {"class": "SlotAttention", "slots": self.n_aircraft, "embed": self.embed}
+            fe.update(heads=self.heads, layers=self.layers)
+            return policy_card_entry({"pi": [], "vf": self.net_arch}, fe, self.activation)
+        return policy_card_entry(self.net_arch, None, self.activation)
+
+    @property
+    def rounds(self) -> int:
+        return max(1, -(-self.total_timesteps // (self.n_envs * self.steps_per_round)))
+
+
+def _stream_evaluation(controller, scenarios, stream: StreamParams, traffic: TrafficParams) -> dict:
+    """A round's evaluation in the stream, in the columns of the paper's: ``success_rate`` is the
+    share of streams without a loss of separation, ``mean_return`` the delay objective's return,
+    ``mean_crossing_time`` the mean delay's crossing time; plus :data:`STREAM_COLUMNS`."""
+    recs = fly_streams(controller, scenarios, stream, traffic, batch=len(scenarios))
+    m = stream_metrics(recs, SectorParams())
+    return {
+        "success_rate": float(np.mean([r["n_los"] == 0 for r in recs])),
+        "mean_return": float(np.mean([r["return"] for r in recs])),
+        "mean_length": float(np.mean([r["steps"] for r in recs])),
+        "mean_crossing_time": m["mean_crossing_time"],
+        "invalid_share": float("nan"),
+        "commands_per_aircraft": m["commands_per_aircraft"],
+        **{k: m[k] for k in STREAM_COLUMNS},
+    }
+
+
+def make_expert(name: str, observation: str, env: str = MERGE):
+    """The rule ``name`` (one of :data:`EXPERTS`) reading ``observation``, made for ``env``
+    (:func:`uam_baselines.controllers.registry.make_rule`: in the stream it orders the slots by
+    position)."""
+    check(name in EXPERTS, "expert", f"one of {list(EXPERTS)}", name)
+    return make_rule(name, env, observation)
+
+
+def _new_model(cfg: ImitationConfig):
+    import torch
+    from sb3_contrib import MaskablePPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    if cfg.env == "stream":
+        spaces = DummyVecEnv([lambda: MergeStreamEnv(**cfg.env_arguments())])
+    else:
+        spaces = DummyVecEnv([lambda: CentralizedController(**cfg.env_arguments())])
+    entry = cfg.policy_entry()
+    act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
+    kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)
+    policy_class = "MlpPolicy"
+    if entry["features_extractor"]:
+        fe = dict(entry["features_extractor"])
+        name = fe.pop("class")
+        kw.update(features_extractor_class=getattr(slots, name), features_extractor_kwargs=fe)
+        if name == "SlotEquivariant":
+            policy_class = slots.SlotPolicy
+    model = MaskablePPO(policy_class, spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
+    return model
+
+
+class _Dataset:
+    """The aggregated data set: states (what the policy sees), masks, the expert's actions and
+    loss weights, at most ``cap`` rows (the oldest overwritten first), grown as needed."""
+
+    def __init__(self, cap: int, dim: int, n_act: int):
+        self.cap = cap
+        self.obs = np.zeros((0, dim), dtype=np.float32)
+        self.mask = np.zeros((0, n_act), dtype=bool)
+        self.act = np.zeros(0, dtype=np.int64)
+        self.w = np.zeros(0, dtype=np.float32)
+        self.size = self.ptr = 0
+
+    def add(self, obs: np.ndarray, masks: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> None:
+        b, cap = obs.shape[0], self.cap
+        if self.size < cap and self.obs.shape[0] < min(cap, self.size + b):
+            grow = min(cap, max(2 * self.obs.shape[0], self.size + b))
+            dim, n_act = self.obs.shape[1], self.mask.shape[1]
+            self.obs = np.resize(self.obs, (grow, dim)) if self.obs.size else np.zeros((grow, dim), np.float32)
+            self.mask = np.resize(self.mask, (grow, n_act)) if self.mask.size else np.zeros((grow, n_act), bool)
+            self.act = np.resize(self.act, grow) if self.act.size else np.zeros(grow, np.int64)
+            self.w = np.resize(self.w, grow) if self.w.size else np.zeros(grow, np.float32)
+        idx = (self.ptr + np.arange(b)) % cap
+        self.obs[idx], self.mask[idx], self.act[idx], self.w[idx] = obs, masks, actions, weights
+        self.ptr = (self.ptr + b) % cap
+        self.size = min(cap, self.size + b)
+
+
+def _card(cfg: ImitationConfig, dim: int, n_act: int, expert_obs: str) -> dict[str, Any]:
+    """The run's card before training (the loaders read ``policy`` and ``env_kwargs``)."""
+    stream = cfg.env == "stream"
+    return {
+        "kind": "centralized",
+        "algorithm": "MaskablePPO",
+        "trainer": "imitation (DAgger)",
+        "env_id": STREAM if stream else MERGE,
+        "n_aircraft": cfg.n_aircraft,
+        "observation_shape": [dim],
+        "n_actions": n_act,
+        "policy": cfg.policy_entry(),
+        "env_kwargs": cfg.env_kwargs,
+        "expert_observation": expert_obs,
+        **(
+            {"stream": {"slots": cfg.slots, "demand_range": [cfg.demand_min, cfg.demand_max], "horizon": cfg.horizon}}
+            if stream
+            else {}
+        ),  # fmt: skip
+        "recipe": {**asdict(cfg), "masked": True},
+        "status": "training",
+    }
+
+
+def _fit(policy, opt, data: _Dataset, cfg: ImitationConfig, rng: np.random.Generator) -> None:
+    """Fit the actor to the aggregated data set by weighted, masked cross-entropy."""
+    import torch
+
+    policy.set_training_mode(True)
+    n_batches = max(1, cfg.n_epochs * data.size // cfg.batch_size)
+    if cfg.max_updates:
+        n_batches = min(n_batches, cfg.max_updates)
+    for _ in range(n_batches):
+        j = rng.integers(data.size, size=cfg.batch_size)
+        dist = policy.get_distribution(torch.as_tensor(data.obs[j]), action_masks=data.mask[j])
+        w = torch.as_tensor(data.w[j])
+        loss = -(w * dist.log_prob(torch.as_tensor(data.act[j]))).sum() / w.sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.set_training_mode(False)
+
+
+def train_imitation(
+    cfg: ImitationConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress_bar: bool = True,
+    verbose: int = 0,
+    say=None,
+) -> dict:
+    """Run DAgger (module docstring); returns the card (``status`` ``"done"`` or ``"interrupted"``).
+
+    The run folder is kept as the PPO trainers keep theirs (:mod:`uam_baselines.learn.runs`):
+    the same ``evaluations.csv`` columns (plus :data:`IMITATION_COLUMNS`' own), best model,
+    checkpoints, Ctrl-C and card."""
+    import torch
+
+    set_torch_threads(1)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(cfg.seed)
+    model = _new_model(cfg)
+    policy = model.policy
+    start_round, wall_before = 0, 0.0
+    old: dict = {}
+    if resume:
+        found = checkpoints(out)
+        check(bool(found), "resume", f"a run folder with checkpoints under {out / 'checkpoints'}", str(out))
+        policy.load_state_dict(read_tensors(found[0]))
+        old = read_card(out / "card.json") if (out / "card.json").exists() else {}
+        start_round = int(old.get("rounds_done") or 0)
+        wall_before = float(old.get("wall_time_s") or 0.0)
+    opt = torch.optim.Adam(policy.parameters(), lr=cfg.learning_rate)
+    # FCFS-blockage reads the compliance features; a policy on the paper's observation learns from
+    # it all the same (a privileged expert): the env keeps them, the policy gets the first 3N values
+    expert_obs = "compliance" if cfg.expert == "fcfs-blockage" else cfg.observation
+    stream = cfg.env == "stream"
+    expert = make_expert(cfg.expert, expert_obs, STREAM if stream else MERGE)
+    env_kwargs = cfg.env_kwargs
+    vec_cls = MergeStreamVectorEnv if stream else MergeVectorEnv
+    venv = vec_cls(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+    dim = observation_size(cfg.observation, cfg.n_aircraft)
+    n_act = venv.single_action_space.n
+    data = _Dataset(cfg.max_samples, dim, n_act)
+    rng = np.random.default_rng([cfg.seed, 17])
+    if stream:
+        eval_stream = cfg.stream_params(cfg.eval_horizon)
+        scen = sample_streams(EVAL_SEED, cfg.eval_streams, eval_stream, cfg.traffic)
+    else:
+        scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
+    card = _card(cfg, dim, n_act, expert_obs)
+    if resume and old.get("recipe") and json.loads(json.dumps(old["recipe"])) != json.loads(json.dumps(card["recipe"])):
+        # a resumed run with other flags: keep what the earlier segments were trained with
+        card["earlier_recipes"] = [*old.get("earlier_recipes", []), {**old["recipe"], "rounds_done": start_round}]
+    log = EvaluationLog(out, IMITATION_COLUMNS + (STREAM_COLUMNS if stream else []))
+    rows = log.start(keep=(lambda r: True) if resume else None)
+    if resume and rows and old.get("recipe", {}).get("traffic") != json.loads(json.dumps(asdict(cfg.traffic))):
+        # another traffic: the held-out scenarios change, so earlier returns do not compare
+        log.best_return = -np.inf
+        if say:
+            say("resumed with another traffic distribution: the best model is chosen among the new rounds")
+    write_card(out / "card.json", card)
+    if say:
+        say(
+            f"imitating {cfg.expert} into {out}/ for {cfg.rounds} rounds of {cfg.n_envs} x {cfg.steps_per_round} "
+            "steps: card.json, evaluations.csv every round, best_model.zip, checkpoints/, final_model.zip; "
+            "Ctrl-C saves and stops"
+        )
+    bar = None
+    if progress_bar:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.rounds * cfg.n_envs * cfg.steps_per_round, unit="step", desc="DAgger")
+        bar.update(start_round * cfg.n_envs * cfg.steps_per_round)
+    obs, _ = venv.reset(seed=[cfg.seed * 100_003 + i for i in range(cfg.n_envs)])
+    t0 = time.time()
+    eval_s = 0.0
+    done_rounds = start_round
+    steps = start_round * cfg.n_envs * cfg.steps_per_round
+    stop = SaveAndStop(say)
+
+    def weight(o: np.ndarray) -> np.ndarray:
+        """Loss weight per state (of the env's observation): ``blocked_weight`` where a ``followed``
+        feature is -1."""
+        if expert_obs != "compliance":
+            return np.ones(o.shape[0], dtype=np.float32)
+        seen = (o[:, 4 * cfg.n_aircraft :] < -0.5).any(axis=1)
+        return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
+
+    def learner_actions(o: np.ndarray, m: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            dist = policy.get_distribution(torch.as_tensor(o), action_masks=m)
+            return dist.distribution.probs.argmax(dim=1).numpy()
+
+    with stop:
+        for k in range(start_round, cfg.rounds):
+            share = cfg.expert_share**k
+            agree = 0
+            for _ in range(cfg.steps_per_round):
+                if stop.signum is not None:
+                    break
+                masks = venv.action_masks()
+                a_e = expert.act(obs, masks)
+                mine = obs[:, :dim]  # what the policy sees
+                a = a_e
+                if share < 1:
+                    a_l = learner_actions(mine, masks)
+                    agree += int((a_l == a_e).sum())
+                    a = np.where(rng.random(cfg.n_envs) < share, a_e, a_l)
+                data.add(mine, masks, a_e, weight(obs))
+                obs, _, _, _ = venv.step_arrays(a.astype(np.int64))
+                steps += cfg.n_envs
+                if bar is not None:
+                    bar.update(cfg.n_envs)
+            if stop.signum is not None:
+                break
+            _fit(policy, opt, data, cfg, rng)
+            done_rounds = k + 1
+            te = time.time()
+            ctl = SB3Centralized(model, True, env_kwargs=env_kwargs)
+            if stream:
+                s = _stream_evaluation(ctl, scen, eval_stream, cfg.traffic)
+            else:
+                s = summarize(evaluate(ctl, scen, env_kwargs, batch=len(scen)))
+            eval_s += time.time() - te
+            wall = wall_before + time.time() - t0
+            row = {
+                **evaluation_row(steps, wall, wall - eval_s, s),
+                "accuracy": agree / (cfg.n_envs * cfg.steps_per_round) if share < 1 else float("nan"),
+                "expert_share": share,
+                "samples": data.size,
+                **{k: s[k] for k in (STREAM_COLUMNS if stream else [])},
+            }
+            if say and verbose:
+                say(f"round {k}: {row}")
+            model.num_timesteps = steps
+            save_atomic(model, checkpoint_path(out, steps))
+            log.record(row, model)
+            write_card(out / "card.json", {**card, "timesteps": steps, "rounds_done": done_rounds})
+    if bar is not None:
+        bar.close()
+    interrupted = stop.signum is not None
+    model.num_timesteps = steps
+    wall = time.time() - t0
+    finish_run(
+        model,
+        out,
+        card,
+        interrupted,
+        timesteps=int(steps),
+        rounds_done=done_rounds,
+        wall_time_s=round(wall_before + wall, 1),
+        steps_per_s=round(steps / max(wall_before + wall, 1e-9), 1),
+        best_eval_mean_return=float(log.best_return),
+        first_step_eval_success_99=log.first_99,
+        interrupted_by=signal.Signals(stop.signum).name if interrupted else None,
+        stopped_at_success=False,
+    )
+    if interrupted and say:
+        say(
+            f"interrupted at step {steps:,}: saved {out / 'final_model.zip'} and {out / 'card.json'} "
+            "(status 'interrupted'); continue with the same command and --resume"
+        )
+    return card
