@@ -54,3 +54,228 @@ def test_ruff_clean():
     r = subprocess.run([sys.executable, "-m", "ruff", "check", str(ROOT)], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout[-3000:]
     assert ruff
+
+
+# -- the project's own import graph -------------------------------------------------------------
+
+PACKAGES = {"uam": ROOT / "uam", "uam_baselines": ROOT / "baselines" / "uam_baselines"}
+PACKAGES["uam_scripts"] = ROOT / "scripts" / "uam_scripts"
+
+LEAVES = ("uam_baselines.signals", "uam_baselines.flags", "uam_baselines.progress")
+LAYERS: dict[str, set[str]] = {
+    # unit: the units it may import (docs/design.md, "Layers"); imports inside a unit are free
+    "uam": set(),
+    "uam_baselines": set(),  # the package's __init__: a docstring
+    **{leaf: set() for leaf in LEAVES},
+    "uam_baselines.policies": {"uam"},
+    "uam_baselines.controllers": {"uam", "uam_baselines.policies"},
+    "uam_baselines.evaluation": {
+        "uam",
+        "uam_baselines.progress",
+        "uam_baselines.policies",
+        "uam_baselines.controllers",
+    },
+    "uam_baselines.learn": {
+        "uam",
+        *LEAVES,
+        "uam_baselines.policies",
+        "uam_baselines.controllers",
+        "uam_baselines.evaluation",
+    },
+    "uam_baselines.integrations": {"uam"},
+    "uam_baselines.report": {
+        "uam",
+        *LEAVES,
+        "uam_baselines.policies",
+        "uam_baselines.controllers",
+        "uam_baselines.evaluation",
+        "uam_baselines.learn",
+    },
+    "uam_baselines.cli": {
+        "uam",
+        *LEAVES,
+        "uam_baselines.policies",
+        "uam_baselines.controllers",
+        "uam_baselines.evaluation",
+        "uam_baselines.learn",
+    },
+    "uam_scripts": {"uam", "uam_baselines", *(u for u in ("uam_baselines.cli",)), *LEAVES}
+    | {f"uam_baselines.{p}" for p in ("policies", "controllers", "evaluation", "learn", "integrations", "report")},
+}
+
+OPTIONAL = {"torch", "stable_baselines3", "sb3_contrib", "supersuit", "tqdm", "scipy", "matplotlib", "PIL", "ray"}
+OPTIONAL |= {"numba", "rich", "tensorboard"}
+"""Optional dependencies (the extras of pyproject.toml): the only modules a function may import."""
+
+
+def project_modules() -> dict[str, Path]:
+    """Every module of uam, uam_baselines and uam_scripts by its import name."""
+    out = {}
+    for top, folder in PACKAGES.items():
+        for path in sorted(folder.rglob("*.py")):
+            parts = [top, *path.relative_to(folder).with_suffix("").parts]
+            if parts[-1] == "__init__":
+                parts.pop()
+            out[".".join(parts)] = path
+    return out
+
+
+MODULES = project_modules()
+
+
+def _imported(module: str, path: Path, node: ast.AST) -> list[str]:
+    """The absolute names an import statement imports (``from a import b``: ``a.b`` if that is a module)."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    base = node.module or ""
+    if node.level:
+        pkg = module if path.name == "__init__.py" else module.rpartition(".")[0]
+        for _ in range(node.level - 1):
+            pkg = pkg.rpartition(".")[0]
+        base = f"{pkg}.{base}" if base else pkg
+    return [f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base for a in node.names]
+
+
+def _project(name: str) -> str | None:
+    """The project module ``name`` is (or is in), or None for a third-party or standard module."""
+    while name and name not in MODULES:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def import_graph() -> tuple[dict[str, set[str]], dict[str, list[tuple[str, int, str]]]]:
+    """Project module -> the project modules it imports (at the top or inside a function), and
+    project module -> its function-local imports ``(name, line, kind)``."""
+    edges: dict[str, set[str]] = {}
+    local: dict[str, list[tuple[str, int, str]]] = {}
+    for module, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        top = set(tree.body)
+        edges[module] = set()
+        for node in ast.walk(tree):
+            if not isinstance(node, (ast.Import, ast.ImportFrom)):
+                continue
+            for name in _imported(module, path, node):
+                target = _project(name)
+                if target is not None and target != module:
+                    edges[module].add(target)
+                if node not in top:
+                    local.setdefault(module, []).append((name, node.lineno, "project" if target else "external"))
+    return edges, local
+
+
+def unit(module: str) -> str:
+    """The layer of ``module``: the longest key of :data:`LAYERS` it is in."""
+    return max((u for u in LAYERS if module == u or module.startswith(u + ".")), key=len)
+
+
+def find_cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def needs_optional(edges: dict[str, set[str]]) -> set[str]:
+    """The project modules whose top-level imports (directly or through other project modules)
+    include an optional dependency: importing one is importing that dependency."""
+    direct = set()
+    top_edges: dict[str, set[str]] = {}
+    for module, path in MODULES.items():
+        tree = ast.parse(path.read_text())
+        top_edges[module] = set()
+        for node in tree.body:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                for name in _imported(module, path, node):
+                    target = _project(name)
+                    if target is None and name.split(".")[0] in OPTIONAL:
+                        direct.add(module)
+                    elif target is not None and target != module:
+                        top_edges[module].add(target)
+    heavy = set(direct)
+    grew = True
+    while grew:
+        grew = False
+        for module, targets in top_edges.items():
+            if module not in heavy and targets & heavy:
+                heavy.add(module)
+                grew = True
+    return heavy
+
+
+def test_every_project_module_is_in_a_layer():
+    for module in MODULES:
+        assert unit(module) in LAYERS, module
+
+
+def test_layers_import_only_layers_below():
+    edges, _ = import_graph()
+    bad = []
+    for module, targets in edges.items():
+        for target in targets:
+            u, v = unit(module), unit(target)
+            if u != v and v not in LAYERS[u]:
+                bad.append(f"{module} -> {target} ({u} may import {sorted(LAYERS[u]) or 'nothing of the project'})")
+    assert not bad, "\n".join(sorted(bad))
+
+
+def test_no_import_cycles():
+    edges, _ = import_graph()
+    cycles = find_cycles(edges)
+    assert not cycles, "import cycles (function-local imports included): " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+def test_function_local_imports_are_of_optional_dependencies():
+    """A function may import an optional dependency (the extras: torch, SB3, matplotlib, Ray, ...)
+    or a project module that imports one at its top; everything else is imported at the top."""
+    edges, local = import_graph()
+    heavy = needs_optional(edges)
+    bad = []
+    for module, found in local.items():
+        if not module.startswith(("uam_baselines", "uam_scripts")):
+            continue  # uam (no extras but numba and the render ones) has its own rules above
+        for name, line, kind in found:
+            ok = _project(name) in heavy if kind == "project" else name.split(".")[0] in OPTIONAL
+            if not ok:
+                bad.append(f"{MODULES[module].relative_to(ROOT)}:{line}: import of {name} inside a function")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_checks_catch_what_they_check():
+    """The graph checks fail on a violation (they are not vacuous)."""
+    assert find_cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert find_cycles({"a": {"b"}, "b": set()}) == []
+    edges, local = import_graph()
+    assert "uam_baselines.controllers.registry" in edges["uam_baselines.evaluation.runner"]
+    assert unit("uam_baselines.learn.seeds") == "uam_baselines.learn" and unit("uam.core") == "uam"
+    assert "uam_baselines.learn" not in LAYERS["uam_baselines.evaluation"]
+    heavy = needs_optional(edges)
+    assert "uam_baselines.policies.slots" in heavy and "uam_baselines.controllers.registry" not in heavy

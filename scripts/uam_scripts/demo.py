@@ -25,6 +25,7 @@ import numpy as np
 from uam.centralized import CentralizedController
 from uam.parallel import MergeParallelEnv
 from uam.params import StreamParams
+from uam.render import write_animation
 from uam.scenario import sample_scenarios
 from uam.stream import sample_stream
 from uam.stream_env import MergeStreamEnv
@@ -165,7 +166,6 @@ def _stream_demo(p: Parser, a, out: Path) -> None:
         obs, _, term, trunc, info = env.step(action)
         frames.append(env.render())
         done = term or trunc
-    from uam.render import write_animation
 
     try:
         write_animation(frames, str(out), fps=a.fps)
@@ -214,7 +214,6 @@ def main(argv=None) -> None:
     except (ValueError, TypeError) as e:
         p.error(f"--controller {a.controller}: cannot build the env it flies: {_one_line(e)}")
     frames, n_commands, n_invalid = fly(ctl, env, scenario)
-    from uam.render import write_animation
 
     try:
         write_animation(frames, str(out), fps=a.fps)
