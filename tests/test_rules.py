@@ -5,8 +5,12 @@ import pytest
 
 import uam
 from uam.metrics import summarize
+from uam.params import StreamParams
+from uam.stream import sample_streams
+from uam_baselines.controllers.registry import RULE_NAMES, STREAM, make_controller
 from uam_baselines.controllers.rules import FCFS, MVP, NoAction
 from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.stream_centralized import fly_streams
 
 
 @pytest.fixture(scope="module")
@@ -60,3 +64,25 @@ def test_rule_parameters_are_validated():
         FCFS(headway=0)
     with pytest.raises(ValueError, match="^MVP.r_protect must be > 0 m"):
         MVP(r_protect=-5)
+
+
+def test_the_registry_makes_each_rule_for_the_env_it_flies():
+    import gymnasium
+
+    for name in RULE_NAMES:
+        assert make_controller(name).order == "slot"  # the paper's episodes: slot = arrival order
+        assert make_controller(name, env=STREAM).order == "merge"  # the stream recycles slots
+    assert make_controller("fcfs-blockage", env=STREAM).observation == "compliance"
+    assert make_controller("fcfs", env=gymnasium.make("uam/MergeStream-v0")).order == "merge"
+    assert make_controller("fcfs", env=gymnasium.make("uam/Merge-v0")).order == "slot"
+    with pytest.raises(ValueError, match=r"^env must be one of \['uam/Merge-v0', 'uam/MergeStream-v0'\]"):
+        make_controller("fcfs", env="uam/Nope-v0")
+
+
+def test_a_stream_refuses_a_rule_made_for_the_papers_episodes():
+    stream = StreamParams(demand=600.0)
+    hour = sample_streams(0, 1, stream)
+    with pytest.raises(ValueError, match=r"^FCFS\.order must be 'merge' in a stream .*; got 'slot'$"):
+        fly_streams(make_controller("fcfs"), hour, stream)
+    # the registry's stream FCFS flies the default hour at 600/h without a loss of separation
+    assert fly_streams(make_controller("fcfs", env=STREAM), hour, stream)[0]["n_los"] == 0
