@@ -1,4 +1,7 @@
-"""Progress bars (tqdm, from the ``train`` extra; without it, none). A leaf module."""
+"""Progress bars (tqdm, from the ``train`` extra; without it, none). A leaf module.
+
+(``evaluation/evaluate.py`` still has its own copy, ``_progress``: that file is being
+rewritten on main, and is moved here unchanged so that git carries the edit over.)"""
 
 from __future__ import annotations
 

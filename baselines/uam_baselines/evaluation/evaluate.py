@@ -27,11 +27,20 @@ from uam.metrics import BIN_WIDTH, ActionLog, episode_record
 from uam.parallel import MergeParallelEnv
 from uam.params import OBJECTIVES, RewardParams, check
 from uam.scenario import Scenario
-from uam_baselines.progress import progress_bar as _progress
 
 __all__ = ["evaluate", "DEFAULT_BATCH"]
 
 DEFAULT_BATCH = 1000
+
+
+def _progress(total: int, desc: str | None, enabled: bool, unit: str = "ep"):
+    if not enabled:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # tqdm comes with the train extra
+        return None
+    return tqdm(total=total, desc=desc, unit=unit, leave=False)
 
 
 def evaluate(
