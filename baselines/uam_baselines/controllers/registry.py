@@ -26,7 +26,7 @@ from uam.params import check
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv
 from uam.vector import MergeVectorEnv
 from uam_baselines.controllers.learned import load_centralized, load_decentralized
-from uam_baselines.controllers.rules import FCFS, MVP, FCFSBlockage, NoAction
+from uam_baselines.controllers.rules import RULES
 from uam_baselines.policies.cards import policy_files
 
 __all__ = [
@@ -64,15 +64,15 @@ class Entry(NamedTuple):
     """``"rule"`` or ``"policy"`` (a shipped file)."""
     stem: str | None
     """File stem under ``pretrained/`` for a policy."""
-    rule: type | None = None
-    """The class of a rule (:mod:`uam_baselines.controllers.rules`)."""
+    rule: str | None = None
+    """The class name of a rule (a key of :data:`uam_baselines.controllers.rules.RULES`)."""
 
 
 CONTROLLERS = {
-    "none": Entry("NoAction", "rule", None, NoAction),
-    "fcfs": Entry("FCFS", "rule", None, FCFS),
-    "mvp": Entry("MVP", "rule", None, MVP),
-    "fcfs-blockage": Entry("FCFS-blockage", "rule", None, FCFSBlockage),
+    "none": Entry("NoAction", "rule", None, "NoAction"),
+    "fcfs": Entry("FCFS", "rule", None, "FCFS"),
+    "mvp": Entry("MVP", "rule", None, "MVP"),
+    "fcfs-blockage": Entry("FCFS-blockage", "rule", None, "FCFSBlockage"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
@@ -122,7 +122,7 @@ def make_rule(name: str, env: Any = MERGE, observation: str | None = None):
     check(name in RULE_NAMES, "rule", f"one of {sorted(RULE_NAMES)}", name)
     stream = env_id(env) == STREAM
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else "paper")
-    return CONTROLLERS[name].rule(observation=obs, order="merge" if stream else "slot")
+    return RULES[CONTROLLERS[name].rule](observation=obs, order="merge" if stream else "slot")
 
 
 def pretrained_path(stem: str) -> Path:

@@ -40,9 +40,7 @@ over where a rule is sequential); ``act_one`` is the same decision for one.
   no memory: an aircraft is blocked when its ``followed`` feature is -1.
 
 Every rule takes ``observation`` (``"paper"``, the default, or ``"compliance"``,
-:data:`uam.centralized.OBSERVATIONS`) and reads the first 3N values of either, and
-``order`` (:data:`ORDERS`). The rules by name, each made for the env it flies, are
-:func:`uam_baselines.controllers.registry.make_controller`'s.
+:data:`uam.centralized.OBSERVATIONS`) and reads the first 3N values of either.
 """
 
 from __future__ import annotations
@@ -53,7 +51,7 @@ from uam.centralized import OBSERVATIONS, decode_observation
 from uam.core import changes_speed
 from uam.params import SectorParams, check
 
-__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "ORDERS"]
+__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "RULES", "ORDERS"]
 
 ORDERS = ("slot", "merge")
 """How a rule orders the slots: ``"slot"`` (slot = arrival order, the paper's episodes)
@@ -508,3 +506,6 @@ class FCFSBlockage(FCFS):
         out = np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
         self._cmd = out.astype(np.int64)
         return out
+
+
+RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage}
