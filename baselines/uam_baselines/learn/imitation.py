@@ -347,6 +347,32 @@ def _fit(policy, opt, data: _Dataset, cfg: ImitationConfig, rng: np.random.Gener
     policy.set_training_mode(False)
 
 
+def _loss_weights(o: np.ndarray, expert_obs: str, cfg: ImitationConfig) -> np.ndarray:
+    """Loss weight per state (of the env's observation): ``blocked_weight`` where a ``followed``
+    feature is -1."""
+    if expert_obs != "compliance":
+        return np.ones(o.shape[0], dtype=np.float32)
+    seen = (o[:, 4 * cfg.n_aircraft :] < -0.5).any(axis=1)
+    return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
+
+
+def _greedy(policy, o: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """The policy's most probable actions under the masks."""
+    import torch
+
+    with torch.no_grad():
+        dist = policy.get_distribution(torch.as_tensor(o), action_masks=m)
+        return dist.distribution.probs.argmax(dim=1).numpy()
+
+
+def _evaluation(ctl, scenarios, cfg: ImitationConfig) -> dict:
+    """A round's evaluation on the held-out scenarios (or streams): :func:`uam.metrics.summarize`'s
+    figures (or :func:`_stream_evaluation`'s)."""
+    if cfg.env == "stream":
+        return _stream_evaluation(ctl, scenarios, cfg.stream_params(cfg.eval_horizon), cfg.traffic)
+    return summarize(evaluate(ctl, scenarios, cfg.env_kwargs, batch=len(scenarios)))
+
+
 def train_imitation(
     cfg: ImitationConfig,
     out_dir: str | Path,
@@ -391,8 +417,7 @@ def train_imitation(
     data = _Dataset(cfg.max_samples, dim, n_act)
     rng = np.random.default_rng([cfg.seed, 17])
     if stream:
-        eval_stream = cfg.stream_params(cfg.eval_horizon)
-        scen = sample_streams(EVAL_SEED, cfg.eval_streams, eval_stream, cfg.traffic)
+        scen = sample_streams(EVAL_SEED, cfg.eval_streams, cfg.stream_params(cfg.eval_horizon), cfg.traffic)
     else:
         scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
     card = _card(cfg, dim, n_act, expert_obs)
@@ -426,19 +451,6 @@ def train_imitation(
     steps = start_round * cfg.n_envs * cfg.steps_per_round
     stop = SaveAndStop(say)
 
-    def weight(o: np.ndarray) -> np.ndarray:
-        """Loss weight per state (of the env's observation): ``blocked_weight`` where a ``followed``
-        feature is -1."""
-        if expert_obs != "compliance":
-            return np.ones(o.shape[0], dtype=np.float32)
-        seen = (o[:, 4 * cfg.n_aircraft :] < -0.5).any(axis=1)
-        return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
-
-    def learner_actions(o: np.ndarray, m: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            dist = policy.get_distribution(torch.as_tensor(o), action_masks=m)
-            return dist.distribution.probs.argmax(dim=1).numpy()
-
     with stop:
         for k in range(start_round, cfg.rounds):
             share = cfg.expert_share**k
@@ -451,10 +463,10 @@ def train_imitation(
                 mine = obs[:, :dim]  # what the policy sees
                 a = a_e
                 if share < 1:
-                    a_l = learner_actions(mine, masks)
+                    a_l = _greedy(policy, mine, masks)
                     agree += int((a_l == a_e).sum())
                     a = np.where(rng.random(cfg.n_envs) < share, a_e, a_l)
-                data.add(mine, masks, a_e, weight(obs))
+                data.add(mine, masks, a_e, _loss_weights(obs, expert_obs, cfg))
                 obs, _, _, _ = venv.step_arrays(a.astype(np.int64))
                 steps += cfg.n_envs
                 if bar is not None:
@@ -464,11 +476,7 @@ def train_imitation(
             _fit(policy, opt, data, cfg, rng)
             done_rounds = k + 1
             te = time.time()
-            ctl = SB3Centralized(model, True, env_kwargs=env_kwargs)
-            if stream:
-                s = _stream_evaluation(ctl, scen, eval_stream, cfg.traffic)
-            else:
-                s = summarize(evaluate(ctl, scen, env_kwargs, batch=len(scen)))
+            s = _evaluation(SB3Centralized(model, True, env_kwargs=env_kwargs), scen, cfg)
             eval_s += time.time() - te
             wall = wall_before + time.time() - t0
             row = {
