@@ -49,13 +49,6 @@ def test_import_uam_loads_no_learning_stack():
     assert r.returncode == 0, r.stdout + r.stderr
 
 
-def test_ruff_clean():
-    ruff = pytest.importorskip("ruff")
-    r = subprocess.run([sys.executable, "-m", "ruff", "check", str(ROOT)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout[-3000:]
-    assert ruff
-
-
 # -- the project's own import graph -------------------------------------------------------------
 
 PACKAGES = {"uam": ROOT / "uam", "uam_baselines": ROOT / "baselines" / "uam_baselines"}
@@ -279,3 +272,35 @@ def test_the_checks_catch_what_they_check():
     assert "uam_baselines.learn" not in LAYERS["uam_baselines.evaluation"]
     heavy = needs_optional(edges)
     assert "uam_baselines.policies.slots" in heavy and "uam_baselines.controllers.registry" not in heavy
+
+
+def test_no_module_uses_another_modules_private_names():
+    """``from <project module> import _name`` and ``<imported project module>._name`` are refused in
+    uam_baselines and uam_scripts (a name another module needs is public)."""
+    bad = []
+    for module, path in MODULES.items():
+        if not module.startswith(("uam_baselines", "uam_scripts")):
+            continue
+        tree = ast.parse(path.read_text())
+        aliases = set()
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                for name, a in zip(_imported(module, path, node), node.names):
+                    if _project(name) is None:
+                        continue
+                    if a.name.startswith("_") and not a.name.startswith("__"):
+                        bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {a.name}")
+                    if _project(name) == name:
+                        aliases.add(a.asname or a.name.split(".")[0])
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in aliases:
+                if node.attr.startswith("_") and not node.attr.startswith("__"):
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno} uses {node.value.id}.{node.attr}")
+    assert not bad, "\n".join(bad)
+
+
+def test_ruff_clean():
+    ruff = pytest.importorskip("ruff")
+    r = subprocess.run([sys.executable, "-m", "ruff", "check", str(ROOT)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout[-3000:]
+    assert ruff

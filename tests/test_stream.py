@@ -796,8 +796,7 @@ def test_pickled_and_deep_copied_envs_continue_identically():
 # default slot order): every observation (rounded to 1e-5, the reset's included), reward (rounded to
 # 1e-9; the rounding keeps the digest off the last bits of the platform's trigonometry), terminated
 # and truncated. Printed from `git archive bed7178 uam baselines` (the commit before the stream work:
-# its own uam first on PYTHONPATH, its baselines/rules.py, now baselines/uam_baselines/controllers/rules.py, loaded by
-# path) and from this code: equal.
+# its own uam first on PYTHONPATH, its baselines/rules.py loaded by path) and from this code: equal.
 MERGE_V0_DIGEST = "f7d7a058ec3f8c5ee41ae0eb07c25f38968cda874d5082ecd1906e59ccfb4755"
 
 
