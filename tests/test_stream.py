@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from stream_reference import fly_reference
-from uam_baselines.rules import FCFS, FCFSBlockage, NoAction
 
 import uam
 from uam.centralized import decode_observation
@@ -20,6 +19,7 @@ from uam.metrics import poisson_interval, stream_metrics
 from uam.params import RewardParams, SectorParams, StreamParams, TrafficParams
 from uam.stream import StreamSim, sample_stream, sample_streams, stream_records
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv
+from uam_baselines.controllers.rules import FCFS, FCFSBlockage, NoAction
 
 SECTOR = SectorParams()
 FLOOR = TrafficParams().min_inter_arrival  # 3 s

@@ -1,0 +1,19 @@
+"""Progress bars (tqdm, from the ``train`` extra; without it, none). A leaf module.
+
+(``evaluation/evaluate.py`` still has its own copy, ``_progress``: that file is being
+rewritten on main, and is moved here unchanged so that git carries the edit over.)"""
+
+from __future__ import annotations
+
+__all__ = ["progress_bar"]
+
+
+def progress_bar(total: int, desc: str | None, enabled: bool, unit: str = "ep"):
+    """A tqdm bar of ``total`` (not left on screen), or ``None`` when disabled or without tqdm."""
+    if not enabled:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # tqdm comes with the train extra
+        return None
+    return tqdm(total=total, desc=desc, unit=unit, leave=False)
