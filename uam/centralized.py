@@ -36,6 +36,7 @@ __all__ = [
     "fold_actions",
 ]
 
+
 class CentralizedMergeEnv(gymnasium.Env):
     """``uam/Merge-v0``: the environment of Santana's (2023) centralized merging-point controller.
 

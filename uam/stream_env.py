@@ -161,7 +161,6 @@ class MergeStreamVectorEnv(CentralizedVectorEnv):
         self.sim.load(rows, scenarios, validate=not drawn)
         self.step_fn.clear(rows)
 
-
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         rows, scenarios = reset_rows(self._rngs, seed, options)
         self._load(rows, scenarios)
@@ -267,7 +266,6 @@ class MergeStreamVectorEnv(CentralizedVectorEnv):
             "losses": np.where(mask, 0 if reset else sim.new_los, 0),
             "_losses": mask.copy(),
         }
-
 
 
 class MergeStreamEnv(gymnasium.Env):

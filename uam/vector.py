@@ -114,7 +114,6 @@ class MergeVectorEnv(CentralizedVectorEnv):
         self.sim.load(rows, scenarios, validate=not drawn)  # drawn from traffic checked against the sector
         self.step_fn.clear(rows)
 
-
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
         rows, scenarios = reset_rows(self._rngs, seed, options)
         for sc in scenarios or ():
@@ -250,4 +249,3 @@ class MergeVectorEnv(CentralizedVectorEnv):
         for k in list(out):
             out[f"_{k}"] = end.copy()
         return out
-

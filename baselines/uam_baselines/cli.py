@@ -20,7 +20,7 @@ from typing import Any
 from uam.params import SectorParams, TrafficParams
 from uam.scenario import TRAFFIC_PRESETS, traffic_preset
 from uam_baselines.controllers.registry import make_controller, policy_label
-from uam_baselines.flags import Parser, add_config_args, config_from_args, field_default, non_negative_int
+from uam_baselines.flags import Parser, accel_value, add_config_args, config_from_args, field_default, non_negative_int
 from uam_baselines.learn.seeds import plan
 
 __all__ = [
@@ -173,6 +173,14 @@ def traffic_from_args(p: argparse.ArgumentParser, a: argparse.Namespace, **fixed
 def add_condition_args(p: argparse.ArgumentParser) -> None:
     """Perturbations of the evaluation traffic (the paper's Experiments II and III), for
     commands that fly controllers (not the trainers)."""
+    p.add_argument(
+        "--accel",
+        type=accel_value,
+        default=None,
+        metavar="A",
+        help="speed changes take time: the speed follows a command at most A m/s^2 (SectorParams.accel; "
+        "every controller flies it); 'inf' or omitted: the paper's instant change",
+    )
     g = p.add_argument_group("perturbations (the paper's experiments)")
     g.add_argument(
         "--blocked",
@@ -199,10 +207,13 @@ def add_condition_args(p: argparse.ArgumentParser) -> None:
 def condition_from_args(
     p: argparse.ArgumentParser, a: argparse.Namespace, traffic: TrafficParams, label: str
 ) -> tuple[dict[str, Any], str]:
-    """The ``Condition`` keywords (``blocked``, ``entry_speed``) of :func:`add_condition_args`'s
+    """The ``Condition`` keywords (``accel``, ``blocked``, ``entry_speed``) of :func:`add_condition_args`'s
     flags, checked (exit 2 naming the flag), and the label with them."""
 
     kw: dict[str, Any] = {}
+    if getattr(a, "accel", None) is not None:
+        kw["accel"] = a.accel
+        label += f", accel {a.accel:g} m/s^2"
     if a.blocked:
         kw["blocked"] = "random"
         label += ", one aircraft blocked"

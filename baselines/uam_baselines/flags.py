@@ -89,6 +89,26 @@ def json_object(s: str) -> dict:
 positive_int = _int_type(1, "an integer >= 1")
 non_negative_int = _int_type(0, "an integer >= 0")
 
+ACCEL_HELP = "a number > 0 [m/s^2], or 'inf' for the paper's instant speed changes"
+
+
+def accel_value(s: str) -> float | None:
+    """A ``--accel`` value: a finite number > 0 [m/s^2], or ``inf`` (None: the paper's instant change)."""
+    if s.strip().lower() in ("inf", "none", "instant"):
+        return None
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {ACCEL_HELP}; got {s!r}") from None
+    if v == float("inf"):
+        return None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be {ACCEL_HELP}; got {s!r}")
+    return v
+
+
+accel_value.__name__ = "accel"
+
 
 def flag_name(f) -> str:
     """The flag of a config field: ``--field-name``, or its ``metadata["flag"]``."""

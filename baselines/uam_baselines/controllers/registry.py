@@ -21,8 +21,8 @@ import re
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from uam.centralized import CentralizedController
-from uam.params import check
+from uam.centralized import CentralizedMergeEnv
+from uam.params import SectorParams, check
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv
 from uam.vector import MergeVectorEnv
 from uam_baselines.controllers.learned import load_centralized, load_decentralized
@@ -66,6 +66,8 @@ class Entry(NamedTuple):
     """File stem under ``pretrained/`` for a policy."""
     rule: str | None = None
     """The class name of a rule (a key of :data:`uam_baselines.controllers.rules.RULES`)."""
+    observation: str = "paper"
+    """The observation a rule reads (``"cleared"``: it knows the speeds it cleared)."""
 
 
 CONTROLLERS = {
@@ -73,6 +75,9 @@ CONTROLLERS = {
     "fcfs": Entry("FCFS", "rule", None, "FCFS"),
     "mvp": Entry("MVP", "rule", None, "MVP"),
     "fcfs-blockage": Entry("FCFS-blockage", "rule", None, "FCFSBlockage"),
+    "tbs": Entry("TBS (time-based)", "rule", None, "TimeBased", "cleared"),
+    "fcfs-cleared": Entry("FCFS (cleared speed)", "rule", None, "FCFS", "cleared"),
+    "mvp-cleared": Entry("MVP (cleared speed)", "rule", None, "MVP", "cleared"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
@@ -89,6 +94,7 @@ DEFAULT_COMPARISON = [
     "fcfs",
     "mvp",
     "fcfs-blockage",
+    "tbs",
     "ppo",
     "masked",
     "fast",
@@ -108,21 +114,23 @@ def env_id(env: Any) -> str:
     u = getattr(env, "unwrapped", env)
     if isinstance(u, (MergeStreamEnv, MergeStreamVectorEnv)):
         return STREAM
-    if isinstance(u, (CentralizedController, MergeVectorEnv)):
+    if isinstance(u, (CentralizedMergeEnv, MergeVectorEnv)):
         return MERGE
     check(False, "env", f"one of {list(ENVS)} or an env of one of them", type(u).__name__)
     return MERGE  # pragma: no cover - check raised
 
 
-def make_rule(name: str, env: Any = MERGE, observation: str | None = None):
+def make_rule(name: str, env: Any = MERGE, observation: str | None = None, sector: SectorParams | None = None):
     """The rule ``name`` (one of :data:`RULE_NAMES`) made for ``env``: in the paper's episodes it
     orders the slots by arrival (``order="slot"``), in the stream by position (``order="merge"``).
-    ``observation`` (default ``"paper"``; in the stream FCFS-blockage reads ``"compliance"``,
-    which it needs there)."""
+    ``observation`` (default the registry's: ``"paper"``, or ``"cleared"`` for the rules that read
+    the cleared speed; in the stream FCFS-blockage reads ``"compliance"``, which it needs there);
+    ``sector``: the sector flown (its ``accel`` is what the time-based scheduler plans with)."""
     check(name in RULE_NAMES, "rule", f"one of {sorted(RULE_NAMES)}", name)
     stream = env_id(env) == STREAM
-    obs = observation or ("compliance" if stream and name == "fcfs-blockage" else "paper")
-    return RULES[CONTROLLERS[name].rule](observation=obs, order="merge" if stream else "slot")
+    entry = CONTROLLERS[name]
+    obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
+    return RULES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot")
 
 
 def pretrained_path(stem: str) -> Path:
@@ -160,16 +168,17 @@ def policy_label(path: str | Path) -> str:
     return stem
 
 
-def make_controller(name: str, env: Any = MERGE):
+def make_controller(name: str, env: Any = MERGE, sector: SectorParams | None = None):
     """A controller by registry name (:data:`CONTROLLERS`) or by the path of a policy ``.zip``
-    (named by :func:`policy_label`), made for ``env`` (module docstring): a rule by
-    :func:`make_rule`; a policy flies either env as it was trained (a fixed-size policy only
-    its own slot count, which the stream's evaluator checks).
+    (named by :func:`policy_label`), made for ``env`` (module docstring) and ``sector`` (the
+    sector flown, for the rules that plan with its dynamics): a rule by :func:`make_rule`; a
+    policy flies either env as it was trained (a fixed-size policy only its own slot count,
+    which the stream's evaluator checks).
 
     Raises ``ValueError`` for an unknown name or env, or a policy file that does not load
     (naming the file and what was looked for)."""
     if name in RULE_NAMES:
-        return make_rule(name, env)
+        return make_rule(name, env, sector=sector)
     env_id(env)  # an unknown env fails here
     if name in CONTROLLERS:
         ctl = load_policy(pretrained_path(CONTROLLERS[name].stem))

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from uam.params import TrafficParams, check
+from uam.params import SectorParams, TrafficParams, check
 from uam.scenario import Scenario, sample_scenario
 from uam_baselines.controllers.registry import make_controller
 from uam_baselines.evaluation.evaluate import evaluate
@@ -50,6 +50,9 @@ class Condition:
         entry_speed: ``(aircraft index, speed)`` to change one aircraft's entry
             speed (the paper's Figure 11, aircraft ID 5 = index 4).
         label: free text carried into the records.
+        accel: the sector's ``SectorParams.accel`` [m/s^2] (None: the paper's instant
+            speed changes); every controller flies it, and the rules that plan with the
+            dynamics are made for it.
     """
 
     traffic: TrafficParams = field(default_factory=TrafficParams)
@@ -58,10 +61,22 @@ class Condition:
     blocked: str | None = None
     entry_speed: tuple[int, float] | None = None
     label: str = ""
+    accel: float | None = None
 
     def __post_init__(self) -> None:
         check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         check(self.blocked in (None, "random"), "blocked", "None or 'random'", self.blocked)
+        SectorParams(accel=self.accel)  # a bad accel is refused here, naming SectorParams.accel
+
+    @property
+    def sector(self) -> SectorParams:
+        """The sector flown."""
+        return SectorParams(accel=self.accel)
+
+    @property
+    def env_kwargs(self) -> dict:
+        """What every controller's env gets besides its own options."""
+        return {} if self.accel is None else {"accel": self.accel}
 
 
 def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> list[Scenario]:
@@ -77,13 +92,14 @@ def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> l
     return out
 
 
-_CACHE: dict[str, object] = {}
+_CACHE: dict[tuple[str, SectorParams], object] = {}
 
 
-def _controller(name: str):
-    ctl = _CACHE.get(name)
+def _controller(name: str, sector: SectorParams):
+    key = (name, sector)
+    ctl = _CACHE.get(key)
     if ctl is None:
-        ctl = _CACHE[name] = make_controller(name)
+        ctl = _CACHE[key] = make_controller(name, sector=sector)
     return ctl
 
 
@@ -97,7 +113,12 @@ def run_task(task: tuple[str, dict, int, int]) -> list[dict]:
     if cond_dict.get("entry_speed") is not None:
         cond_dict["entry_speed"] = tuple(cond_dict["entry_speed"])
     cond = Condition(**cond_dict)
-    recs = evaluate(_controller(name), scenarios_for(cond, start, stop), episode_offset=start)
+    recs = evaluate(
+        _controller(name, cond.sector),
+        scenarios_for(cond, start, stop),
+        env_kwargs=cond.env_kwargs,
+        episode_offset=start,
+    )
     for r in recs:
         r["controller"] = name
     return recs

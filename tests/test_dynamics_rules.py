@@ -1,0 +1,75 @@
+"""The rules under acceleration limits: the collapse of the rules that read the actual speed, the
+recovery of those that read the cleared speed, the time-based scheduler, and the commands' flags."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import uam
+from uam_baselines.controllers.registry import CONTROLLERS, DEFAULT_COMPARISON, make_controller
+from uam_baselines.controllers.rules import FCFS, TimeBased
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.runner import Condition, run_conditions
+
+SCENARIOS = uam.sample_scenarios(5, 300)  # not the comparison's seed (2023)
+
+
+def fly(ctl, accel, scenarios=SCENARIOS):
+    recs = evaluate(ctl, scenarios, env_kwargs={"accel": accel, **ctl.env_kwargs}, progress=False)
+    success = np.mean([r["success"] for r in recs])
+    crossing = np.mean([r["mean_crossing_time"] for r in recs if r["success"]])
+    return success, crossing, np.mean([r["commands_per_aircraft"] for r in recs])
+
+
+def test_at_1_m_s2_fcfs_on_the_actual_speed_collapses_and_the_cleared_speed_recovers_it():
+    sector = uam.SectorParams(accel=1.0)
+    s_actual, _, cmd_actual = fly(FCFS(sector), 1.0)
+    s_cleared, _, cmd_cleared = fly(FCFS(sector, observation="cleared"), 1.0)
+    assert s_actual < 0.6 and cmd_actual > 8  # it re-commands aircraft still accelerating
+    assert s_cleared >= 0.97 and cmd_cleared < 6
+
+
+def test_the_time_based_scheduler_holds_at_1_and_0_5_m_s2():
+    s, crossing, _ = fly(TimeBased(uam.SectorParams(accel=1.0)), 1.0)
+    assert s >= 0.99 and crossing <= 50.5  # the floor set by physics is 48.9 s
+    s, _, _ = fly(TimeBased(uam.SectorParams(accel=0.5)), 0.5)
+    assert s >= 0.98
+
+
+def test_without_lag_the_time_based_scheduler_is_fcfs_s_schedule():
+    s, crossing, _ = fly(TimeBased(), None)
+    s_f, crossing_f, cmd_f = fly(FCFS(), None)
+    assert s == 1.0 and s_f == 1.0 and abs(crossing - crossing_f) < 0.3
+    assert cmd_f == pytest.approx(4.0, abs=0.15)  # the decoded speeds on the grid (was 4.27 a aircraft)
+
+
+def test_registry_makes_the_rules_for_the_sector_flown():
+    for name in ("tbs", "fcfs-cleared", "mvp-cleared"):
+        assert CONTROLLERS[name].kind == "rule"
+    assert "tbs" in DEFAULT_COMPARISON
+    tbs = make_controller("tbs", sector=uam.SectorParams(accel=1.0))
+    assert isinstance(tbs, TimeBased) and tbs.accel == 1.0 and tbs.env_kwargs == {"observation": "cleared"}
+    assert make_controller("tbs").accel == np.inf
+    stream = make_controller("tbs", env="uam/MergeStream-v0")
+    assert stream.order == "merge"
+
+
+def test_a_condition_flies_every_controller_at_its_accel():
+    cond = Condition(seed=5, episodes=40, accel=1.0)
+    (recs,) = run_conditions(["fcfs", "tbs"], [cond], workers=1, progress=False)
+    by = {c: [r for r in recs if r["controller"] == c] for c in ("fcfs", "tbs")}
+    assert np.mean([r["success"] for r in by["tbs"]]) > np.mean([r["success"] for r in by["fcfs"]])
+    with pytest.raises(ValueError, match=r"SectorParams\.accel"):
+        Condition(accel=0.0)
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "fast", "nan"])
+def test_compare_accel_bad_value_exits_2_naming_the_flag(bad):
+    exe = Path(sys.executable).with_name("uam-compare")
+    r = subprocess.run([str(exe), "--quick", "--accel", bad], capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("uam-compare: error: argument --accel: must be a number > 0")
