@@ -29,8 +29,8 @@ from uam.params import LocalRewardParams, RewardParams, SectorParams, TrafficPar
         (lambda: LocalRewardParams(collision=1.0), "LocalRewardParams.collision"),
         (lambda: uam.traffic_preset("nowhere"), "preset"),
         (lambda: uam.scenario_preset("nowhere"), "preset"),
-        (lambda: uam.CentralizedController(n_aircraft=0), "n_aircraft"),
-        (lambda: uam.CentralizedController(warp_speed=3), "keyword arguments"),
+        (lambda: uam.CentralizedMergeEnv(n_aircraft=0), "n_aircraft"),
+        (lambda: uam.CentralizedMergeEnv(warp_speed=3), "keyword arguments"),
         (lambda: uam.MergeParallelEnv(k_intruders=0), "k_intruders"),
         (lambda: uam.MergeParallelEnv(render_mode="ascii"), "render_mode"),
         (lambda: uam.Scenario((165.0,), (165.0, 165.0), (1.0,), (50.0, 50.0)), "Scenario.arrival_times"),
@@ -54,7 +54,7 @@ def test_invalid_parameters(make, field):
 
 
 def _env_with(scenario, n=1):
-    env = uam.CentralizedController(n_aircraft=n)
+    env = uam.CentralizedMergeEnv(n_aircraft=n)
     env.reset(options={"scenario": scenario})
     return env
 
@@ -75,7 +75,7 @@ def test_invalid_scenarios_against_sector(scenario, field, allowed):
 
 def test_scenario_size_must_match_env():
     with pytest.raises(ValueError, match=r"options\['scenario'\] must be a scenario of 10 aircraft"):
-        uam.CentralizedController().reset(options={"scenario": uam.scenario_preset("verification")})
+        uam.CentralizedMergeEnv().reset(options={"scenario": uam.scenario_preset("verification")})
 
 
 def test_start_in_loss_of_separation():
@@ -86,7 +86,7 @@ def test_start_in_loss_of_separation():
 
 @pytest.mark.parametrize("action", [-1, 21, 2.5, "3", None, True])
 def test_centralized_action_outside_space(action):
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"^action must be an integer in \[0, 20\]"):
         env.step(action)
@@ -124,7 +124,7 @@ def test_numpy_scalars_are_accepted_and_stored_as_python_numbers():
     assert u.traffic.inter_arrival_mean == 15.0 and type(u.traffic.inter_arrival_mean) is float
     assert type(u.reward_params.beta_u) is float
     env.reset(seed=0)
-    c = uam.CentralizedController(n_aircraft=np.int64(4))
+    c = uam.CentralizedMergeEnv(n_aircraft=np.int64(4))
     assert c.n_aircraft == 4 and type(c.n_aircraft) is int and c.action_space.n == 9
     p = uam.MergeParallelEnv(n_aircraft=np.int64(4), k_intruders=np.int8(2))
     assert type(p.n_aircraft) is int and type(p.k) is int and p.observation_space("aircraft_0").shape == (14,)
@@ -145,9 +145,9 @@ def test_numpy_scalars_are_accepted_and_stored_as_python_numbers():
         (lambda: SectorParams(v_min=np.bool_(True)), "SectorParams.v_min"),
         (lambda: RewardParams(beta_u=True), "RewardParams.beta_u"),
         (lambda: LocalRewardParams(command=np.bool_(False)), "LocalRewardParams.command"),
-        (lambda: uam.CentralizedController(n_aircraft=True), "n_aircraft"),
-        (lambda: uam.CentralizedController(beta_s=True), "RewardParams.beta_s"),
-        (lambda: uam.CentralizedController(inter_arrival_mean=np.bool_(True)), "TrafficParams.inter_arrival_mean"),
+        (lambda: uam.CentralizedMergeEnv(n_aircraft=True), "n_aircraft"),
+        (lambda: uam.CentralizedMergeEnv(beta_s=True), "RewardParams.beta_s"),
+        (lambda: uam.CentralizedMergeEnv(inter_arrival_mean=np.bool_(True)), "TrafficParams.inter_arrival_mean"),
         (lambda: uam.MergeParallelEnv(n_aircraft=True), "n_aircraft"),
         (lambda: uam.MergeParallelEnv(k_intruders=True), "k_intruders"),
         (lambda: uam.MergeParallelEnv(k_intruders=np.bool_(True)), "k_intruders"),
@@ -174,8 +174,8 @@ def test_bools_are_not_numbers(make, field):
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: uam.CentralizedController(entry_speed=95.0),
-        lambda: uam.CentralizedController(entry_speed=20.0),
+        lambda: uam.CentralizedMergeEnv(entry_speed=95.0),
+        lambda: uam.CentralizedMergeEnv(entry_speed=20.0),
         lambda: gymnasium.make("uam/Merge-v0", entry_speed=100),
         lambda: uam.MergeParallelEnv(traffic=TrafficParams(entry_speed=25.0)),
         lambda: uam.MergeParallelEnv(sector=SectorParams(v_max=60.0), traffic=TrafficParams(entry_speed=70.0)),
@@ -188,7 +188,7 @@ def test_entry_speed_outside_the_envelope_fails_at_construction(make):
 
 def test_entry_speed_off_the_grid_is_flown():
     """The core steps commands from the entry speed and clips them to the envelope: no grid needed."""
-    env = uam.CentralizedController(entry_speed=55.0, n_aircraft=2)
+    env = uam.CentralizedMergeEnv(entry_speed=55.0, n_aircraft=2)
     env.reset(seed=0)
     while not env.sim.active[0]:
         env.step(0)
@@ -201,8 +201,8 @@ def test_entry_speed_off_the_grid_is_flown():
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: uam.CentralizedController(dt=5.0),  # min_inter_arrival 3 s
-        lambda: uam.CentralizedController(min_inter_arrival=2.0, dt=2.5),
+        lambda: uam.CentralizedMergeEnv(dt=5.0),  # min_inter_arrival 3 s
+        lambda: uam.CentralizedMergeEnv(min_inter_arrival=2.0, dt=2.5),
         lambda: uam.MergeParallelEnv(sector=SectorParams(dt=4.0)),
         lambda: gymnasium.make("uam/Merge-v0", dt=3.5),
     ],
@@ -214,12 +214,12 @@ def test_dt_longer_than_min_inter_arrival_is_refused(make):
 
 def test_dt_up_to_min_inter_arrival_flies():
     for kw in ({}, {"dt": 3.0}, {"dt": 2.0, "min_inter_arrival": 2.0}):
-        env = uam.CentralizedController(**kw)
+        env = uam.CentralizedMergeEnv(**kw)
         assert env.sector.dt <= env.traffic.min_inter_arrival
         env.reset(seed=0)
         while not env.step(0)[2]:
             pass
-    assert uam.CentralizedController().sector.dt == 1.0 and uam.TrafficParams().min_inter_arrival == 3.0
+    assert uam.CentralizedMergeEnv().sector.dt == 1.0 and uam.TrafficParams().min_inter_arrival == 3.0
 
 
 # -- actions: the same types for both envs --------------------------------------------------------------
@@ -250,7 +250,7 @@ BAD_ACTIONS = [
 
 
 def _central():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=0)
     while not env.sim.active.any():
         env.step(0)
@@ -298,7 +298,7 @@ def test_parallel_actions_must_be_a_dict(actions):
 
 @pytest.mark.parametrize("options", [[1], "scenario", 3, (("scenario", None),)], ids=repr)
 def test_reset_options_must_be_a_dict(options):
-    for env in (uam.CentralizedController(), uam.MergeParallelEnv()):
+    for env in (uam.CentralizedMergeEnv(), uam.MergeParallelEnv()):
         with pytest.raises(ValueError, match=r"^options must be None or a dict"):
             env.reset(seed=0, options=options)
         env.reset(seed=0, options={"unrelated": 1})  # other keys are ignored (PettingZoo's api_test passes some)
@@ -318,7 +318,7 @@ def _snapshot(env):
         "n_commands": sim.n_commands.copy(),
         "agents": list(getattr(env, "agents", [])),
     }
-    if isinstance(env, uam.CentralizedController):
+    if isinstance(env, uam.CentralizedMergeEnv):
         out.update(n_actions=env.n_actions, n_invalid=env.n_invalid, n_inactive=env.n_inactive)
         out["rng"] = env.np_random.bit_generator.state
     else:
@@ -352,7 +352,7 @@ def test_rejected_centralized_step_changes_nothing():
 
 
 def test_step_after_the_end_changes_no_counter():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=0)
     while not env.step(2)[2]:
         pass
@@ -394,7 +394,7 @@ def test_rejected_parallel_step_changes_nothing(skip_idle):
 
 
 def test_rejected_reset_options_change_nothing():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=0)
     env.step(0)
     before = _snapshot(env)

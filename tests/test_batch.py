@@ -80,7 +80,7 @@ def test_sub_env_i_is_the_single_env_seeded_s_plus_i():
     vec = MergeVectorEnv(num_envs=b)
     obs, _ = vec.reset(seed=s)
     for i in range(b):
-        single = uam.CentralizedController()
+        single = uam.CentralizedMergeEnv()
         o, _ = single.reset(seed=s + i)
         np.testing.assert_array_equal(obs[i], o)
         assert vec.sim.scenarios[i] == single.sim.scenario
@@ -103,7 +103,7 @@ def test_explicit_scenarios_blocked_placed_entry_speed(k):
     sc = _scenarios()[k]
     n = sc.n_aircraft
     vec = MergeVectorEnv(num_envs=3, n_aircraft=n)
-    singles = [uam.CentralizedController(n_aircraft=n) for _ in range(3)]
+    singles = [uam.CentralizedMergeEnv(n_aircraft=n) for _ in range(3)]
     obs, _ = vec.reset(seed=0, options={"scenario": sc})
     for e in singles:
         e.reset(seed=0, options={"scenario": sc})
@@ -185,7 +185,7 @@ def test_reset_mask_resets_only_those():
     _, info = vec.reset(seed=5, options={"reset_mask": np.array([False, True, False])})
     assert vec.sim.time[1] == 0 and vec.sim.time[0] == t[0] and vec.sim.time[2] == t[2]
     assert info["_commanded"].tolist() == [False, True, False]
-    single = uam.CentralizedController()
+    single = uam.CentralizedMergeEnv()
     single.reset(seed=6)  # sub-env 1 of seed 5
     assert vec.sim.scenarios[1] == single.sim.scenario
 
@@ -194,7 +194,7 @@ def test_unbatch_info_gives_the_single_env_info():
     from uam.vector import unbatch_info
 
     vec = MergeVectorEnv(num_envs=2)
-    single = uam.CentralizedController()
+    single = uam.CentralizedMergeEnv()
     vec.reset(seed=3)
     single.reset(seed=3)
     while True:
@@ -217,7 +217,7 @@ def test_sb3_vecenv_over_the_core_matches_dummyvecenv_of_single_envs():
 
     b = 4
     fast = MergeSB3VecEnv(b)
-    ref = DummyVecEnv([lambda: uam.CentralizedController() for _ in range(b)])
+    ref = DummyVecEnv([lambda: uam.CentralizedMergeEnv() for _ in range(b)])
     fast.seed(9)
     ref.seed(9)
     np.testing.assert_array_equal(fast.reset(), ref.reset())

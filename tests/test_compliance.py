@@ -67,7 +67,7 @@ def test_observation_sizes_and_spaces():
     assert vec.observation_space.shape == (3, 20) and vec.single_observation_space.shape == (20,)
     names = r"\['paper', 'compliance', 'cleared', 'cleared\+compliance'\]"
     with pytest.raises(ValueError, match=r"^observation must be one of " + names):
-        uam.CentralizedController(observation="x")
+        uam.CentralizedMergeEnv(observation="x")
     with pytest.raises(ValueError, match=r"^observation must be"):
         gymnasium.make_vec("uam/Merge-v0", num_envs=2, observation="memory")
     with pytest.raises(ValueError, match=r"^observation must be"):
@@ -115,7 +115,7 @@ def test_single_env_compliance_features(seed, n, blocked, p_cmd, p_invalid):
 
 def test_a_blocked_aircraft_shows_after_one_command():
     sc = uam.Scenario.placed(routes=(165.0, 195.0, 0.0), distances=(900.0, 400.0, 300.0), speeds=(50.0, 90.0, 30.0))
-    env = uam.CentralizedController(n_aircraft=3, observation="compliance")
+    env = uam.CentralizedMergeEnv(n_aircraft=3, observation="compliance")
     obs, _ = env.reset(options={"scenario": sc.with_blocked(0)})
     assert (obs[:9] != 0).any() and (obs[9:] == 0).all()  # in the sector, nothing commanded yet
     obs, *_ = env.step(2)  # speed up aircraft 0: blocked, the speed stays

@@ -29,7 +29,7 @@ def test_gymnasium_make_and_check_env():
 def test_sb3_check_env():
     from stable_baselines3.common.env_checker import check_env
 
-    check_env(uam.CentralizedController(), warn=True)
+    check_env(uam.CentralizedMergeEnv(), warn=True)
 
 
 def test_parallel_api():
@@ -61,7 +61,7 @@ def test_parallel_agents_join_on_arrival_and_leave_on_exit():
 
 
 def test_pickle_both_envs():
-    for env in (uam.MergeParallelEnv(), uam.CentralizedController()):
+    for env in (uam.MergeParallelEnv(), uam.CentralizedMergeEnv()):
         env.reset(seed=1)
         clone = pickle.loads(pickle.dumps(env))
         if isinstance(env, uam.MergeParallelEnv):
@@ -74,7 +74,7 @@ def test_pickle_both_envs():
 
 
 def _trajectory_central(seed):
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     out = [obs]
@@ -104,7 +104,7 @@ def test_same_seed_same_trajectory(traj):
 
 
 def test_seeded_reset_fixes_traffic():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=5)
     s1 = env.sim.scenario
     env.reset()
@@ -115,7 +115,7 @@ def test_seeded_reset_fixes_traffic():
 
 def test_explicit_scenario_is_flown():
     sc = uam.sample_scenarios(9, 1)[0]
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(options={"scenario": sc})
     assert env.sim.scenario is sc
     penv = uam.MergeParallelEnv()
@@ -127,7 +127,7 @@ def test_explicit_scenario_is_flown():
 
 def test_state_is_the_paper_observation():
     penv = uam.MergeParallelEnv()
-    cenv = uam.CentralizedController()
+    cenv = uam.CentralizedMergeEnv()
     sc = uam.sample_scenarios(4, 1)[0]
     penv.reset(options={"scenario": sc})
     cobs, _ = cenv.reset(options={"scenario": sc})
@@ -138,7 +138,7 @@ def test_state_is_the_paper_observation():
 
 
 def test_render_rgb_array_headless(tmp_path):
-    env = uam.CentralizedController(render_mode="rgb_array")
+    env = uam.CentralizedMergeEnv(render_mode="rgb_array")
     env.reset(seed=0)
     frames = []
     for _ in range(40):
@@ -225,7 +225,7 @@ def _types(info):
 
 
 def test_centralized_infos_type_stable():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     rng = np.random.default_rng(0)
     ends = 0
     _, info = env.reset(seed=0)
@@ -289,7 +289,7 @@ def test_parallel_infos_same_keys_every_step(skip_idle):
 # -- pickling after render, the legend -------------------------------------------------------------
 
 
-@pytest.mark.parametrize("make", [uam.CentralizedController, uam.MergeParallelEnv])
+@pytest.mark.parametrize("make", [uam.CentralizedMergeEnv, uam.MergeParallelEnv])
 def test_pickle_and_deepcopy_after_render(make):
     import copy
 
@@ -311,7 +311,7 @@ def test_pickle_and_deepcopy_after_render(make):
 def test_frames_carry_a_legend_and_a_scale_bar():
     from uam.render import _BG
 
-    env = uam.CentralizedController(render_mode="rgb_array")
+    env = uam.CentralizedMergeEnv(render_mode="rgb_array")
     env.reset(seed=0)  # t = 0: nobody in the sky, so nothing else is drawn in the corners
     frame = env.render()
     assert frame.shape == (640, 640, 3) and frame.dtype == np.uint8
@@ -360,3 +360,14 @@ def test_aircraft_arriving_as_the_episode_ends_is_not_reported():
         *_, term, trunc, _ = aec.last()
         aec.step(None if term or trunc else 1)
     assert not aec.agents
+
+
+def test_the_old_name_is_a_deprecated_alias_of_the_same_env():
+    import uam.centralized
+
+    with pytest.warns(DeprecationWarning, match="CentralizedMergeEnv"):
+        old = uam.CentralizedController
+    assert old is uam.CentralizedMergeEnv is uam.centralized.CentralizedMergeEnv
+    with pytest.warns(DeprecationWarning):
+        assert uam.centralized.CentralizedController is old
+    assert gymnasium.make("uam/Merge-v0").unwrapped.__class__ is uam.CentralizedMergeEnv

@@ -51,7 +51,7 @@ def test_the_default_objective_is_the_papers():
     envs = [
         gymnasium.make("uam/Merge-v0"),
         gymnasium.make("uam/Merge-v0", objective="paper"),
-        uam.CentralizedController(reward=RewardParams(objective="paper")),
+        uam.CentralizedMergeEnv(reward=RewardParams(objective="paper")),
     ]
     assert all(e.unwrapped.reward_params == rp for e in envs)
     rng = np.random.default_rng(1)
@@ -124,8 +124,8 @@ def test_single_env_terms_are_the_objectives_and_sum_to_the_reward(objective):
 
 def test_delay_separation_weight_and_the_papers_terms_agree_step_by_step():
     """With beta_sd = beta_s the delay objective's separation and action terms are the paper's."""
-    paper = uam.CentralizedController()
-    delay = uam.CentralizedController(objective="delay", beta_sd=-0.005, beta_t=-0.5, loss_penalty=3.0)
+    paper = uam.CentralizedMergeEnv()
+    delay = uam.CentralizedMergeEnv(objective="delay", beta_sd=-0.005, beta_t=-0.5, loss_penalty=3.0)
     rng = np.random.default_rng(5)
     seen_sep = False
     for ep in range(3):
@@ -150,7 +150,7 @@ def test_aircraft_placed_at_reset_are_charged_from_the_first_step():
     that arrives during the episode is charged exactly its crossing time; one placed in the
     sector at reset (t = 0, no reward) one step less: sum = beta_t (sum of crossings - dt * placed)."""
     sc = uam.scenario_preset("verification")
-    env = uam.CentralizedController(n_aircraft=sc.n_aircraft, objective="delay")
+    env = uam.CentralizedMergeEnv(n_aircraft=sc.n_aircraft, objective="delay")
     _, info = env.reset(options={"scenario": sc})
     placed = int(info["active"].sum())
     assert placed == sc.n_aircraft == 3

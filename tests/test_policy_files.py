@@ -92,7 +92,7 @@ def test_tampered_data_member_runs_nothing(tmp_path, stem):
     assert not marker.exists(), "loading the policy ran code from its data member"
     assert ctl.name == "shared"
     if ctl.kind == "centralized":
-        env = uam.CentralizedController()
+        env = uam.CentralizedMergeEnv()
         obs, _ = env.reset(seed=1)
         assert ctl.act(obs[None], env.action_masks()[None]).shape == (1,)
     else:
@@ -296,7 +296,7 @@ def test_run_folder_models_and_checkpoints_load_with_the_runs_card(run):
     ]:
         ctl = make_controller(str(run / rel))
         assert ctl.kind == "centralized" and ctl.name == label and ctl.n_aircraft == 10
-        env = uam.CentralizedController()
+        env = uam.CentralizedMergeEnv()
         obs, _ = env.reset(seed=0)
         assert ctl.act(obs[None], env.action_masks()[None]).shape == (1,)
 

@@ -115,7 +115,7 @@ def _observations(ctl, n: int = 400):
     rng = np.random.default_rng(7)
     obs, masks = [], []
     if ctl.kind == "centralized":
-        env = uam.CentralizedController(**ctl.env_kwargs)
+        env = uam.CentralizedMergeEnv(**ctl.env_kwargs)
         for seed in range(50):
             o, _ = env.reset(seed=seed)
             term = False

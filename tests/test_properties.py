@@ -41,7 +41,7 @@ traffic = st.builds(
 @settings(max_examples=60, deadline=None)
 @given(traffic=traffic, seed=st.integers(0, 2**31 - 1))
 def test_centralized_invariants(traffic, seed):
-    env = uam.CentralizedController(traffic=traffic)
+    env = uam.CentralizedMergeEnv(traffic=traffic)
     obs, info = env.reset(seed=seed)
     sim, sec = env.sim, env.sector
     n = traffic.n_aircraft

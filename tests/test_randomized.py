@@ -249,7 +249,7 @@ def test_perturbed_speeds_outside_the_envelope_are_refused_at_construction(speed
     TrafficParams(**kw)  # positive speeds are fine for the dataclass; the sector decides
     pattern = r"^TrafficParams\.perturbed_entry_speeds must be speeds in the envelope"
     for make in (
-        lambda: uam.CentralizedController(**kw),
+        lambda: uam.CentralizedMergeEnv(**kw),
         lambda: gymnasium.make("uam/Merge-v0", **kw),
         lambda: gymnasium.make_vec("uam/Merge-v0", num_envs=2, **kw),
         lambda: uam.MergeParallelEnv(traffic=TrafficParams(**kw)),
@@ -259,9 +259,9 @@ def test_perturbed_speeds_outside_the_envelope_are_refused_at_construction(speed
 
 
 def test_the_preset_needs_a_sector_that_fits_its_speeds():
-    uam.CentralizedController(traffic=uam.traffic_preset("randomized")).reset(seed=0)  # fits the paper's
+    uam.CentralizedMergeEnv(traffic=uam.traffic_preset("randomized")).reset(seed=0)  # fits the paper's
     with pytest.raises(ValueError, match=r"^TrafficParams\.perturbed_entry_speeds must be"):
-        uam.CentralizedController(sector=SectorParams(v_max=80.0), traffic=uam.traffic_preset("randomized"))
+        uam.CentralizedMergeEnv(sector=SectorParams(v_max=80.0), traffic=uam.traffic_preset("randomized"))
 
 
 def test_the_slowest_entry_speed_sets_the_minimum_gap():

@@ -50,7 +50,7 @@ def test_mvp_resolves_most_conflicts(training_set):
 
 def test_rules_use_only_the_observation():
     """The same observation gives the same command, whatever env it came from."""
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     obs, _ = env.reset(seed=2)
     for _ in range(40):
         obs, *_ = env.step(int(FCFS().act(obs[None])[0]))

@@ -163,7 +163,7 @@ def fly(n_aircraft: int, sector: SectorParams, n_episodes: int, seed: int) -> np
     drivers = [None, RefFCFS(sector), RefMVP(sector), RefFCFS(sector, headway=1.0), RefMVP(sector, r_protect=300.0)]
     out = []
     for ep in range(n_episodes):
-        env = uam.CentralizedController(n_aircraft=n_aircraft, sector=sector, inter_arrival_mean=[20.0, 10.0][ep % 2])
+        env = uam.CentralizedMergeEnv(n_aircraft=n_aircraft, sector=sector, inter_arrival_mean=[20.0, 10.0][ep % 2])
         obs, _ = env.reset(seed=seed * 1000 + ep)
         driver = drivers[ep % len(drivers)]
         eps = [1.0, 0.2, 0.0][ep % 3]  # share of random commands
@@ -277,7 +277,7 @@ def test_batched_act_equals_the_per_observation_code(observations, n, rule, kwar
 
 
 def test_one_observation_and_no_action():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     obs, _ = env.reset(seed=3)
     for rule in (FCFS(), MVP(), NoAction()):
         assert rule.act(obs).shape == (1,)

@@ -10,7 +10,7 @@ from uam.metrics import wilson_interval
 
 def test_paper_verification_step():
     """Part III ch. 2: one step from the hand-computed situation, 'speed up aircraft 3'."""
-    env = uam.CentralizedController(n_aircraft=3)
+    env = uam.CentralizedMergeEnv(n_aircraft=3)
     env.reset(seed=0, options={"scenario": uam.scenario_preset("verification")})
     obs, reward, term, trunc, info = env.step(6)  # 2 * 2 + 2: speed up aircraft index 2
     expected = [-1, 1, -0.34, -1, 0.67, -0.97, -0.08, 0.33, 0.26]
@@ -86,7 +86,7 @@ def test_merge_carries_remainder_onto_exit_route():
 
 def test_collision_ends_episode_for_everyone():
     sc = uam.Scenario.placed(routes=[165.0, 195.0, 165.0], distances=[300.0, 300.0, 1500.0], speeds=[50.0, 50.0, 50.0])
-    env = uam.CentralizedController(n_aircraft=3)
+    env = uam.CentralizedMergeEnv(n_aircraft=3)
     env.reset(options={"scenario": sc})
     steps = 0
     while steps < 10:
@@ -102,7 +102,7 @@ def test_collision_ends_episode_for_everyone():
 
 
 def test_success_reward_and_info():
-    env = uam.CentralizedController(n_aircraft=1)
+    env = uam.CentralizedMergeEnv(n_aircraft=1)
     sc = uam.Scenario(entry_angles=(90.0,), routes=(90.0,), arrival_times=(5.0,), entry_speeds=(50.0,))
     env.reset(options={"scenario": sc})
     steps = 0
@@ -120,7 +120,7 @@ def test_commands_to_inactive_and_blocked_change_nothing_but_count():
     sc = uam.Scenario.placed(
         routes=[165.0, 195.0], distances=[1000.0, 1500.0], speeds=[50.0, 50.0], blocked=[False, True]
     )
-    env = uam.CentralizedController(n_aircraft=2)
+    env = uam.CentralizedMergeEnv(n_aircraft=2)
     env.reset(options={"scenario": sc})
     _, r, _, _, info = env.step(4)  # speed up blocked aircraft 1
     assert env.sim.speed.tolist() == [50.0, 50.0]
@@ -136,7 +136,7 @@ def test_commands_to_inactive_and_blocked_change_nothing_but_count():
 
 
 def test_action_masks_convention():
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=4)
     for _ in range(60):
         m = env.action_masks()
@@ -152,7 +152,7 @@ def test_action_masks_convention():
 
 def test_invalid_and_inactive_command_counts():
     sc = uam.Scenario(entry_angles=(90.0,), routes=(90.0, 90.0), arrival_times=(0.0, 50.0), entry_speeds=(90.0, 50.0))
-    env = uam.CentralizedController(n_aircraft=2)
+    env = uam.CentralizedMergeEnv(n_aircraft=2)
     env.reset(options={"scenario": sc})
     env.step(4)  # speed up aircraft 1: not arrived yet
     env.step(2)  # speed up aircraft 0: already at 90 m/s
@@ -169,7 +169,7 @@ def test_reward_components_are_read_only_and_copy_cheaply():
     import copy
     import pickle
 
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     env.reset(seed=0)
     *_, info = env.step(0)
     c = info["reward_components"]
@@ -187,7 +187,7 @@ def test_centralized_env_flies_the_core_exactly():
 
     rng = np.random.default_rng(8)
     for sc in uam.sample_scenarios(21, 5):
-        env = uam.CentralizedController()
+        env = uam.CentralizedMergeEnv()
         obs, info = env.reset(options={"scenario": sc})
         sim = MergeSim()
         sim.reset(sc)

@@ -150,7 +150,7 @@ def test_dagger_in_the_stream_writes_a_size_free_policy(stream_run):
         m = stream_metrics(recs, sector)
         assert m["aircraft"] > 20 and m["throughput_per_hour"] > 0
     # and on the paper's episodes, whose N = 10 is not its training S
-    env = uam.CentralizedController()
+    env = uam.CentralizedMergeEnv()
     obs, _ = env.reset(seed=0)
     done, n = False, 0
     while not done:

@@ -52,7 +52,7 @@ class MergeParallelEnv(ParallelEnv):
     is empty only once the episode is over.
 
     With ``skip_idle=False`` every ``dt`` is a step, empty sky included (the mode
-    :class:`~uam.centralized.CentralizedController` flies, and a frame every
+    :class:`~uam.centralized.CentralizedMergeEnv` flies, and a frame every
     second for replays). So that ``agents`` is still empty only once the episode
     is over (PettingZoo's contract, and what ``parallel_to_aec`` needs), every
     aircraft that has not finished is an agent from reset on: one that has not
@@ -98,7 +98,7 @@ class MergeParallelEnv(ParallelEnv):
     ## Action Space
     ``Discrete(3)`` per aircraft: 0 = slow down by ``v_step``, 1 = hold, 2 = speed up.
     An action is a Python int, a numpy integer scalar or a 0-d integer array
-    (the same types :class:`~uam.centralized.CentralizedController` accepts);
+    (the same types :class:`~uam.centralized.CentralizedMergeEnv` accepts);
     bools, floats (even integral ones), strings and ``None`` raise ``ValueError``,
     as does an ``actions`` argument that is not a dict (mapping) keyed by agents
     now in ``agents``. Agents left out of ``actions`` hold their speed. A rejected

@@ -36,7 +36,7 @@ __all__ = ["MergeVectorEnv", "unbatch_info"]
 class MergeVectorEnv(CentralizedVectorEnv):
     """``num_envs`` copies of ``uam/Merge-v0`` advanced together.
 
-    Sub-env i behaves exactly as a :class:`uam.CentralizedController` with the
+    Sub-env i behaves exactly as a :class:`uam.CentralizedMergeEnv` with the
     same arguments: step by step the same observations, rewards, terminations
     and infos (batched as :class:`gymnasium.vector.SyncVectorEnv` batches them:
     each key an array over sub-envs with a ``"_key"`` mask; the terminal-only
@@ -61,7 +61,7 @@ class MergeVectorEnv(CentralizedVectorEnv):
     ## Arguments
     ``num_envs``, ``autoreset_mode``, ``backend`` (``"auto"``: compiled loops if
     numba is installed, else numpy; identical results), and everything
-    :class:`uam.CentralizedController` takes (``n_aircraft``, ``sector``,
+    :class:`uam.CentralizedMergeEnv` takes (``n_aircraft``, ``sector``,
     ``traffic``, ``reward``, field overrides), checked the same way. Rendering
     is not offered (render one sub-env with a single env and its scenario).
     ``reset(options=...)``: ``{"reset_mask": bool array}`` resets only those

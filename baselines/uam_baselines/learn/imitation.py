@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from uam.centralized import OBSERVATIONS, CentralizedController, observation_size
+from uam.centralized import OBSERVATIONS, CentralizedMergeEnv, observation_size
 from uam.metrics import stream_metrics, summarize
 from uam.params import OBJECTIVES, SectorParams, StreamParams, TrafficParams, check
 from uam.scenario import sample_scenarios
@@ -195,7 +195,7 @@ class ImitationConfig:
             return
         if self.traffic.n_aircraft != self.n_aircraft:
             self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
-        CentralizedController(**self.env_arguments()).close()  # the traffic must fit the sector
+        CentralizedMergeEnv(**self.env_arguments()).close()  # the traffic must fit the sector
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
@@ -262,7 +262,7 @@ def _new_model(cfg: ImitationConfig):
     if cfg.env == "stream":
         spaces = DummyVecEnv([lambda: MergeStreamEnv(**cfg.env_arguments())])
     else:
-        spaces = DummyVecEnv([lambda: CentralizedController(**cfg.env_arguments())])
+        spaces = DummyVecEnv([lambda: CentralizedMergeEnv(**cfg.env_arguments())])
     entry = cfg.policy_entry()
     act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
     kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)

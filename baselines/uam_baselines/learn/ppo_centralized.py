@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from uam.centralized import CentralizedController, observation_size
+from uam.centralized import CentralizedMergeEnv, observation_size
 from uam.params import check
 from uam.scenario import sample_scenarios
 from uam_baselines.controllers.learned import SB3Centralized
@@ -83,7 +83,7 @@ class CentralizedConfig(PPOConfig):
         self.initial_policy()  # a bad file fails here, before any work
 
     def env_arguments(self) -> dict:
-        """Keywords of :class:`uam.CentralizedController` for this recipe."""
+        """Keywords of :class:`uam.CentralizedMergeEnv` for this recipe."""
         return {"n_aircraft": self.n_aircraft, "traffic": self.traffic, **self.env_kwargs}
 
     def initial_policy(self):
@@ -128,8 +128,8 @@ class CentralizedConfig(PPOConfig):
         return spec, state
 
 
-def make_env(cfg: CentralizedConfig) -> CentralizedController:
-    return CentralizedController(**cfg.env_arguments())
+def make_env(cfg: CentralizedConfig) -> CentralizedMergeEnv:
+    return CentralizedMergeEnv(**cfg.env_arguments())
 
 
 def make_vec_env(cfg: CentralizedConfig):

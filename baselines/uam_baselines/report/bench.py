@@ -16,7 +16,7 @@ import gymnasium
 import numpy as np
 
 import uam  # noqa: F401  (registers the gymnasium ids)
-from uam.centralized import CentralizedController
+from uam.centralized import CentralizedMergeEnv
 from uam.core import MergeSim
 from uam.metrics import stream_metrics
 from uam.parallel import MergeParallelEnv
@@ -60,7 +60,7 @@ def bench_core(steps: int = 100_000, seed: int = 0) -> float:
 
 
 def bench_centralized(steps: int = 100_000, seed: int = 0) -> float:
-    env = CentralizedController()
+    env = CentralizedMergeEnv()
     env.reset(seed=seed)
     acts = np.random.default_rng(seed).integers(0, env.action_space.n, size=steps).tolist()
     t = time.perf_counter()
