@@ -3,7 +3,9 @@
 ``RefFCFS`` and ``RefMVP`` below are copies of the per-observation ``act_one``
 implementations (baselines/uam_baselines/controllers/rules.py before batching; the decision code
 unchanged, docstrings and argument checks left out); they define the
-behaviour, including every tie-break. numpy's default ``argsort`` is not stable
+behaviour, including every tie-break. One change since: both read the speeds they
+judge commands by snapped to the speed grid (``_on_grid``), as the rules now decode
+them (float32's 80.0000006 read as faster than a plan of 80 m/s). numpy's default ``argsort`` is not stable
 on SIMD builds, so the MVP tie order is the one that sort gives, not slot order. The observations are real flown
 states (random, rule-driven and uncontrolled episodes; N = 2, 3, 10; two
 sectors) plus synthetic edge cases (coincident aircraft, grid and limit speeds).
@@ -21,6 +23,11 @@ from uam_baselines.controllers.rules import FCFS, MVP, NoAction
 
 # ----------------------------------------------------------------------------
 # Reference: the per-observation implementation, copied unchanged.
+
+
+def _on_grid(v: np.ndarray, s: SectorParams) -> np.ndarray:
+    g = s.v_min + np.round((v - s.v_min) / s.v_step) * s.v_step
+    return np.where(np.abs(v - g) < 1e-3, g, v)
 
 
 def _encode(i: int, delta: int) -> int:
@@ -62,12 +69,13 @@ class RefFCFS:
     def act_one(self, obs: np.ndarray) -> int:
         st = decode_observation(obs, self.sector)
         target, order = self.targets(st)
-        down = [i for i in order if target[i] < st["speed"][i] - 1e-9]
+        cleared = _on_grid(st["speed"], self.sector)
+        down = [i for i in order if target[i] < cleared[i] - 1e-9]
         if down:
             tte = [st["distance"][i] / st["speed"][i] if not st["on_exit"][i] else -1.0 for i in down]
             return _encode(down[int(np.argmin(tte))], -1)
         for i in order:
-            if target[i] > st["speed"][i] + 1e-9:
+            if target[i] > cleared[i] + 1e-9:
                 return _encode(i, +1)
         return 0
 
@@ -89,7 +97,7 @@ class RefMVP:
         on_exit = st["on_exit"][idx]
         ux = np.where(on_exit, 1.0, -np.cos(t))
         uy = np.where(on_exit, 0.0, -np.sin(t))
-        v = st["speed"][idx]
+        v = _on_grid(st["speed"], s)[idx]
         px, py = st["x"][idx], st["y"][idx]
         vx, vy = v * ux, v * uy
         dv = np.zeros(idx.size)  # requested speed change along track [m/s]
