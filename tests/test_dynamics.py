@@ -163,3 +163,13 @@ def test_bad_accel_is_refused_naming_the_field(bad):
         uam.SectorParams(accel=bad)
     with pytest.raises(ValueError, match=r"SectorParams\.accel"):
         gymnasium.make("uam/Merge-v0", accel=bad)
+
+
+def test_the_parallel_env_takes_the_sector_fields_as_keywords():
+    env = uam.MergeParallelEnv(accel=1.0, k_intruders=2)
+    assert env.sector.accel == 1.0
+    assert uam.MergeParallelEnv(stream=True, accel=2.0, demand=300).sector.accel == 2.0
+    with pytest.raises(ValueError, match=r"^SectorParams\.accel"):
+        uam.MergeParallelEnv(accel=0)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'acel'"):
+        uam.MergeParallelEnv(acel=1.0)

@@ -35,6 +35,9 @@ __all__ = ["MergeParallelEnv", "MergeStreamParallelEnv", "global_observation", "
 
 _NONE = np.empty(0, dtype=np.int64)
 _STREAM_FIELDS = tuple(f.name for f in fields(StreamParams))
+_PARAM_FIELDS = frozenset(f.name for cls in (SectorParams, TrafficParams, RewardParams) for f in fields(cls)) - {
+    "n_aircraft"
+}
 
 
 class MergeParallelEnv(ParallelEnv):
@@ -164,7 +167,8 @@ class MergeParallelEnv(ParallelEnv):
     ``team_reward``, ``skip_idle`` (bools), ``render_mode`` (``"rgb_array"`` or
     ``"human"``), ``stream`` (None or False: the paper's episodes; True or a
     :class:`uam.StreamParams`: stream mode) and the ``StreamParams`` fields as keywords
-    (stream mode only). Numbers may be Python or numpy scalars (stored as Python
+    (stream mode only); any field of ``SectorParams``, ``TrafficParams`` or
+    ``RewardParams`` as a keyword too (``accel=1.0``, ``inter_arrival_mean=10``, ...). Numbers may be Python or numpy scalars (stored as Python
     int/float); bools are refused where a number is expected. ``traffic`` must fit
     the sector: ``entry_speed`` in ``[v_min, v_max]`` and ``dt <= min_inter_arrival``
     (``ValueError`` at construction otherwise).
@@ -210,9 +214,12 @@ class MergeParallelEnv(ParallelEnv):
         skip_idle: bool = True,
         render_mode: str | None = None,
         stream: StreamParams | bool | None = None,
-        **stream_fields: Any,
+        **fields_given: Any,
     ):
-        self.stream = _stream_params(stream, stream_fields)
+        for k in fields_given:
+            if k not in _STREAM_FIELDS and k not in _PARAM_FIELDS:
+                raise TypeError(f"MergeParallelEnv.__init__() got an unexpected keyword argument {k!r}")
+        self.stream = _stream_params(stream, {k: v for k, v in fields_given.items() if k in _STREAM_FIELDS})
         for name, value, cls in (
             ("sector", sector, SectorParams),
             ("traffic", traffic, TrafficParams),
@@ -220,8 +227,14 @@ class MergeParallelEnv(ParallelEnv):
             ("local_reward", local_reward, LocalRewardParams),
         ):
             check(value is None or isinstance(value, cls), name, f"None or a uam.{cls.__name__}", value)
-        self.sector = sector or SectorParams()
-        traffic = traffic or TrafficParams()
+        # a field of SectorParams, TrafficParams or RewardParams as a keyword (accel=1.0, ...)
+        p = with_overrides(
+            {k: v for k, v in fields_given.items() if k in _PARAM_FIELDS},
+            sector=sector or SectorParams(),
+            traffic=traffic or TrafficParams(),
+            reward=reward or RewardParams(),
+        )
+        self.sector, traffic, reward = p["sector"], p["traffic"], p["reward"]
         self._check_mode(n_aircraft, skip_idle)
         if n_aircraft is not None:
             n_aircraft = as_int(n_aircraft, "n_aircraft", "an integer >= 1")
@@ -795,9 +808,6 @@ def _nz(a: np.ndarray) -> np.ndarray:
 
 def _stream_params(stream: Any, fields_given: dict[str, Any]) -> StreamParams | None:
     """The env's :class:`StreamParams` (None in the paper's mode) from ``stream`` and the flat fields."""
-    for k in fields_given:
-        if k not in _STREAM_FIELDS:
-            raise TypeError(f"MergeParallelEnv.__init__() got an unexpected keyword argument {k!r}")
     check(
         stream is None or isinstance(stream, (bool, np.bool_, StreamParams)),
         "stream",
