@@ -168,9 +168,9 @@ class MergeParallelEnv(ParallelEnv):
     ``"human"``), ``stream`` (None or False: the paper's episodes; True or a
     :class:`uam.StreamParams`: stream mode) and the ``StreamParams`` fields as keywords
     (stream mode only); any field of ``SectorParams``, ``TrafficParams`` or
-    ``RewardParams`` as a keyword too (``accel=1.0``, ``inter_arrival_mean=10``, ...). Numbers may be Python or numpy scalars (stored as Python
-    int/float); bools are refused where a number is expected. ``traffic`` must fit
-    the sector: ``entry_speed`` in ``[v_min, v_max]`` and ``dt <= min_inter_arrival``
+    ``RewardParams`` as a keyword too (``accel=1.0``, ``inter_arrival_mean=10``, ...).
+    Numbers may be Python or numpy scalars (stored as Python int/float); bools are
+    refused where a number is expected. ``traffic`` must fit the sector: ``entry_speed`` in ``[v_min, v_max]`` and ``dt <= min_inter_arrival``
     (``ValueError`` at construction otherwise).
     ``reset(options={"scenario": Scenario})`` flies an explicit scenario; ``options``
     must be ``None`` or a dict (other keys are ignored).

@@ -39,6 +39,7 @@ from uam.centralized import OBSERVATIONS, CentralizedMergeEnv, observation_size
 from uam.metrics import stream_metrics, summarize
 from uam.params import OBJECTIVES, SectorParams, StreamParams, TrafficParams, check
 from uam.scenario import sample_scenarios
+from uam.step import observation_blocks
 from uam.stream import sample_streams
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv, stream_arguments
 from uam.vector import MergeVectorEnv
@@ -46,7 +47,7 @@ from uam_baselines.controllers.learned import SB3Centralized
 from uam_baselines.controllers.registry import MERGE, STREAM, make_rule
 from uam_baselines.evaluation.evaluate import evaluate
 from uam_baselines.evaluation.stream_centralized import fly_streams
-from uam_baselines.flags import config_field
+from uam_baselines.flags import accel_value, config_field
 from uam_baselines.learn.config import EVAL_COLUMNS, EVAL_SEED, check_counts
 from uam_baselines.learn.runs import (
     EvaluationLog,
@@ -64,7 +65,7 @@ from uam_baselines.policies.policy_io import read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
-EXPERTS = ("fcfs", "fcfs-blockage", "mvp")
+EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared")
 """The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
@@ -134,6 +135,12 @@ class ImitationConfig:
     eval_streams: int = config_field(
         16, "held-out seeded streams evaluated after every round (stream; demand as in training)"
     )
+    accel: float | None = config_field(
+        None,
+        "speed changes take time: the speed follows a command at most ACCEL m/s^2 (SectorParams.accel) in "
+        "training, in the evaluations and in the card's env; 'inf' or omitted: the paper's instant change",
+        type=accel_value,
+    )
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
 
@@ -157,6 +164,7 @@ class ImitationConfig:
         n = "ImitationConfig"
         check_counts(self)
         check(self.expert in EXPERTS, f"{n}.expert", f"one of {list(EXPERTS)}", self.expert)
+        SectorParams(accel=self.accel)  # refused here, naming SectorParams.accel
         check(self.observation in OBSERVATIONS, f"{n}.observation", f"one of {list(OBSERVATIONS)}", self.observation)
         check(self.objective in OBJECTIVES, f"{n}.objective", f"one of {sorted(OBJECTIVES)}", self.objective)
         check(0 <= self.expert_share < 1, f"{n}.expert_share", "in [0, 1)", self.expert_share)
@@ -200,7 +208,8 @@ class ImitationConfig:
     @property
     def env_kwargs(self) -> dict[str, Any]:
         """The ``uam/Merge-v0`` options the policy flies (written to its card)."""
-        return {"observation": self.observation, "objective": self.objective}
+        dyn = {} if self.accel is None else {"accel": self.accel}
+        return {"observation": self.observation, "objective": self.objective, **dyn}
 
     def env_arguments(self) -> dict[str, Any]:
         if self.env == "stream":
@@ -214,7 +223,7 @@ class ImitationConfig:
     def policy_entry(self) -> dict[str, Any]:
         """The card's ``"policy"`` entry (what a loader rebuilds the network from)."""
         if self.encoder == "equivariant":
-            per = 3 if self.observation == "paper" else 5
+            per = 3 + len(observation_blocks(self.observation))
             fe = {"class": "SlotEquivariant", "per_slot": per, "embed": self.embed, "heads": self.heads}
             fe["layers"] = self.layers
             return policy_card_entry([], fe, self.activation)
@@ -246,12 +255,12 @@ def _stream_evaluation(controller, scenarios, stream: StreamParams, traffic: Tra
     }
 
 
-def make_expert(name: str, observation: str, env: str = MERGE):
+def make_expert(name: str, observation: str, env: str = MERGE, sector: SectorParams | None = None):
     """The rule ``name`` (one of :data:`EXPERTS`) reading ``observation``, made for ``env``
     (:func:`uam_baselines.controllers.registry.make_rule`: in the stream it orders the slots by
-    position)."""
+    position) and ``sector`` (its dynamics, which the time-based scheduler plans with)."""
     check(name in EXPERTS, "expert", f"one of {list(EXPERTS)}", name)
-    return make_rule(name, env, observation)
+    return make_rule(name, env, observation, sector=sector)
 
 
 def _new_model(cfg: ImitationConfig):
@@ -408,7 +417,7 @@ def train_imitation(
     # it all the same (a privileged expert): the env keeps them, the policy gets the first 3N values
     expert_obs = "compliance" if cfg.expert == "fcfs-blockage" else cfg.observation
     stream = cfg.env == "stream"
-    expert = make_expert(cfg.expert, expert_obs, STREAM if stream else MERGE)
+    expert = make_expert(cfg.expert, expert_obs, STREAM if stream else MERGE, SectorParams(accel=cfg.accel))
     env_kwargs = cfg.env_kwargs
     vec_cls = MergeStreamVectorEnv if stream else MergeVectorEnv
     venv = vec_cls(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})

@@ -241,8 +241,8 @@ def _features_extractor(card_path, name: str, v) -> dict | None:
         return {"class": "SlotAttention", "slots": slots, "embed": embed, "heads": heads, "layers": layers}
     if v["class"] == "SlotEquivariant":
         per = v.get("per_slot")
-        if per not in (3, 5) or type(per) is not int:
-            raise _bad(card_path, f"{name}.per_slot", "3 (paper observation) or 5 (compliance)", per)
+        if per not in (3, 4, 5, 6) or type(per) is not int:
+            raise _bad(card_path, f"{name}.per_slot", "3, 4, 5 or 6 (uam.step.observation_blocks)", per)
         embed = _pos_int(card_path, f"{name}.embed", v.get("embed"), MAX_WIDTH)
         heads = _pos_int(card_path, f"{name}.heads", v.get("heads"), 64)
         layers = _pos_int(card_path, f"{name}.layers", v.get("layers"), MAX_LAYERS)

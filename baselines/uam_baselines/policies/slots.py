@@ -24,6 +24,20 @@ from uam.params import check
 __all__ = ["SlotAttention", "SlotEquivariant", "SlotPolicy"]
 
 
+PER_SLOT = (3, 4, 5, 6)
+"""Values per slot of the centralized observations (:data:`uam.step.OBSERVATIONS`)."""
+
+
+def per_slot_values(obs: torch.Tensor, n: int, per_slot: int) -> torch.Tensor:
+    """``(B, N, per_slot)``: each slot's Eq. 20 values, then its value of each block that follows
+    them (:func:`uam.step.observation_blocks`: cleared speed, last command, followed)."""
+    x = obs[:, : 3 * n].reshape(obs.shape[0], n, 3)
+    if per_slot == 3:
+        return x
+    blocks = [obs[:, (3 + j) * n : (4 + j) * n, None] for j in range(per_slot - 3)]
+    return torch.cat([x, *blocks], dim=-1)
+
+
 class SlotAttention(BaseFeaturesExtractor):
     """Self-attention over the N slots of a centralized observation (module docstring).
 
@@ -39,7 +53,12 @@ class SlotAttention(BaseFeaturesExtractor):
         self, observation_space: gymnasium.spaces.Box, slots: int, embed: int = 64, heads: int = 4, layers: int = 2
     ):
         d = int(observation_space.shape[0])
-        check(d in (3 * slots, 5 * slots), "observation_space", f"3 N or 5 N values for N = {slots} slots", d)
+        check(
+            d in tuple(k * slots for k in PER_SLOT),
+            "observation_space",
+            f"3 N to 6 N values for N = {slots} slots (uam.step.observation_size)",
+            d,
+        )
         check(embed % heads == 0, "SlotAttention.embed", f"a multiple of heads ({heads})", embed)
         super().__init__(observation_space, features_dim=(slots + 1) * embed)
         self.slots = slots
@@ -53,10 +72,7 @@ class SlotAttention(BaseFeaturesExtractor):
         """``(B, N, F + N)``: each slot's values (Eq. 20's three, then ``last`` and ``followed``)
         and its one-hot slot number."""
         b, n = obs.shape[0], self.slots
-        x = obs[:, : 3 * n].reshape(b, n, 3)
-        if self.per_slot == 5:
-            x = torch.cat([x, obs[:, 3 * n : 4 * n, None], obs[:, 4 * n :, None]], dim=-1)
-        return torch.cat([x, self.position.expand(b, n, n)], dim=-1)
+        return torch.cat([per_slot_values(obs, n, self.per_slot), self.position.expand(b, n, n)], dim=-1)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         h = self.encoder(self.embed_in(self.slot_features(obs)))
@@ -88,7 +104,12 @@ class SlotEquivariant(BaseFeaturesExtractor):
         layers: int = 2,
     ):
         d = int(observation_space.shape[0])
-        check(per_slot in (3, 5), "SlotEquivariant.per_slot", "3 (paper observation) or 5 (compliance)", per_slot)
+        check(
+            per_slot in PER_SLOT,
+            "SlotEquivariant.per_slot",
+            "3 (paper observation), 4 (cleared), 5 (compliance) or 6 (cleared+compliance)",
+            per_slot,
+        )
         check(d % per_slot == 0, "observation_space", f"a multiple of per_slot = {per_slot} values", d)
         check(embed % heads == 0, "SlotEquivariant.embed", f"a multiple of heads ({heads})", embed)
         super().__init__(observation_space, features_dim=(d // per_slot + 1) * embed)
@@ -101,12 +122,7 @@ class SlotEquivariant(BaseFeaturesExtractor):
 
     def slot_values(self, obs: torch.Tensor) -> torch.Tensor:
         """``(B, S, per_slot)``: Eq. 20's three values of each slot (then ``last``, ``followed``)."""
-        b = obs.shape[0]
-        s = obs.shape[1] // self.per_slot
-        x = obs[:, : 3 * s].reshape(b, s, 3)
-        if self.per_slot == 5:
-            x = torch.cat([x, obs[:, 3 * s : 4 * s, None], obs[:, 4 * s :, None]], dim=-1)
-        return x
+        return per_slot_values(obs, obs.shape[1] // self.per_slot, self.per_slot)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         x = self.slot_values(obs)
