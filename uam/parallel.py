@@ -170,8 +170,9 @@ class MergeParallelEnv(ParallelEnv):
     (stream mode only); any field of ``SectorParams``, ``TrafficParams`` or
     ``RewardParams`` as a keyword too (``accel=1.0``, ``inter_arrival_mean=10``, ...).
     Numbers may be Python or numpy scalars (stored as Python int/float); bools are
-    refused where a number is expected. ``traffic`` must fit the sector: ``entry_speed`` in ``[v_min, v_max]`` and ``dt <= min_inter_arrival``
-    (``ValueError`` at construction otherwise).
+    refused where a number is expected. ``traffic`` must fit the sector: ``entry_speed``
+    in ``[v_min, v_max]`` and ``dt <= min_inter_arrival`` (``ValueError`` at construction
+    otherwise).
     ``reset(options={"scenario": Scenario})`` flies an explicit scenario; ``options``
     must be ``None`` or a dict (other keys are ignored).
 
