@@ -7,10 +7,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from uam.centralized import CentralizedMergeEnv, observation_size
-from uam.params import check
+from uam.params import SectorParams, check
 from uam.scenario import sample_scenarios
 from uam_baselines.controllers.learned import SB3Centralized
-from uam_baselines.flags import config_field, json_object
+from uam_baselines.flags import accel_value, config_field, json_object
 from uam_baselines.learn.config import EVAL_SEED, TARGET, PPOConfig
 from uam_baselines.learn.training import run_training
 from uam_baselines.learn.vec import MergeSB3VecEnv
@@ -56,6 +56,12 @@ class CentralizedConfig(PPOConfig):
         "extra keywords of uam/Merge-v0 as JSON, e.g. '{\"beta_u\": 0}' (not n_aircraft: use --n-aircraft)",
         type=json_object,
     )
+    accel: float | None = config_field(
+        None,
+        "speed changes take time: the speed follows a command at most ACCEL m/s^2 (SectorParams.accel; "
+        "written to the card's env_kwargs); 'inf' or omitted: the paper's instant change",
+        type=accel_value,
+    )
     init_from: str = config_field(
         "",
         "start from the weights of this centralized policy file (e.g. a uam-train-imitation run's "
@@ -69,6 +75,9 @@ class CentralizedConfig(PPOConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         check(self.vec_env in ("dummy", "batched"), "CentralizedConfig.vec_env", "'dummy' or 'batched'", self.vec_env)
+        if self.accel is not None:  # the env option the policy is trained and flown with
+            SectorParams(accel=self.accel)
+            self.env_kwargs = {**self.env_kwargs, "accel": self.accel}
         check(
             isinstance(self.env_kwargs, dict) and "n_aircraft" not in self.env_kwargs,
             "CentralizedConfig.env_kwargs",
