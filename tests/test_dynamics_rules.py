@@ -73,3 +73,18 @@ def test_compare_accel_bad_value_exits_2_naming_the_flag(bad):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("uam-compare: error: argument --accel: must be a number > 0")
+
+
+def test_a_stop_at_success_is_confirmed_on_other_held_out_episodes(tmp_path):
+    from uam_baselines.controllers.rules import NoAction
+    from uam_baselines.learn.config import CONFIRM_SEED, EVAL_SEED
+    from uam_baselines.learn.training import TrainEvalCallback
+
+    assert CONFIRM_SEED not in (EVAL_SEED, 2023)
+    confirm = uam.sample_scenarios(CONFIRM_SEED, 100)
+    for ctl, ok in ((FCFS(), True), (NoAction(), False)):
+        cb = TrainEvalCallback(lambda m, c=ctl: c, [], tmp_path, 1, 1, stop_at_success=0.99, confirm_scenarios=confirm)
+        cb.model = None  # SB3 sets it when training starts; the rule needs none
+        assert cb.confirmed() is ok
+        assert len(cb.confirmations) == 1 and (cb.confirmations[0]["success_rate"] >= 0.99) is ok
+    assert TrainEvalCallback(lambda m: NoAction(), [], tmp_path, 1, 1, stop_at_success=0.99).confirmed()

@@ -14,7 +14,7 @@ from uam.params import TrafficParams, check
 from uam_baselines.evaluation import paper
 from uam_baselines.flags import config_field
 
-__all__ = ["TARGET", "EVAL_SEED", "EVAL_COLUMNS", "check_counts", "PPOConfig"]
+__all__ = ["TARGET", "EVAL_SEED", "CONFIRM_SEED", "EVAL_COLUMNS", "check_counts", "PPOConfig"]
 
 TARGET = paper.value("ppo_success_rate")
 """The paper's success rate (99 %): the card's ``first_step_eval_success_99`` is the first evaluation at it."""
@@ -22,6 +22,11 @@ TARGET = paper.value("ppo_success_rate")
 EVAL_SEED = 1_000_003
 """Seed of the fixed held-out scenarios (or streams) evaluated during training, by every trainer
 (disjoint from the test seeds)."""
+
+CONFIRM_SEED = 2_000_003
+"""Seed of the second held-out set a stop at ``stop_at_success`` is confirmed on (the evaluation
+that triggers the stop was chosen on ``EVAL_SEED``'s episodes, so its own figure is biased up;
+disjoint from both and from the test seeds)."""
 
 EVAL_COLUMNS = [
     "timesteps",
@@ -81,7 +86,8 @@ class PPOConfig:
     )
     stop_at_success: float = config_field(
         0.0,
-        "end training at the first evaluation with at least this success rate (0 = train all --steps)",
+        "end training at the first evaluation with at least this success rate, confirmed on as many other "
+        "held-out episodes (CONFIRM_SEED; 0 = train all --steps)",
     )
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""

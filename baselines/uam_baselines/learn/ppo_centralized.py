@@ -11,7 +11,7 @@ from uam.params import SectorParams, check
 from uam.scenario import sample_scenarios
 from uam_baselines.controllers.learned import SB3Centralized
 from uam_baselines.flags import accel_value, config_field, json_object
-from uam_baselines.learn.config import EVAL_SEED, TARGET, PPOConfig
+from uam_baselines.learn.config import CONFIRM_SEED, EVAL_SEED, TARGET, PPOConfig
 from uam_baselines.learn.training import run_training
 from uam_baselines.learn.vec import MergeSB3VecEnv
 from uam_baselines.policies.cards import policy_card_entry, policy_files
@@ -205,6 +205,8 @@ def train_centralized(
         "policy": policy_card_entry(net_arch, init[0].features_extractor if init else None, activation),
     }
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, make_env(cfg).traffic)
+    # a stop at stop_at_success is confirmed on as many other held-out episodes
+    confirm = sample_scenarios(CONFIRM_SEED, cfg.eval_episodes, make_env(cfg).traffic) if cfg.stop_at_success else None
     card, _ = run_training(
         cfg,
         out_dir,
@@ -219,6 +221,7 @@ def train_centralized(
         verbose,
         env_kwargs=cfg.env_kwargs,
         say=say,
+        confirm_scenarios=confirm,
         init_state=None if init is None else init[1],
     )
     return card

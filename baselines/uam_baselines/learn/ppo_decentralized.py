@@ -41,7 +41,7 @@ from uam.params import LocalRewardParams, check
 from uam.scenario import sample_scenarios
 from uam_baselines.controllers.learned import SB3Decentralized
 from uam_baselines.flags import config_field, like_field
-from uam_baselines.learn.config import EVAL_SEED, PPOConfig
+from uam_baselines.learn.config import CONFIRM_SEED, EVAL_SEED, PPOConfig
 from uam_baselines.learn.training import run_training
 from uam_baselines.policies.cards import policy_card_entry, write_card
 from uam_baselines.policies.extractors import N_INT, N_OWN, IntruderAttention
@@ -350,6 +350,8 @@ def train_decentralized(
         ),
     }
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
+    # a stop at stop_at_success is confirmed on as many other held-out episodes
+    confirm = sample_scenarios(CONFIRM_SEED, cfg.eval_episodes, cfg.traffic) if cfg.stop_at_success else None
     card, _ = run_training(
         cfg,
         out_dir,
@@ -363,6 +365,7 @@ def train_decentralized(
         progress_bar,
         verbose,
         say=say,
+        confirm_scenarios=confirm,
     )
     stats = [pool.stats for pool in vec.pools()]
     slot_steps = sum(s["slot_steps"] for s in stats)

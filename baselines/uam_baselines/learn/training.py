@@ -56,11 +56,15 @@ class TrainEvalCallback(BaseCallback):
         env_kwargs: dict | None = None,
         verbose: int = 0,
         stop_at_success: float = 0.0,
+        confirm_scenarios: list[Scenario] | None = None,
     ):
         super().__init__(verbose)
         self.stop_at_success = stop_at_success
+        self.confirm_scenarios = confirm_scenarios
         self.reached: bool = False
-        """An evaluation reached ``stop_at_success``: training ends."""
+        """An evaluation reached ``stop_at_success``, confirmed on ``confirm_scenarios``: training ends."""
+        self.confirmations: list[dict] = []
+        """Each stop candidate: its step, and its success on the confirmation set."""
         self.make_controller = make_controller
         self.scenarios = scenarios
         self.out_dir = Path(out_dir)
@@ -99,7 +103,7 @@ class TrainEvalCallback(BaseCallback):
         if self.num_timesteps >= self._next_eval:
             self._next_eval += self.eval_freq
             row = self.run_eval()
-            if 0 < self.stop_at_success <= row["success_rate"]:
+            if 0 < self.stop_at_success <= row["success_rate"] and self.confirmed():
                 self.reached = True
                 return False
         if self.num_timesteps >= self._next_ckpt:
@@ -118,6 +122,20 @@ class TrainEvalCallback(BaseCallback):
             self.logger.record(f"eval/{k}", row[k])
         self.log.record(row, self.model)
         return row
+
+    def confirmed(self) -> bool:
+        """Does the policy that reached ``stop_at_success`` on the evaluation episodes reach it on
+        the confirmation episodes too (the stop was chosen on the first set; the second says
+        whether it holds elsewhere)? Without a confirmation set, yes."""
+        if not self.confirm_scenarios:
+            return True
+        t = time.time()
+        recs = evaluate(self.make_controller(self.model), self.confirm_scenarios, self.env_kwargs,
+                        batch=len(self.confirm_scenarios))  # fmt: skip
+        self._eval_s += time.time() - t
+        rate = float(summarize(recs)["success_rate"])
+        self.confirmations.append({"timesteps": int(self.num_timesteps), "success_rate": rate})
+        return rate >= self.stop_at_success
 
     def save_checkpoint(self) -> Path:
         return save_atomic(self.model, checkpoint_path(self.out_dir, self.num_timesteps))
@@ -138,6 +156,7 @@ def run_training(
     env_kwargs: dict | None = None,
     say: Callable[[str], None] | None = None,
     init_state: dict | None = None,
+    confirm_scenarios: list[Scenario] | None = None,
 ) -> tuple[dict, Any]:
     """Create (or resume) a model, learn with evaluation and checkpoints, write the card.
 
@@ -192,6 +211,7 @@ def run_training(
         checkpoint_freq=cfg.checkpoint_freq,
         env_kwargs=env_kwargs,
         stop_at_success=cfg.stop_at_success,
+        confirm_scenarios=confirm_scenarios,
     )
     card = {**card, "recipe": asdict(cfg), "status": "training"}
     write_card(out / "card.json", {**card, "timesteps": int(model.num_timesteps), "wall_time_s": wall_before})
@@ -223,6 +243,7 @@ def run_training(
         resumed_from=str(ckpt) if ckpt is not None else None,
         interrupted_by=signal.Signals(cb.stop_signal).name if interrupted else None,
         stopped_at_success=cb.reached,
+        stop_confirmations=cb.confirmations,
     )
     if interrupted and say:
         say(
