@@ -20,7 +20,7 @@ from pathlib import Path
 from uam_baselines.cli import check_out_dir, preload_policies
 from uam_baselines.controllers.registry import CONTROLLERS
 from uam_baselines.evaluation.runner import default_workers
-from uam_baselines.flags import Parser, non_negative_int, positive_int
+from uam_baselines.flags import Parser, accel_value, non_negative_int, positive_int
 from uam_baselines.report.capacity import (
     DEFAULT_CONTROLLERS,
     DEMANDS,
@@ -84,6 +84,14 @@ def main(argv=None) -> None:
     )
     p.add_argument("--seed", type=non_negative_int, default=2023, help="stream k of a point is drawn from [seed, k]")
     p.add_argument("--max-delay", type=positive_float, default=10.0, help="capacity's mean-delay bound [s]")
+    p.add_argument(
+        "--accel",
+        type=accel_value,
+        default=None,
+        metavar="A",
+        help="speed changes take time: the speed follows a command at most A m/s^2 (SectorParams.accel; every "
+        "controller flies it); 'inf' or omitted: the paper's instant change",
+    )
     p.add_argument("--reference", default="fcfs", help="controller the delays are paired against")
     p.add_argument(
         "--quick",
@@ -132,6 +140,7 @@ def main(argv=None) -> None:
         workers=a.workers or default_workers(),
         progress=not a.no_progress,
         labels=labels,
+        accel=a.accel,
     )
     print(res["markdown"])
     print(f"files written to {out}/: points.csv, capacity.csv, paired.csv, capacity.md, capacity.json, capacity.png")

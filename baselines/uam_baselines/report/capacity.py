@@ -94,17 +94,20 @@ class CapacityPoint:
     seed: int
     hours: int
     horizon: float = 3600.0
+    accel: float | None = None
+    """``SectorParams.accel`` [m/s^2] of the sector flown (None: the paper's instant change)."""
 
 
-_CACHE: dict[str, object] = {}
+_CACHE: dict[tuple, object] = {}
 
 
-def stream_controller(name: str):
+def stream_controller(name: str, accel: float | None = None):
     """The controller ``name`` (registry name or policy path) made for the stream
-    (:func:`uam_baselines.controllers.registry.make_controller`), loaded once per process."""
-    ctl = _CACHE.get(name)
+    (:func:`uam_baselines.controllers.registry.make_controller`) and for a sector of ``accel``,
+    loaded once per process."""
+    ctl = _CACHE.get((name, accel))
     if ctl is None:
-        ctl = _CACHE[name] = make_controller(name, env=STREAM)
+        ctl = _CACHE[name, accel] = make_controller(name, env=STREAM, sector=SectorParams(accel=accel))
     return ctl
 
 
@@ -118,14 +121,15 @@ def flies(controller, slots: int) -> bool:
 
 def run_point(point: CapacityPoint) -> list[dict]:
     """The records of one point: one per stream (``uam.stream.stream_records`` and ``return``)."""
-    ctl = stream_controller(point.controller)
+    ctl = stream_controller(point.controller, point.accel)
     stream = StreamParams(demand=point.demand, slots=point.slots, horizon=point.horizon)
     traffic = GEOMETRIES[point.geometry]
+    sector = SectorParams(accel=point.accel)
     scen = sample_streams(point.seed, point.hours, stream, traffic)
     if getattr(ctl, "kind", "centralized") == "decentralized":
-        recs = fly_streams_decentralized(ctl, scen, stream, traffic)
+        recs = fly_streams_decentralized(ctl, scen, stream, traffic, sector)
     else:
-        recs = fly_streams(ctl, scen, stream, traffic, batch=len(scen))
+        recs = fly_streams(ctl, scen, stream, traffic, sector, batch=len(scen))
     for k, r in enumerate(recs):
         r.update(controller=point.controller, geometry=point.geometry, slots=point.slots, demand=point.demand, hour=k)
     return recs
@@ -183,20 +187,21 @@ def plan_points(
     hours: int,
     seed: int,
     horizon: float,
+    accel: float | None = None,
 ) -> tuple[list[dict], list[tuple[str, int]]]:
     """The sweep's points (each a :class:`CapacityPoint` as a dict, the tasks of the pool) and the
     ``(controller, S)`` not flown (a fixed-size policy flies only its own slot count)."""
     skipped: list[tuple[str, int]] = []
     tasks: list[dict] = []
     for c in controllers:
-        ctl = stream_controller(c)
+        ctl = stream_controller(c, accel)
         for s in slots:
             if not flies(ctl, s):
                 skipped.append((c, s))
                 continue
             for g in geometries:
                 for d in demands:
-                    tasks.append(asdict(CapacityPoint(c, g, int(s), float(d), seed, hours, horizon)))
+                    tasks.append(asdict(CapacityPoint(c, g, int(s), float(d), seed, hours, horizon, accel)))
     return tasks, skipped
 
 
@@ -312,17 +317,19 @@ def capacity_sweep(
     workers: int = 1,
     progress: bool = True,
     labels: dict[str, str] | None = None,
+    accel: float | None = None,
 ) -> dict:
-    """Fly the sweep, write ``out_dir``/points.csv, capacity.csv, capacity.md, capacity.json and
-    capacity.png, and return ``{"points", "capacity", "paired", "markdown"}``. Interrupted
-    (Ctrl-C), it writes the points done so far to points.csv and re-raises."""
+    """Fly the sweep (every stream in a sector of ``SectorParams.accel = accel``), write
+    ``out_dir``/points.csv, capacity.csv, capacity.md, capacity.json and capacity.png, and return
+    ``{"points", "capacity", "paired", "markdown"}``. Interrupted (Ctrl-C), it writes the points
+    done so far to points.csv and re-raises."""
     for g in geometries:
         check(g in GEOMETRIES, "geometry", f"one of {sorted(GEOMETRIES)}", g)
     check(len(demands) > 0 and all(d > 0 for d in demands), "demands", "positive demands [aircraft per hour]", demands)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    sector = SectorParams()
-    tasks, skipped = plan_points(controllers, demands, geometries, slots, hours, seed, horizon)
+    sector = SectorParams(accel=accel)
+    tasks, skipped = plan_points(controllers, demands, geometries, slots, hours, seed, horizon, accel)
     done: dict[tuple, list[dict]] = {}
     interrupted = True
     try:
