@@ -88,3 +88,14 @@ def test_a_stop_at_success_is_confirmed_on_other_held_out_episodes(tmp_path):
         assert cb.confirmed() is ok
         assert len(cb.confirmations) == 1 and (cb.confirmations[0]["success_rate"] >= 0.99) is ok
     assert TrainEvalCallback(lambda m: NoAction(), [], tmp_path, 1, 1, stop_at_success=0.99).confirmed()
+
+
+def test_the_capacity_sweep_flies_the_streams_at_the_accel_given():
+    from uam_baselines.report.capacity import CapacityPoint, plan_points, run_point, stream_controller
+
+    tasks, skipped = plan_points(["tbs"], [600.0], ["training"], [10], 1, 3, 300.0, accel=1.0)
+    assert not skipped and {t["accel"] for t in tasks} == {1.0}
+    assert stream_controller("tbs", 1.0).accel == 1.0 and stream_controller("tbs").accel == np.inf
+    recs = run_point(CapacityPoint(**tasks[0]))
+    instant = run_point(CapacityPoint(**{**tasks[0], "accel": None}))
+    assert recs[0]["exited"] is not None and not np.array_equal(recs[0]["exited"], instant[0]["exited"], equal_nan=True)
