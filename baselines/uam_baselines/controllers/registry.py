@@ -84,6 +84,7 @@ CONTROLLERS = {
     "robust": Entry("Robust (DAgger, attention)", "policy", "robust"),
     "stream": Entry("Stream (DAgger, equivariant)", "policy", "stream"),
     "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
+    "tbs-dagger": Entry("DAgger of TBS (1 m/s^2)", "policy", "tbs_dagger"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }

@@ -75,8 +75,10 @@ class Condition:
 
     @property
     def env_kwargs(self) -> dict:
-        """What every controller's env gets besides its own options."""
-        return {} if self.accel is None else {"accel": self.accel}
+        """What every controller's env gets besides its own options: the condition's dynamics (a
+        policy trained under another acceleration flies this one, the paper's instant change
+        included)."""
+        return {"accel": self.accel}
 
 
 def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> list[Scenario]:
