@@ -4,7 +4,7 @@ Pure numpy functions of a :class:`~uam.core.BatchSim`'s state, over ``(B, N)``
 and ``(B, N, N)`` arrays (no Python loop over episodes), so that one copy of
 each rule serves both the PettingZoo env (:class:`uam.MergeParallelEnv`, its
 ``B = 1`` view ``sim.batch``) and lock-step evaluation of decentralized
-controllers over many episodes (``uam_baselines.evaluate``).
+controllers over many episodes (``uam_baselines.evaluation.evaluate``).
 
 Every function takes ``members`` (bool ``(B, N)``): the aircraft the env reports
 this step (the agents before the step and those that arrived, so an aircraft

@@ -233,7 +233,7 @@ def summarize(records: Iterable[dict]) -> dict:
         "mean_length": float(np.mean([r["length"] for r in recs])),
         "mean_return": float(np.mean([r["return"] for r in recs])),
         "commands_per_aircraft": float(np.mean([r["commands_per_aircraft"] for r in recs])),
-        # the return under every objective the records carry (uam_baselines.evaluate: return_paper, ...)
+        # the return under every objective the records carry (uam_baselines.evaluation.evaluate: return_paper, ...)
         **{
             f"mean_{k}": float(np.mean([r[k] for r in recs]))
             for k in sorted(recs[0])

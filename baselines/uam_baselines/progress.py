@@ -1,7 +1,4 @@
-"""Progress bars (tqdm, from the ``train`` extra; without it, none). A leaf module.
-
-(``evaluation/evaluate.py`` still has its own copy, ``_progress``: that file is being
-rewritten on main, and is moved here unchanged so that git carries the edit over.)"""
+"""Progress bars (tqdm, from the ``train`` extra; without it, none). A leaf module."""
 
 from __future__ import annotations
 

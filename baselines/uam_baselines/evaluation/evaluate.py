@@ -27,20 +27,11 @@ from uam.parallel import MergeParallelEnv
 from uam.params import OBJECTIVES, RewardParams, check, merge_arguments
 from uam.scenario import Scenario
 from uam.step import CentralizedStep
+from uam_baselines.progress import progress_bar
 
 __all__ = ["evaluate", "DEFAULT_BATCH"]
 
 DEFAULT_BATCH = 1000
-
-
-def _progress(total: int, desc: str | None, enabled: bool, unit: str = "ep"):
-    if not enabled:
-        return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # tqdm comes with the train extra
-        return None
-    return tqdm(total=total, desc=desc, unit=unit, leave=False)
 
 
 def evaluate(
@@ -76,7 +67,7 @@ def evaluate(
         f"scenarios of {want} aircraft (the policy {getattr(controller, 'name', '')!r} was trained for N = {want})",
         f"{n} aircraft",
     )
-    bar = _progress(len(scenarios), desc, progress)
+    bar = progress_bar(len(scenarios), desc, progress)
     run = _run_centralized if kind == "centralized" else _run_decentralized
     try:
         recs = run(controller, scenarios, dict(env_kwargs or {}), min(batch, len(scenarios)), bar)
