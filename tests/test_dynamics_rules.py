@@ -99,3 +99,16 @@ def test_the_capacity_sweep_flies_the_streams_at_the_accel_given():
     recs = run_point(CapacityPoint(**tasks[0]))
     instant = run_point(CapacityPoint(**{**tasks[0], "accel": None}))
     assert recs[0]["exited"] is not None and not np.array_equal(recs[0]["exited"], instant[0]["exited"], equal_nan=True)
+
+
+def test_the_shipped_dynamics_policy_loads_from_its_card_and_flies_the_target_conditions():
+    ctl = make_controller("tbs-dagger")
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    s, crossing, _ = fly(ctl, 1.0, uam.sample_scenarios(4242, 300))
+    assert s >= 0.97 and crossing <= 50.5  # 99.3 % and 49.6 s on its card's 6000 episodes
+    f2 = uam.sample_scenarios(4242, 200, uam.traffic_preset("figure2", inter_arrival_mean=10.0))
+    s, _, _ = fly(ctl, 1.0, f2)
+    assert s >= 0.75  # 84.9 % on 1000 (README)
+    for accel in (None, 0.5):  # other dynamics than its card's: it flies them (less well)
+        s, _, _ = fly(ctl, accel, SCENARIOS[:100])
+        assert 0.3 <= s <= 1.0
