@@ -10,7 +10,7 @@ centralized environment (:class:`uam.CentralizedMergeEnv`, the centralizer wrapp
 from uam.centralized import CentralizedMergeEnv, decode_action
 from uam.core import BatchSim, MergeSim, StepEvents, global_observation, team_reward
 from uam.parallel import MergeParallelEnv, MergeStreamParallelEnv
-from uam.params import LocalRewardParams, RewardParams, SectorParams, StreamParams, TrafficParams
+from uam.params import LocalRewardParams, RewardParams, SectorParams, StreamParams, TrafficParams, VehicleType
 from uam.scenario import (
     EXIT,
     Scenario,
@@ -20,10 +20,15 @@ from uam.scenario import (
     traffic_preset,
 )
 from uam.stream import StreamSim, sample_stream, sample_streams
+from uam.vehicles import VEHICLE_PRESETS, vehicle_preset, with_vehicles
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "VehicleType",
+    "VEHICLE_PRESETS",
+    "vehicle_preset",
+    "with_vehicles",
     "BatchSim",
     "CentralizedMergeEnv",
     "EXIT",

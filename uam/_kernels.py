@@ -36,7 +36,9 @@ except ImportError:
 # field indices of BatchSim's packed arrays (uam.core keeps the names)
 F_ANGLE_NORM, F_UX, F_UY, F_ARRIVAL, F_ENTRY_SPEED, F_START = 0, 1, 2, 3, 4, 5
 F_PROGRESS, F_SPEED, F_ENTERED, F_EXITED, F_X, F_Y, F_BEFORE, F_CLEARED = 6, 7, 8, 9, 10, 11, 12, 13
-N_FLOATS = 14
+# each aircraft's vehicle type: envelope [m/s], speed change a step [m/s] (inf: instant), separation radius [m]
+F_VMIN, F_VMAX, F_DV, F_SEP = 14, 15, 16, 17
+N_FLOATS = 18
 B_BLOCKED, B_ACTIVE, B_ON_ENTRY, B_ARRIVED, B_LEFT, B_COLLIDED = 0, 1, 2, 3, 4, 5
 R_TERMINATED, R_SUCCESS, R_COLLISION = 0, 1, 2
 I_STEPS, I_N_ARRIVED, I_N_ACTIVE, I_N_PAIRS = 0, 1, 2, 3
@@ -95,8 +97,9 @@ def _positions_row(b, f, bo, L):
 
 
 @_jit
-def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner):
-    """Pair distances of row ``b``; marks aircraft in loss of separation; True if any."""
+def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live):
+    """Pair distances of row ``b``; marks aircraft in loss of separation (within the mean of the
+    pair's separation radii); True if any."""
     for i in range(bo.shape[2]):
         bo[B_COLLIDED, b, i] = False
     hit = False
@@ -104,7 +107,7 @@ def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner):
         a, c = pair_i[p], pair_j[p]
         d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
         pair_d[b, p] = d
-        if d <= inner and pair_live[b, p]:
+        if d <= 0.5 * (f[F_SEP, b, a] + f[F_SEP, b, c]) and pair_live[b, p]:
             bo[B_COLLIDED, b, a] = True
             bo[B_COLLIDED, b, c] = True
             hit = True
@@ -112,27 +115,28 @@ def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner):
 
 
 @_jit
-def _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max, instant):
+def _command_row(b, f, bo, n_commands, deltas, v_step):
     """Row ``b``'s commands: counted; the cleared speed changes by ``d v_step`` within the
-    envelope unless the aircraft is not in the sector or ignores commands; with ``instant``
-    (the paper) the speed is the cleared speed at once."""
+    aircraft's envelope unless it is not in the sector or ignores commands; for an instant
+    vehicle (the paper) the speed is the cleared speed at once."""
     for i in range(deltas.shape[1]):
         d = deltas[b, i]
         if d != 0:
             n_commands[b, i] += 1
             if bo[B_ACTIVE, b, i] and not bo[B_BLOCKED, b, i]:
-                v = min(max(f[F_CLEARED, b, i] + d * v_step, v_min), v_max)
+                v = min(max(f[F_CLEARED, b, i] + d * v_step, f[F_VMIN, b, i]), f[F_VMAX, b, i])
                 f[F_CLEARED, b, i] = v
-                if instant:
+                if f[F_DV, b, i] == math.inf:
                     f[F_SPEED, b, i] = v
 
 
 @_jit
-def _move(b, i, f, dt, dv):
-    """Aircraft ``i`` of row ``b`` flies one step: at its speed (``dv`` infinite: the paper's
-    instant change), or with its speed moving toward the cleared speed by at most ``dv``
-    (constant acceleration ``dv / dt``), over the mean of the step's start and end speeds
-    (exact for constant acceleration)."""
+def _move(b, i, f, dt):
+    """Aircraft ``i`` of row ``b`` flies one step: at its speed (its ``F_DV`` infinite: the
+    paper's instant change), or with its speed moving toward the cleared speed by at most
+    ``dv = F_DV`` (constant acceleration ``dv / dt``), over the mean of the step's start and
+    end speeds (exact for constant acceleration)."""
+    dv = f[F_DV, b, i]
     if dv == math.inf:
         f[F_PROGRESS, b, i] += f[F_SPEED, b, i] * dt
         return
@@ -146,8 +150,7 @@ def _move(b, i, f, dt, dv):
 def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, arrival_pad, ri, rb,
          pair_i, pair_j, pair_d, pair_live, prm):  # fmt: skip
     """One step of every row with ``go[b]`` (see ``BatchSim.step``)."""
-    v_step, v_min, v_max, dt, L, L2, inner, dv = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7]
-    instant = dv == math.inf
+    v_step, dt, L, L2 = prm[0], prm[3], prm[4], prm[5]
     nb, n = status.shape
     for b in range(nb):
         if not go[b]:
@@ -157,7 +160,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
                 bo[B_COLLIDED, b, i] = False
             continue
         if has_deltas:
-            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max, instant)
+            _command_row(b, f, bo, n_commands, deltas, v_step)
         time[b] += dt
         ri[I_STEPS, b] += 1
         t = time[b]
@@ -165,7 +168,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
         for i in range(n):
             bo[B_LEFT, b, i] = False
             if bo[B_ACTIVE, b, i]:
-                _move(b, i, f, dt, dv)
+                _move(b, i, f, dt)
                 if f[F_PROGRESS, b, i] >= L2:
                     status[b, i] = LEFT
                     bo[B_ACTIVE, b, i] = False
@@ -176,7 +179,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
         _positions_row(b, f, bo, L)
         if changed:
             _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        hit = _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner)
+        hit = _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live)
         if hit:
             for i in range(n):
                 if bo[B_COLLIDED, b, i]:
@@ -233,7 +236,7 @@ def reward(f, bo, rb, ri, pair_d, pair_live, commanded, out, c):
 
 
 @_jit
-def fold(actions, deltas, slot, delta, valid, inactive, bo, f, v_min, v_max):
+def fold(actions, deltas, slot, delta, valid, inactive, bo, f):
     """The centralizer's folding (``uam.centralized.fold_actions`` and ``command_outcome``)."""
     nb, n = deltas.shape
     for b in range(nb):
@@ -248,7 +251,7 @@ def fold(actions, deltas, slot, delta, valid, inactive, bo, f, v_min, v_max):
             deltas[b, i] = d
             act = bo[B_ACTIVE, b, i]
             v = f[F_CLEARED, b, i]
-            valid[b] = act and (v > v_min if d < 0 else v < v_max)
+            valid[b] = act and (v > f[F_VMIN, b, i] if d < 0 else v < f[F_VMAX, b, i])
             inactive[b] = not act
         else:
             slot[b] = -1
@@ -261,19 +264,20 @@ def fold(actions, deltas, slot, delta, valid, inactive, bo, f, v_min, v_max):
 def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair_j, pair_d, pair_live, prm):
     """After ``BatchSim.load`` reset rows ``rows``: arrivals at t = 0, positions, pairs and
     losses of separation (marked in ``collided``), as ``load``'s numpy phases do."""
-    L, inner = prm[4], prm[6]
+    L = prm[4]
     for b in rows:
         _arrive_row(b, time[b], f, bo, status, next_arrival, arrival_pad, ri)
         _positions_row(b, f, bo, L)
         _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner)
+        _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live)
 
 
 # -- the stream (uam.stream.StreamSim): slots recycled, arrivals queued -----------------
 
-# stream queue arrays: floats (10, B, M), ints (4, B, M), counters (10, B)
+# stream queue arrays: floats (14, B, M), ints (4, B, M), counters (10, B)
 Q_TIME, Q_ANORM, Q_UX, Q_UY, Q_SPEED, Q_ENTERED, Q_EXITED, Q_ANGLE, Q_EXIT_SPEED, Q_EXIT_PROGRESS = range(10)
-N_QFLOATS = 10
+Q_VMIN, Q_VMAX, Q_DV, Q_SEP = 10, 11, 12, 13  # its vehicle type (F_VMIN ... F_SEP)
+N_QFLOATS = 14
 Q_ROUTE, Q_SLOT, Q_COMMANDS, Q_LOS = 0, 1, 2, 3
 C_COUNT, C_FIRST, C_DUE, C_IN, C_OUT, C_LOS, C_NEW_LOS, C_OCC, C_FULL, C_WAIT = range(10)
 
@@ -295,6 +299,10 @@ def _place(b, i, k, t, f, bo, status, n_commands, route_angle, qf, qi, qb, owner
     f[F_PROGRESS, b, i] = 0.0
     f[F_SPEED, b, i] = qf[Q_SPEED, b, k]
     f[F_CLEARED, b, i] = qf[Q_SPEED, b, k]
+    f[F_VMIN, b, i] = qf[Q_VMIN, b, k]
+    f[F_VMAX, b, i] = qf[Q_VMAX, b, k]
+    f[F_DV, b, i] = qf[Q_DV, b, k]
+    f[F_SEP, b, i] = qf[Q_SEP, b, k]
     f[F_ENTERED, b, i] = t
     f[F_EXITED, b, i] = np.nan
     route_angle[b, i] = qf[Q_ANGLE, b, k]
@@ -350,9 +358,10 @@ def _admit_row(b, t, floor, f, bo, status, n_commands, route_angle, qf, qi, qb, 
 
 
 @_jit
-def _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner, qi, qc, los_prev):
-    """Pair distances of row ``b``; marks aircraft in loss of separation now; counts the pairs
-    that came within ``inner`` this step (an encounter is counted once, when it starts)."""
+def _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, owner, qi, qc, los_prev):
+    """Pair distances of row ``b``; marks aircraft in loss of separation now (as
+    :func:`_pairs_row`); counts the pairs that came that close this step (an encounter is
+    counted once, when it starts)."""
     for i in range(bo.shape[2]):
         bo[B_COLLIDED, b, i] = False
     new = 0
@@ -360,7 +369,7 @@ def _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner,
         a, c = pair_i[p], pair_j[p]
         d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
         pair_d[b, p] = d
-        close = d <= inner and pair_live[b, p]
+        close = d <= 0.5 * (f[F_SEP, b, a] + f[F_SEP, b, c]) and pair_live[b, p]
         if close:
             bo[B_COLLIDED, b, a] = True
             bo[B_COLLIDED, b, c] = True
@@ -378,13 +387,13 @@ def _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner,
 def stream_start(rows, f, bo, status, n_commands, route_angle, time, ri, pair_i, pair_j, pair_d, pair_live, prm,
                  sprm, qf, qi, qb, owner, qc, last_entry, los_prev, route_held):  # fmt: skip
     """After ``StreamSim.load``: the aircraft due at t = 0 enter; positions, pairs, encounters."""
-    L, inner, floor = prm[4], prm[6], sprm[0]
+    L, floor = prm[4], sprm[0]
     for b in rows:
         _admit_row(b, time[b], floor, f, bo, status, n_commands, route_angle, qf, qi, qb, owner, qc, last_entry,
                    los_prev, pair_i, pair_j, route_held)  # fmt: skip
         _positions_row(b, f, bo, L)
         _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner, qi, qc, los_prev)
+        _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, owner, qi, qc, los_prev)
 
 
 @_jit
@@ -392,8 +401,7 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
                 pair_live, prm, sprm, route_angle, qf, qi, qb, owner, qc, last_entry, los_prev,
                 route_held):  # fmt: skip
     """One step of every stream row with ``go[b]`` (see ``StreamSim.step``)."""
-    v_step, v_min, v_max, dt, L, L2, inner, dv = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7]
-    instant = dv == math.inf
+    v_step, dt, L, L2 = prm[0], prm[3], prm[4], prm[5]
     floor, end_on_loss, horizon = sprm[0], sprm[1] > 0.5, sprm[2]
     nb, n = status.shape
     for b in range(nb):
@@ -406,14 +414,14 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
             qc[C_NEW_LOS, b] = 0
             continue
         if has_deltas:
-            _command_row(b, f, bo, n_commands, deltas, v_step, v_min, v_max, instant)
+            _command_row(b, f, bo, n_commands, deltas, v_step)
         time[b] += dt
         ri[I_STEPS, b] += 1
         t = time[b]
         changed = False
         for i in range(n):
             if bo[B_ACTIVE, b, i]:
-                _move(b, i, f, dt, dv)
+                _move(b, i, f, dt)
                 if f[F_PROGRESS, b, i] >= L2:
                     status[b, i] = LEFT
                     bo[B_ACTIVE, b, i] = False
@@ -432,7 +440,7 @@ def stream_step(f, bo, status, n_commands, deltas, has_deltas, go, time, ri, rb,
         _positions_row(b, f, bo, L)
         if changed:
             _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        new = _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, inner, owner, qi, qc, los_prev)
+        new = _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, owner, qi, qc, los_prev)
         if new > 0 and end_on_loss:
             rb[R_TERMINATED, b] = True
             rb[R_COLLISION, b] = True

@@ -83,7 +83,7 @@ class StepEvents(NamedTuple):
     success: bool
 
 
-def changes_speed(active, cleared, delta, sector: SectorParams):
+def changes_speed(active, cleared, delta, sector: SectorParams, low=None, high=None):
     """Would a command ``delta`` (-1 slow, +1 speed up) change an aircraft's cleared speed?
 
     The one rule behind the action masks, ``info["valid_action"]``, the
@@ -91,10 +91,13 @@ def changes_speed(active, cleared, delta, sector: SectorParams):
     sector and its cleared speed (``BatchSim.cleared``; the speed itself in the
     paper's instant sector, where the two are always equal) is not already at
     the envelope limit in that direction (a blocked aircraft counts as one that
-    would change: its blockage is not observable). Works elementwise on scalars
-    or arrays.
+    would change: its blockage is not observable). ``low``/``high``: each aircraft's own
+    envelope (``BatchSim.v_low``/``v_high``, its vehicle type's), by default the sector's.
+    Works elementwise on scalars or arrays.
     """
-    return active & np.where(delta < 0, cleared > sector.v_min, cleared < sector.v_max)
+    low = sector.v_min if low is None else low
+    high = sector.v_max if high is None else high
+    return active & np.where(delta < 0, cleared > low, cleared < high)
 
 
 class BatchSim:
@@ -111,7 +114,11 @@ class BatchSim:
     equal), ``entered_at`` and
     ``exited_at`` [s] (NaN until it happens), ``n_commands``, position ``x``,
     ``y`` [m], ``before_merge`` (signed distance to the merge [m]) and
-    ``on_entry``. Per episode, ``(B,)``: ``time`` [s], ``steps``,
+    ``on_entry``. Each aircraft's vehicle type (``Scenario.vehicles``; the sector's own
+    values where the scenario has none), ``(B, N)``: ``v_low``/``v_high`` (its envelope
+    [m/s]), ``dv_max`` (the most its speed changes in a step [m/s]; inf: instant) and
+    ``sep_radius`` [m] (a pair is in loss of separation within the mean of its two radii,
+    ``pair_sep``). Per episode, ``(B,)``: ``time`` [s], ``steps``,
     ``terminated``, ``success``, ``collision``. Pairs ``(B, P)`` over
     ``pair_i < pair_j`` (all N (N - 1) / 2 pairs, upper-triangle order):
     ``pair_d`` [m] and ``pair_live`` (both aircraft active). Events of the
@@ -142,6 +149,10 @@ class BatchSim:
         "y",
         "before_merge",
         "cleared",
+        "v_low",
+        "v_high",
+        "dv_max",
+        "sep_radius",
         "on_entry",
         "arrived",
         "left",
@@ -171,7 +182,7 @@ class BatchSim:
         )
         self.pair_i, self.pair_j = np.triu_indices(n, 1)
         # packed storage, public for the compiled kernels (uam._kernels: one array per dtype, so a
-        # kernel takes few arguments): floats (14, B, N), flags (6, B, N), counts (4, B), ends (3, B);
+        # kernel takes few arguments): floats (18, B, N), flags (6, B, N), counts (4, B), ends (3, B);
         # every named array above is a view of one of them
         self.floats = np.zeros((K.N_FLOATS, b, n))
         self.flags = np.zeros((6, b, n), dtype=bool)
@@ -184,7 +195,14 @@ class BatchSim:
         self.entered_at[...] = np.nan
         self.exited_at[...] = np.nan
         self.before_merge[...] = self._L
+        # the sector's own vehicle, for scenarios without vehicle types (the paper)
+        self._own_type = (float(s.v_min), float(s.v_max), self._dv, float(s.inner_boundary))
+        self._mixed = False  # some aircraft loaded so far has a finite dv_max or its own envelope
+        for a, v in zip((self.v_low, self.v_high, self.dv_max, self.sep_radius), self._own_type):
+            a[...] = v
         p = self.pair_i.size
+        self.pair_sep = np.full((b, p), float(s.inner_boundary))
+        """Separation of each pair [m]: the mean of the two ``sep_radius``."""
         self.pair_d = np.zeros((b, p))
         self.pair_live = np.zeros((b, p), dtype=bool)
         self.time = np.zeros(b)
@@ -218,6 +236,7 @@ class BatchSim:
         self.angle_norm, self.ux, self.uy, self.arrival_times, self.entry_speeds, self.start_progress = f[:6]
         self.progress, self.speed, self.entered_at, self.exited_at, self.x, self.y, self.before_merge = f[6:13]
         self.cleared = f[13]
+        self.v_low, self.v_high, self.dv_max, self.sep_radius = f[14:18]
         self.blocked, self.active, self.on_entry, self.arrived, self.left, self.collided = self.flags
         self.steps, self._n_arrived, self.n_active, self.n_pairs = self.counts
         self.terminated, self.success, self.collision = self.ends
@@ -249,6 +268,7 @@ class BatchSim:
         self.entry_speeds[rows] = [sc.entry_speeds for sc in scenarios]
         self.blocked[rows] = [sc.blocked_mask for sc in scenarios]
         self.start_progress[rows] = [sc.start_progress or (0.0,) * n for sc in scenarios]
+        self._load_types(rows, scenarios)
         self._clear(rows)
         self.next_arrival[rows] = self._arrival_pad[rows, 0]
         if self.backend == "numba":
@@ -274,6 +294,27 @@ class BatchSim:
             )
         for r, sc in zip(rows.tolist(), scenarios):
             self.scenarios[r] = sc
+
+    def _load_types(self, rows: np.ndarray, scenarios: Sequence[Scenario]) -> None:
+        """Each aircraft's vehicle type into ``v_low``, ``v_high``, ``dv_max``, ``sep_radius``
+        and ``pair_sep`` (the sector's own values for a scenario without types)."""
+        arrays = (self.v_low, self.v_high, self.dv_max, self.sep_radius)
+        typed = [k for k, sc in enumerate(scenarios) if sc.vehicles is not None]
+        if not typed and not self._mixed:
+            return  # every row still holds the sector's own values
+        for a, v in zip(arrays, self._own_type):
+            a[rows] = v
+        s = self.sector
+        for k in typed:
+            r = rows[k]
+            for i, t in enumerate(scenarios[k].vehicles):
+                self.v_low[r, i], self.v_high[r, i] = t.v_min, t.v_max
+                self.dv_max[r, i] = t.step_change(s)
+                self.sep_radius[r, i] = t.separation(s)
+        if typed:
+            self._mixed = True
+        sep = self.sep_radius[rows]
+        self.pair_sep[rows] = 0.5 * (sep[:, self.pair_i] + sep[:, self.pair_j])
 
     def _clear(self, rows: np.ndarray) -> None:
         """Rows ``rows`` at t = 0 with nobody in the sector and no events (before the arrivals)."""
@@ -316,18 +357,24 @@ class BatchSim:
             eff = cmd & act & ~self.blocked
             if np.count_nonzero(eff):
                 s = self.sector
-                v = np.clip(self.cleared + deltas * s.v_step, s.v_min, s.v_max)
-                np.copyto(self.cleared, v, where=eff)
-                if self._dv == math.inf:
-                    np.copyto(self.speed, v, where=eff)
+                if self._mixed:  # each aircraft's own envelope; instant ones at once (uam._kernels)
+                    v = np.minimum(np.maximum(self.cleared + deltas * s.v_step, self.v_low), self.v_high)
+                    np.copyto(self.cleared, v, where=eff)
+                    np.copyto(self.speed, v, where=eff & (self.dv_max == math.inf))
+                else:
+                    v = np.clip(self.cleared + deltas * s.v_step, s.v_min, s.v_max)
+                    np.copyto(self.cleared, v, where=eff)
+                    if self._dv == math.inf:
+                        np.copyto(self.speed, v, where=eff)
         self.time += self._dt * go
         self.steps += go
         # move (waiting and departed aircraft, and other episodes, stay where they are)
-        if self._dv == math.inf:
+        if self._dv == math.inf and not self._mixed:
             self.progress += self.speed * act * self._dt
-        else:  # toward the cleared speed by at most accel dt, over the mean speed (uam._kernels._move)
+        else:  # toward the cleared speed by at most dv_max, over the mean speed (uam._kernels._move);
+            # an instant aircraft's speed is its cleared speed already: it flies v dt exactly
             v0 = self.speed.copy()
-            v1 = v0 + np.clip(self.cleared - v0, -self._dv, self._dv)
+            v1 = v0 + np.clip(self.cleared - v0, -self.dv_max, self.dv_max)
             np.copyto(self.speed, v1, where=act)
             self.progress += np.where(act, 0.5 * (v0 + v1) * self._dt, 0.0)
         # leave
@@ -388,7 +435,7 @@ class BatchSim:
         and ends their episodes."""
         i, j = self.pair_i, self.pair_j
         np.hypot(self.x[:, i] - self.x[:, j], self.y[:, i] - self.y[:, j], out=self.pair_d)
-        hit = self.pair_d <= self.sector.inner_boundary
+        hit = self.pair_d <= (self.pair_sep if self._mixed else self.sector.inner_boundary)
         hit &= self.pair_live
         if not np.count_nonzero(hit):
             self.collided[...] = False

@@ -18,6 +18,8 @@ __all__ = [
     "merge_arguments",
     "SectorParams",
     "TrafficParams",
+    "VehicleType",
+    "REFERENCE_SPAN",
     "RewardParams",
     "LocalRewardParams",
     "StreamParams",
@@ -214,6 +216,69 @@ class SectorParams:
         return angles[int(number) - 2]
 
 
+REFERENCE_SPAN = 9.0
+"""The span [m] that ``SectorParams.inner_boundary`` is the separation of: the Joby S2 eVTOL's
+9 m wingspan, for which the paper sets its 75 m inner boundary (Santana 2023, section 3.1.2:
+"directly proportional to the wingspan")."""
+
+
+@dataclass(frozen=True)
+class VehicleType:
+    """One kind of vehicle in a mixed airspace (``TrafficParams.vehicles``).
+
+    Attributes:
+        name: a label (cards, tables, replays).
+        v_min: lowest speed it flies [m/s]; commands stop there.
+        v_max: highest speed it flies [m/s].
+        span: wingspan or rotor diameter [m]. Its separation radius is the sector's
+            ``inner_boundary`` scaled by ``span / REFERENCE_SPAN`` (the paper's rule: the
+            boundary is proportional to the span); a pair is separated by the mean of its two
+            radii (:meth:`separation`): two circles, each the size of its vehicle, touching.
+        accel: how fast its speed changes [m/s^2]; ``None`` takes the sector's
+            ``SectorParams.accel`` (instant where that is ``None``).
+        entry_speed: its speed on arrival [m/s]; ``None`` takes ``TrafficParams.entry_speed``.
+        source: where the numbers come from (a measurement, a citation).
+
+    The envelope must lie inside the sector's ``[v_min, v_max]`` (the observation scales
+    speeds to it) and contain the entry speed; both are checked when the traffic meets
+    the sector (:func:`check_compatible`).
+    """
+
+    name: str
+    v_min: float
+    v_max: float
+    span: float = REFERENCE_SPAN
+    accel: float | None = None
+    entry_speed: float | None = None
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        n = f"VehicleType({self.name!r})" if isinstance(self.name, str) else "VehicleType"
+        check(isinstance(self.name, str) and self.name.strip() != "", "VehicleType.name", "a non-empty string",
+              self.name)  # fmt: skip
+        check(isinstance(self.source, str), f"{n}.source", "a string", self.source)
+        for f in ("v_min", "v_max", "span"):
+            object.__setattr__(self, f, as_float(getattr(self, f), f"{n}.{f}", "a finite number > 0"))
+            check(getattr(self, f) > 0, f"{n}.{f}", "a finite number > 0", getattr(self, f))
+        check(self.v_max > self.v_min, f"{n}.v_max", f"> v_min ({self.v_min} m/s)", self.v_max)
+        for f, allowed in (("accel", "None (the sector's accel) or a finite number > 0 m/s^2"),
+                           ("entry_speed", "None (the traffic's entry_speed) or a finite number > 0 m/s")):  # fmt: skip
+            v = getattr(self, f)
+            if v is not None:
+                v = as_float(v, f"{n}.{f}", allowed)
+                check(v > 0, f"{n}.{f}", allowed, v)
+                object.__setattr__(self, f, v)
+
+    def separation(self, sector: SectorParams) -> float:
+        """Its separation radius [m]: ``inner_boundary * span / REFERENCE_SPAN``."""
+        return sector.inner_boundary * self.span / REFERENCE_SPAN
+
+    def step_change(self, sector: SectorParams) -> float:
+        """The most its speed changes in one step [m/s] (inf: instant)."""
+        a = self.accel if self.accel is not None else sector.accel
+        return math.inf if a is None else a * sector.dt
+
+
 @dataclass(frozen=True)
 class TrafficParams:
     """The training distribution of scenarios (docs/design.md, "The paper's sector").
@@ -240,8 +305,13 @@ class TrafficParams:
             N) enters at one of ``perturbed_entry_speeds`` instead of ``entry_speed``.
         blocked_share: share of episodes in which one aircraft (uniform over the N)
             ignores every command (the paper's experiment III).
+        vehicles: if given, a mixed airspace: each aircraft's :class:`VehicleType` is drawn
+            from these (independently, with ``vehicle_shares``), after every other draw;
+            ``None`` (the paper) flies the sector's own envelope, acceleration and
+            separation. Presets: :func:`uam.vehicles.vehicle_preset`.
+        vehicle_shares: the probability of each of ``vehicles`` (``None``: equal shares).
 
-    With the last four at their defaults the sampler draws exactly the paper's
+    With the last six at their defaults the sampler draws exactly the paper's
     scenarios (no extra random numbers are drawn).
     """
 
@@ -256,10 +326,26 @@ class TrafficParams:
     perturbed_entry_speeds: tuple[float, ...] | None = None
     perturbed_share: float = 0.0
     blocked_share: float = 0.0
+    vehicles: tuple[VehicleType, ...] | None = None
+    vehicle_shares: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         _normalize_numbers(self)
         n = "TrafficParams"
+        types = self.vehicles
+        if types is not None:
+            ok = isinstance(types, (tuple, list)) and len(types) > 0 and all(isinstance(t, VehicleType) for t in types)
+            check(ok, f"{n}.vehicles", "None or a non-empty tuple of uam.VehicleType", types)
+            names = [t.name for t in types]
+            check(len(set(names)) == len(names), f"{n}.vehicles", "vehicle types of distinct names", names)
+            object.__setattr__(self, "vehicles", tuple(types))
+        shares = self.vehicle_shares
+        if shares is not None:
+            k = 0 if types is None else len(types)
+            ok = isinstance(shares, (tuple, list, np.ndarray)) and np.ndim(shares) == 1 and len(shares) == k
+            ok = ok and all(is_finite(x) and x >= 0 for x in shares) and abs(sum(shares) - 1.0) < 1e-9
+            check(ok, f"{n}.vehicle_shares", f"None or {k} shares >= 0 that sum to 1, one per vehicle type", shares)
+            object.__setattr__(self, "vehicle_shares", tuple(float(x) for x in shares))
         rng = self.inter_arrival_range
         if rng is not None:
             ok = isinstance(rng, (tuple, list, np.ndarray)) and np.ndim(rng) == 1 and len(rng) == 2
@@ -482,6 +568,29 @@ def check_compatible(sector: SectorParams, traffic: TrafficParams) -> None:
             f"speeds in the envelope [SectorParams.v_min, SectorParams.v_max] = [{sector.v_min}, {sector.v_max}] m/s",
             traffic.perturbed_entry_speeds,
         )
+    for k, t in enumerate(traffic.vehicles or ()):
+        name = f"TrafficParams.vehicles[{k}] ({t.name})"
+        check(
+            sector.v_min <= t.v_min and t.v_max <= sector.v_max,
+            f"{name}.v_min/v_max",
+            f"an envelope inside the sector's [SectorParams.v_min, SectorParams.v_max] = [{sector.v_min}, "
+            f"{sector.v_max}] m/s",
+            (t.v_min, t.v_max),
+        )
+        v0 = traffic.entry_speed if t.entry_speed is None else t.entry_speed
+        check(
+            t.v_min <= v0 <= t.v_max,
+            f"{name}.entry_speed" if t.entry_speed is not None else "TrafficParams.entry_speed",
+            f"in the envelope of vehicle type {t.name!r}, [{t.v_min}, {t.v_max}] m/s",
+            v0,
+        )
+        for v in traffic.perturbed_entry_speeds or ():
+            check(
+                t.v_min <= v <= t.v_max,
+                "TrafficParams.perturbed_entry_speeds",
+                f"speeds in the envelope of every vehicle type ({t.name!r}: [{t.v_min}, {t.v_max}] m/s)",
+                traffic.perturbed_entry_speeds,
+            )
     check(
         sector.dt <= traffic.min_inter_arrival,
         "SectorParams.dt",

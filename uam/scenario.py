@@ -19,13 +19,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from uam.params import SectorParams, TrafficParams, as_float, as_int, check, is_finite, is_integer
+from uam.params import SectorParams, TrafficParams, VehicleType, as_float, as_int, check, is_finite, is_integer
 
 __all__ = [
     "EXIT",
     "Scenario",
     "sample_scenario",
     "sample_scenarios",
+    "draw_vehicles",
     "TRAFFIC_PRESETS",
     "traffic_preset",
     "scenario_preset",
@@ -50,6 +51,9 @@ class Scenario:
         start_progress: distance already flown along the route at arrival [m]
             (0 = the entry point, ``route_length`` = the merge point); ``None``
             means every aircraft starts at its entry point.
+        vehicles: each aircraft's :class:`~uam.params.VehicleType` (a mixed airspace);
+            ``None`` (the paper) flies every aircraft with the sector's own envelope,
+            acceleration and separation.
     """
 
     entry_angles: tuple[float, ...]
@@ -58,11 +62,16 @@ class Scenario:
     entry_speeds: tuple[float, ...]
     blocked: tuple[bool, ...] | None = None
     start_progress: tuple[float, ...] | None = None
+    vehicles: tuple[VehicleType, ...] | None = None
 
     def __post_init__(self) -> None:
         n = len(self.routes)
         check(n >= 1, "Scenario.routes", "a sequence of at least one route angle", self.routes)
-        for name in ("arrival_times", "entry_speeds", "blocked", "start_progress"):
+        if self.vehicles is not None:
+            ok = isinstance(self.vehicles, (tuple, list)) and all(isinstance(t, VehicleType) for t in self.vehicles)
+            check(ok, "Scenario.vehicles", "None or a sequence of uam.VehicleType, one per aircraft", self.vehicles)
+            object.__setattr__(self, "vehicles", tuple(self.vehicles))
+        for name in ("arrival_times", "entry_speeds", "blocked", "start_progress", "vehicles"):
             v = getattr(self, name)
             if v is None:
                 continue
@@ -158,6 +167,19 @@ class Scenario:
                 f"in [{sector.v_min}, {sector.v_max}] m/s",
                 v,
             )
+        for i, t in enumerate(self.vehicles or ()):
+            check(
+                sector.v_min <= t.v_min and t.v_max <= sector.v_max,
+                f"Scenario.vehicles[{i}] ({t.name})",
+                f"an envelope inside the sector's [{sector.v_min}, {sector.v_max}] m/s",
+                (t.v_min, t.v_max),
+            )
+            check(
+                t.v_min <= self.entry_speeds[i] <= t.v_max,
+                f"Scenario.entry_speeds[{i}]",
+                f"in the envelope of its vehicle type {t.name!r}, [{t.v_min}, {t.v_max}] m/s",
+                self.entry_speeds[i],
+            )
         if self.start_progress is not None:
             total = sector.crossing_distance
             for i, (r, s) in enumerate(zip(self.routes, self.start_progress)):
@@ -239,6 +261,24 @@ def draw_angles(rng: np.random.Generator, traffic: TrafficParams, sector: Sector
     return np.sort(rng.choice(c.grid, size=k, replace=False))
 
 
+def draw_vehicles(rng: np.random.Generator, traffic: TrafficParams, speeds: list[float],
+                  perturbed: np.ndarray | None = None) -> tuple[VehicleType, ...] | None:  # fmt: skip
+    """Each aircraft's vehicle type, drawn from ``traffic.vehicles`` with ``vehicle_shares``
+    (the last random numbers of a scenario, so that everything else is drawn as without
+    types); ``speeds`` (the entry speeds) are set to each type's ``entry_speed`` where it
+    has one, except for the ``perturbed`` aircraft (bool per aircraft). ``None`` without types."""
+    types = traffic.vehicles
+    if types is None:
+        return None
+    n = len(speeds)
+    k = rng.choice(len(types), size=n, p=traffic.vehicle_shares) if len(types) > 1 else np.zeros(n, dtype=int)
+    out = tuple(types[j] for j in k.tolist())
+    for i, t in enumerate(out):
+        if t.entry_speed is not None and not (perturbed is not None and perturbed[i]):
+            speeds[i] = t.entry_speed
+    return out
+
+
 def sample_scenario(
     rng: np.random.Generator,
     traffic: TrafficParams | None = None,
@@ -273,13 +313,16 @@ def sample_scenario(
     order = np.argsort(times, kind="stable")
     speeds = [float(traffic.entry_speed)] * n
     blocked = None
+    perturbed = None
     # the options beyond the paper draw only when they are on, so the paper's scenarios are unchanged
     if traffic.perturbed_share > 0 and rng.random() < traffic.perturbed_share:
         i = int(rng.integers(n))
         speeds[i] = float(traffic.perturbed_entry_speeds[int(rng.integers(len(traffic.perturbed_entry_speeds)))])
+        perturbed = np.arange(n) == i
     if traffic.blocked_share > 0 and rng.random() < traffic.blocked_share:
         j = int(rng.integers(n))
         blocked = tuple(k == j for k in range(n))
+    vehicles = draw_vehicles(rng, traffic, speeds, perturbed)
     # built from plain floats that satisfy every Scenario check (tests/test_sector.py compares)
     return Scenario.unchecked(
         entry_angles=tuple(angles.tolist()),
@@ -287,6 +330,7 @@ def sample_scenario(
         arrival_times=tuple(times[order].tolist()),
         entry_speeds=tuple(speeds),
         blocked=blocked,
+        vehicles=vehicles,
     )
 
 
@@ -315,11 +359,14 @@ _CONSTANTS: dict[tuple[int, int], tuple[TrafficParams, SectorParams, _Constants]
 def check_arrival_spacing(traffic: TrafficParams, sector: SectorParams) -> None:
     """Two aircraft drawn from ``traffic`` never appear (or, in a stream, enter) inside each
     other's inner boundary: ``min_inter_arrival`` times the slowest entry speed exceeds it."""
-    slowest = min((traffic.entry_speed, *(traffic.perturbed_entry_speeds or ())))
+    types = traffic.vehicles or ()
+    own = [t.entry_speed for t in types if t.entry_speed is not None]
+    slowest = min((traffic.entry_speed, *own, *(traffic.perturbed_entry_speeds or ())))
+    sep = max([sector.inner_boundary] + [t.separation(sector) for t in types]) if types else sector.inner_boundary
     check(
-        traffic.min_inter_arrival * slowest > sector.inner_boundary,
+        traffic.min_inter_arrival * slowest > sep,
         "TrafficParams.min_inter_arrival",
-        f"> inner_boundary / slowest entry speed = {sector.inner_boundary / slowest:g} s "
+        f"> the largest separation / slowest entry speed = {sep:g} m / {slowest:g} m/s = {sep / slowest:g} s "
         "(so that two aircraft never appear inside the inner boundary of each other)",
         traffic.min_inter_arrival,
     )

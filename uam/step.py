@@ -73,7 +73,7 @@ def fold_actions(sim, actions: np.ndarray, deltas: np.ndarray) -> tuple[np.ndarr
         delta = np.empty(nb, dtype=np.int64)
         valid = np.empty(nb, dtype=bool)
         inactive = np.empty(nb, dtype=bool)
-        K.fold(actions, deltas, slot, delta, valid, inactive, sim.flags, sim.floats, s.v_min, s.v_max)
+        K.fold(actions, deltas, slot, delta, valid, inactive, sim.flags, sim.floats)
         return slot, delta, valid, inactive
     a = actions
     cmd = a > 0
@@ -86,7 +86,7 @@ def fold_actions(sim, actions: np.ndarray, deltas: np.ndarray) -> tuple[np.ndarr
     r = np.arange(nb)
     k = np.maximum(slot, 0)
     act = sim.active[r, k]
-    valid = ~cmd | changes_speed(act, sim.cleared[r, k], delta, s)
+    valid = ~cmd | changes_speed(act, sim.cleared[r, k], delta, s, sim.v_low[r, k], sim.v_high[r, k])
     return slot, delta, valid, cmd & ~act
 
 
@@ -96,24 +96,32 @@ def action_masks(sim, sector: SectorParams) -> np.ndarray:
     active, cleared = sim.active, sim.cleared
     m = np.empty((*active.shape[:-1], 2 * active.shape[-1] + 1), dtype=bool)
     m[..., 0] = True
-    m[..., 1::2] = changes_speed(active, cleared, -1, sector)
-    m[..., 2::2] = changes_speed(active, cleared, 1, sector)
+    m[..., 1::2] = changes_speed(active, cleared, -1, sector, sim.v_low, sim.v_high)
+    m[..., 2::2] = changes_speed(active, cleared, 1, sector, sim.v_low, sim.v_high)
     return m
 
 
-OBSERVATIONS = ("paper", "compliance", "cleared", "cleared+compliance")
+OBSERVATIONS = ("paper", "compliance", "cleared", "cleared+compliance", "cleared+type", "cleared+compliance+type")
 """The centralized observations: ``"paper"`` (Eq. 20, ``3N``); then, slot by slot in blocks of
 N values each (:func:`observation_blocks`), ``"cleared"`` adds each slot's cleared speed
 (scaled as Eq. 20 scales the speed: what a controller knows it cleared, beside the speed it
 sees; under ``SectorParams.accel`` the two differ while the aircraft accelerates),
 ``"compliance"`` adds the last command and whether the speed followed, and
-``"cleared+compliance"`` both: ``3N``, ``5N``, ``4N``, ``6N`` values."""
+``"cleared+compliance"`` both: ``3N``, ``5N``, ``4N``, ``6N`` values. ``"+type"`` adds what
+a flight plan tells a controller of each aircraft's vehicle type (``TrafficParams.vehicles``):
+its envelope ``v_low``, ``v_high`` (scaled as the speed), ``ramp`` (``T / (T + 10 s)``, with
+``T = v_step dt / dv_max`` the time one command takes: 0 for an instant vehicle, 0.5 at
+1 m/s^2) and ``sep`` (``(r - inner_boundary) / (r + inner_boundary)`` of its separation radius
+``r``: 0 for the paper's vehicle): ``8N`` and ``10N`` values, all in [-1, 1]."""
 
+_TYPE = ("v_low", "v_high", "ramp", "sep")
 _BLOCKS = {
     "paper": (),
     "compliance": ("last", "followed"),
     "cleared": ("cleared",),
     "cleared+compliance": ("cleared", "last", "followed"),
+    "cleared+type": ("cleared", *_TYPE),
+    "cleared+compliance+type": ("cleared", "last", "followed", *_TYPE),
 }
 
 
@@ -197,11 +205,18 @@ class CommandMemory:
         if out is None:
             out = np.empty((sim.batch_size, (3 + len(blocks)) * n), dtype=np.float32)
         out[:, : 3 * n] = paper
+        c = sim.obs_constants
         for j, name in enumerate(blocks):
             o = out[:, (3 + j) * n : (4 + j) * n]
-            if name == "cleared":
-                c = sim.obs_constants
-                np.multiply((sim.cleared * c[0] - c[1]).astype(np.float32), sim.active, out=o)
+            if name in ("cleared", "v_low", "v_high"):
+                v = sim.cleared if name == "cleared" else sim.v_low if name == "v_low" else sim.v_high
+                np.multiply((v * c[0] - c[1]).astype(np.float32), sim.active, out=o)
+            elif name == "ramp":
+                t = sim.sector.v_step * sim.sector.dt / sim.dv_max
+                np.multiply((t / (t + 10.0)).astype(np.float32), sim.active, out=o)
+            elif name == "sep":
+                r, r0 = sim.sep_radius, sim.sector.inner_boundary
+                np.multiply(((r - r0) / (r + r0)).astype(np.float32), sim.active, out=o)
             else:
                 np.multiply(self.last if name == "last" else self.followed, sim.active, out=o, casting="unsafe")
         return out

@@ -37,7 +37,7 @@ import numpy as np
 from uam import _kernels as K
 from uam.core import BatchSim, paper_terms
 from uam.params import RewardParams, SectorParams, StreamParams, TrafficParams, check, is_integer
-from uam.scenario import Scenario, check_arrival_spacing, draw_angles
+from uam.scenario import Scenario, check_arrival_spacing, draw_angles, draw_vehicles
 
 __all__ = ["StreamSim", "sample_stream", "sample_streams", "stream_records", "unimpeded_crossing"]
 
@@ -120,6 +120,7 @@ def sample_stream(
     m = t_all.size
     check(m >= 1, "StreamParams", "a demand and horizon with at least one arrival", (demand, horizon))
     speeds = np.full(m, float(traffic.entry_speed))
+    hit = None
     if traffic.perturbed_share > 0:
         hit = rng.random(m) < traffic.perturbed_share
         pick = rng.integers(len(traffic.perturbed_entry_speeds), size=m)
@@ -127,12 +128,15 @@ def sample_stream(
     blocked = None
     if traffic.blocked_share > 0:
         blocked = tuple((rng.random(m) < traffic.blocked_share).tolist())
+    speeds = speeds.tolist()
+    vehicles = draw_vehicles(rng, traffic, speeds, hit)
     return Scenario.unchecked(
         entry_angles=tuple(angles.astype(float).tolist()),
         routes=tuple(angles[r_all].astype(float).tolist()),
         arrival_times=tuple(t_all.tolist()),
-        entry_speeds=tuple(speeds.tolist()),
+        entry_speeds=tuple(speeds),
         blocked=blocked,
+        vehicles=vehicles,
     )
 
 
@@ -256,6 +260,15 @@ class StreamSim(BatchSim):
             qf[K.Q_UX, r, :k] = np.cos(th)
             qf[K.Q_UY, r, :k] = np.sin(th)
             qf[K.Q_SPEED, r, :k] = sc.entry_speeds
+            if sc.vehicles is None:  # the sector's own vehicle
+                for q, v in zip((K.Q_VMIN, K.Q_VMAX, K.Q_DV, K.Q_SEP), self._own_type):
+                    qf[q, r, :k] = v
+            else:
+                s = self.sector
+                qf[K.Q_VMIN, r, :k] = [t.v_min for t in sc.vehicles]
+                qf[K.Q_VMAX, r, :k] = [t.v_max for t in sc.vehicles]
+                qf[K.Q_DV, r, :k] = [t.step_change(s) for t in sc.vehicles]
+                qf[K.Q_SEP, r, :k] = [t.separation(s) for t in sc.vehicles]
             qi[:, r] = 0
             qi[K.Q_SLOT, r] = -1
             qi[K.Q_ROUTE, r, :k] = [self._grid[a] for a in sc.routes]

@@ -122,16 +122,51 @@ class _Rule:
         blocks = observation_blocks(self.observation)
         n = obs.shape[1] // (3 + len(blocks))
         st = _decode(obs[:, : 3 * n], self.sector)
+        s = self.sector
+        shape = st["speed"].shape
+        # each slot's vehicle type: the "+type" blocks, else the sector's own vehicle
+        st["v_low"], st["v_high"] = np.full(shape, s.v_min), np.full(shape, s.v_max)
+        st["accel"] = np.full(shape, np.inf if s.accel is None else float(s.accel))
+        st["sep"] = np.full(shape, s.inner_boundary)
         cleared = st["speed"]
         for j, name in enumerate(blocks):
             x = obs[:, (3 + j) * n : (4 + j) * n]
-            if name == "cleared":
-                s = self.sector
-                cleared = (x.astype(float) + 1.0) / 2.0 * (s.v_max - s.v_min) + s.v_min
+            if name in ("cleared", "v_low", "v_high"):
+                v = self._on_grid((x.astype(float) + 1.0) / 2.0 * (s.v_max - s.v_min) + s.v_min)
+                if name == "cleared":
+                    cleared = v
+                else:
+                    st[name] = np.where(st["active"], v, st[name])
+            elif name == "ramp":  # T / (T + 10 s), T = v_step dt / dv_max (uam.step.OBSERVATIONS)
+                r = x.astype(float)
+                with np.errstate(divide="ignore"):
+                    a = np.where(r > 0, s.v_step * (1.0 - r) / (10.0 * r), np.inf)
+                own = st["accel"]  # the sector's: read as itself when float32 rounding is all that differs
+                with np.errstate(invalid="ignore"):  # inf - inf: both instant
+                    same = (a == own) | (np.abs(a - own) <= 1e-5 * np.where(np.isfinite(own), own, 1.0))
+                a = np.where(same, own, a)
+                st["accel"] = np.where(st["active"], a, own)
+            elif name == "sep":
+                q = x.astype(float)
+                r = np.where(np.abs(q) < 1e-7, s.inner_boundary, s.inner_boundary * (1.0 + q) / (1.0 - q))
+                st["sep"] = np.where(st["active"], r, st["sep"])
             else:
                 st[name] = x
         st["cleared"] = self._on_grid(cleared)
         return st
+
+    def own_vehicle(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        """Slots ``(B, N)`` flying the sector's own vehicle (its envelope, acceleration and
+        separation: every slot of the paper's traffic)."""
+        s = self.sector
+        a = np.inf if s.accel is None else float(s.accel)
+        return (st["v_low"] == s.v_min) & (st["v_high"] == s.v_max) & (st["accel"] == a) & (st["sep"] == s.inner_boundary)
+
+    def envelope_grid(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        """The speeds each slot can be cleared to, ``(B, N, K)``: the sector's grid clipped to the
+        slot's envelope (commands stop at its limits)."""
+        g = np.asarray(self.sector.speeds, dtype=float)
+        return np.clip(g[None, None, :], st["v_low"][:, :, None], st["v_high"][:, :, None])
 
     def _on_grid(self, v: np.ndarray) -> np.ndarray:
         s = self.sector
@@ -206,7 +241,6 @@ class FCFS(_Rule):
         slot by slot (vectorized over the batch), each after the previous
         active slot's. Inactive slots keep their (meaningless) speed.
         """
-        s = self.sector
         active, on_exit, dist, speed, progress = (st[k] for k in ("active", "on_exit", "distance", "speed", "progress"))
         b, n = active.shape
         target = speed.copy()
@@ -215,19 +249,21 @@ class FCFS(_Rule):
         prev_exit = np.zeros(b, dtype=bool)
         prev_progress = np.zeros(b)
         prev_speed = np.zeros(b)
-        close_gap = self.min_gap + s.inner_boundary
+        grids = self.envelope_grid(st)  # the sector's grid, or each vehicle type's part of it
         for i in range(n):
             act, ex, d, v = active[:, i], on_exit[:, i], dist[:, i], speed[:, i]
+            lo, hi, grid = st["v_low"][:, i], st["v_high"][:, i], grids[:, i]
+            close_gap = self.min_gap + st["sep"][:, i]
             # past the merge: v_max, unless closing on a leader also past it
             t_exit = -d / np.maximum(v, 1e-9)
             closing = has_prev & prev_exit & (prev_progress - progress[:, i] < close_gap)
-            want = np.where(closing, np.minimum(s.v_max, prev_speed), s.v_max)
+            want = np.where(closing, np.minimum(hi, prev_speed), hi)
             # before it: the fastest grid speed that does not arrive before the slot
-            t_entry = np.maximum(d / s.v_max, t_prev + self.headway)
+            t_entry = np.maximum(d / hi, t_prev + self.headway)
             later = t_entry > 0
-            need = np.where(later, d / np.where(later, t_entry, 1.0), s.v_max)
-            ok = self.grid <= (need + 1e-9)[:, None]
-            fastest = np.where(ok.any(axis=1), np.where(ok, self.grid, -np.inf).max(axis=1), s.v_min)
+            need = np.where(later, d / np.where(later, t_entry, 1.0), hi)
+            ok = grid <= (need + 1e-9)[:, None]
+            fastest = np.where(ok.any(axis=1), np.where(ok, grid, -np.inf).max(axis=1), lo)
             target[:, i] = np.where(act, np.where(ex, want, fastest), v)
             t_prev = np.where(act, np.where(ex, t_exit, t_entry), t_prev)
             prev_exit = np.where(act, ex, prev_exit)
@@ -281,7 +317,7 @@ class MVP(_Rule):
         out = np.zeros(b, dtype=np.int64)
         # conflicts: the largest requested change that the envelope allows
         delta = np.where(dv > 0, 1, -1)
-        allowed = conflicted & changes_speed(active, v, delta, s)
+        allowed = conflicted & changes_speed(active, v, delta, s, st["v_low"], st["v_high"])
         rank = self._rank(dv, active, any_conflict)
         k = np.where(allowed, rank, n).argmin(axis=1)
         rows = np.flatnonzero(allowed.any(axis=1))
@@ -289,7 +325,7 @@ class MVP(_Rule):
         # no conflict: recover towards v_max, earliest arrival first
         rows = np.flatnonzero(active.any(axis=1) & ~any_conflict)
         if rows.size:
-            sub = (a[rows] for a in (active, px, py, vx, vy, ux, uy, v))
+            sub = (a[rows] for a in (active, px, py, vx, vy, ux, uy, v, st["v_high"]))
             recover = self._can_recover(*sub)
             k = recover.argmax(axis=1)
             out[rows] = np.where(recover.any(axis=1), 2 * k + 2, 0)
@@ -348,14 +384,14 @@ class MVP(_Rule):
             rank[r[:, None], np.take_along_axis(slots, order, axis=1)] = np.arange(m)
         return rank
 
-    def _can_recover(self, active, px, py, vx, vy, ux, uy, v) -> np.ndarray:
-        """Slots ``(B, N)`` below ``v_max`` whose one-step speed-up would create no
+    def _can_recover(self, active, px, py, vx, vy, ux, uy, v, v_high) -> np.ndarray:
+        """Slots ``(B, N)`` below their ``v_high`` whose one-step speed-up would create no
         conflict within the look-ahead with any other active aircraft."""
         b, n = active.shape
-        slow = active & (v < self.sector.v_max - 1e-9)
+        slow = active & (v < v_high - 1e-9)
         # (row, k, j): aircraft j relative to a sped-up k
         row, k, j = np.nonzero(slow[:, :, None] & active[:, None, :] & ~np.eye(n, dtype=bool))
-        nv = v[row, k] + self.sector.v_step  # k's speed after the speed-up
+        nv = np.minimum(v[row, k] + self.sector.v_step, v_high[row, k])  # k's speed after the speed-up
         rx, ry = px[row, j] - px[row, k], py[row, j] - py[row, k]
         wx, wy = vx[row, j] - nv * ux[row, k], vy[row, j] - nv * uy[row, k]
         w2 = wx * wx + wy * wy
@@ -585,7 +621,7 @@ class TimeBased(_Rule):
         headway: float = 2.0,
         margin: float = 40.0,
         min_gap: float = 200.0,
-        observation: str = "cleared",
+        observation: str = "cleared+type",
         order: str = "slot",
     ):
         super().__init__(sector, observation, order)
@@ -597,14 +633,16 @@ class TimeBased(_Rule):
         self.accel = np.inf if self.sector.accel is None else float(self.sector.accel)
 
     # -- profiles ------------------------------------------------------------
-    def latest(self, d: np.ndarray, v: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def latest(self, d, v, u, a=None, vmax=None) -> tuple[np.ndarray, np.ndarray]:
         """Arrival time [s] and merge speed [m/s] of the latest profile of speed ``u`` (class
-        doc) for an aircraft ``d`` metres before the merge at speed ``v`` (broadcast)."""
-        a, vmax = self.accel, self.sector.v_max
-        d, v, u = np.broadcast_arrays(np.asarray(d, float), np.asarray(v, float), np.asarray(u, float))
-        if not np.isfinite(a):
-            with np.errstate(divide="ignore"):
-                return d / u, u
+        doc) for an aircraft ``d`` metres before the merge at speed ``v``, accelerating at
+        ``a`` (default the sector's) up to ``vmax`` (default ``v_max``); all broadcast. An
+        infinite ``a`` flies ``u`` at once."""
+        a = self.accel if a is None else a
+        vmax = self.sector.v_max if vmax is None else vmax
+        d, v, u, a, vmax = np.broadcast_arrays(*(np.asarray(x, float) for x in (d, v, u, a, vmax)))
+        inst = ~np.isfinite(a)
+        a = np.where(inst, 1.0, a)
         t1 = np.abs(u - v) / a
         d1 = 0.5 * (v + u) * t1
         t2 = (vmax - u) / a
@@ -618,68 +656,98 @@ class TimeBased(_Rule):
         v_c = np.sqrt(np.maximum(v * v + 2.0 * sgn * a * d, 0.0))
         with np.errstate(divide="ignore", invalid="ignore"):
             t_c = np.where(sgn == 0, d / v, (v_c - v) / (sgn * a))
+            t_i = d / u
         full, ramp = d >= d1 + d2, d >= d1
         t = np.where(full, t_a, np.where(ramp, t_b, t_c))
         vm = np.where(full, vmax, np.where(ramp, v_b, v_c))
-        return t, vm
+        return np.where(inst, t_i, t), np.where(inst, u, vm)
 
-    def spacing(self, v_lead: np.ndarray, v_follow: np.ndarray) -> np.ndarray:
+    def spacing(self, v_lead, v_follow, a=None, vmax=None, need=None) -> np.ndarray:
         """Least time [s] between a leader merging at ``v_lead`` and a follower merging at
-        ``v_follow``, both accelerating to ``v_max`` on the exit, for the exit gap to stay above
-        ``inner_boundary + margin``."""
-        s, a = self.sector, self.accel
-        need = s.inner_boundary + self.margin
-        if not np.isfinite(a):
-            return np.maximum(self.headway, need / np.maximum(v_lead, 1e-9))
+        ``v_follow``, both accelerating at ``a`` (default the sector's) to ``vmax`` (default
+        ``v_max``) on the exit, for the exit gap to stay above ``need`` (default
+        ``inner_boundary + margin``); all broadcast."""
+        s = self.sector
+        a = self.accel if a is None else a
+        vmax = s.v_max if vmax is None else vmax
+        need = s.inner_boundary + self.margin if need is None else need
+        v_lead, v_follow, a, vmax, need = np.broadcast_arrays(
+            *(np.asarray(x, float) for x in (v_lead, v_follow, a, vmax, need))
+        )
+        inst = ~np.isfinite(a)
+        a = np.where(inst, 1.0, a)
         dv = np.maximum(v_follow - v_lead, 0.0)
-        # the speed difference holds until the follower reaches v_max, then shrinks at a
-        close = dv * (s.v_max - np.maximum(v_follow, v_lead)) / a + dv * dv / (2.0 * a)
+        # the speed difference holds until the follower reaches vmax, then shrinks at a
+        close = dv * np.maximum(vmax - np.maximum(v_follow, v_lead), 0.0) / a + dv * dv / (2.0 * a)
         r = need + close
         h = (np.sqrt(v_lead * v_lead + 2.0 * a * r) - v_lead) / a  # the leader's lead at the follower's merge
+        h = np.where(inst, need / np.maximum(v_lead, 1e-9), h)
         return np.maximum(self.headway, h)
 
     # -- plan ------------------------------------------------------------------
     def targets(self, st: dict[str, np.ndarray]) -> np.ndarray:
-        """Target speed ``(B, N)`` per slot (class doc); inactive slots keep their cleared speed."""
-        s = self.sector
+        """Target speed ``(B, N)`` per slot (class doc); inactive slots keep their cleared speed.
+        Each slot flies its vehicle type's envelope and acceleration (``decode``'s ``v_low``,
+        ``v_high``, ``accel``), and a pair keeps the mean of its two separation radii
+        (``sep``) plus ``margin`` on the exit."""
         active, on_exit, dist, speed, cleared, progress = (
             st[k] for k in ("active", "on_exit", "distance", "speed", "cleared", "progress")
         )
         b, n = active.shape
         target = cleared.copy()
         t_prev = np.full(b, -np.inf)  # merge time of the previous aircraft
-        v_prev = np.full(b, s.v_max)  # and its merge speed (slowest of its plan)
+        v_prev = np.full(b, self.sector.v_max)  # and its merge speed (slowest of its plan)
+        a_prev = np.full(b, np.inf)  # its acceleration, top speed and separation radius
+        hi_prev = np.full(b, self.sector.v_max)
+        r_prev = np.full(b, self.sector.inner_boundary)
         has_prev = np.zeros(b, dtype=bool)
         prev_exit = np.zeros(b, dtype=bool)
         prev_progress = np.zeros(b)
         prev_speed = np.zeros(b)
-        close_gap = self.min_gap + s.inner_boundary
-        grid = self.grid[None, :]
+        grids = self.envelope_grid(st)
+        other = ~self.own_vehicle(st)  # slots of a type other than the sector's own
+        other_prev = np.zeros(b, dtype=bool)  # the previous slot flies another type
         for i in range(n):
             act, ex, d, v = active[:, i], on_exit[:, i], dist[:, i], speed[:, i]
+            a, hi, r, grid = st["accel"][:, i], st["v_high"][:, i], st["sep"][:, i], grids[:, i]
+            close_gap = self.min_gap + 0.5 * (r + r_prev)
+            # for a vehicle type other than the sector's own (a mixed airspace), also the distance
+            # it closes while slowing to its leader's speed (the sector's own vehicle keeps the
+            # schedule the single-type tables were measured with)
+            brake = (other[:, i] | other_prev) & np.isfinite(a)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                close_gap = close_gap + np.where(brake, np.maximum(v - prev_speed, 0.0) ** 2 / (2 * a), 0.0)
             # past the merge: v_max, unless closing on a leader also past it
             t_exit = -d / np.maximum(v, 1e-9)
             closing = has_prev & prev_exit & (prev_progress - progress[:, i] < close_gap)
-            want = np.where(closing, np.minimum(s.v_max, prev_speed), s.v_max)
+            want = np.where(closing, np.minimum(hi, prev_speed), hi)
             # before it: the required time, then the fastest grid speed not early for it
             dd = np.where(ex, 0.0, d)
-            t_min, v_fast = self.latest(dd, v, s.v_max)
-            t_req = np.maximum(t_min, np.where(has_prev, t_prev + self.spacing(v_prev, v_fast), -np.inf))
-            t_u, v_u = self.latest(dd[:, None], v[:, None], grid)
+            t_min, v_fast = self.latest(dd, v, hi, a, hi)
+            # the pair closes at the slower acceleration, up to the lower top speed
+            gap = self.spacing(v_prev, v_fast, np.minimum(a, a_prev), np.minimum(hi, hi_prev),
+                               0.5 * (r + r_prev) + self.margin)  # fmt: skip
+            t_req = np.maximum(t_min, np.where(has_prev, t_prev + gap, -np.inf))
+            t_u, v_u = self.latest(dd[:, None], v[:, None], grid, a[:, None], hi[:, None])
             ok = t_u >= (t_req - 1e-6)[:, None]
             k = np.where(ok.any(axis=1), np.where(ok, np.arange(grid.shape[1]), -1).max(axis=1), 0)
-            fastest = self.grid[k]
+            fastest = np.take_along_axis(grid, k[:, None], axis=1)[:, 0]
             v_merge = np.take_along_axis(v_u, k[:, None], axis=1)[:, 0]
             target[:, i] = np.where(act, np.where(ex, want, fastest), target[:, i])
             t_prev = np.where(act, np.where(ex, t_exit, t_req), t_prev)
             v_prev = np.where(act, np.where(ex, v, v_merge), v_prev)
+            a_prev = np.where(act, a, a_prev)
+            hi_prev = np.where(act, hi, hi_prev)
+            r_prev = np.where(act, r, r_prev)
+            other_prev = np.where(act, other[:, i], other_prev)
             prev_exit = np.where(act, ex, prev_exit)
             prev_progress = np.where(act, progress[:, i], prev_progress)
             prev_speed = np.where(act, v, prev_speed)
             has_prev |= act
         # in trail on an entry route: no faster than the leader ahead on it, when close
         lead, gap = self.leader_on_route(st)
-        near = (lead >= 0) & (gap < close_gap)
+        lead_r = np.take_along_axis(st["sep"], np.maximum(lead, 0), axis=1)
+        near = (lead >= 0) & (gap < self.min_gap + 0.5 * (st["sep"] + lead_r))
         lead_c = np.take_along_axis(cleared, np.maximum(lead, 0), axis=1)
         return np.where(near, np.minimum(target, lead_c), target)
 
@@ -704,7 +772,8 @@ class TimeBased(_Rule):
         lead_v = np.take_along_axis(st["speed"], np.maximum(lead, 0), axis=1)
         closing = (lead >= 0) & (st["speed"] > lead_v + 1e-9)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_los = np.where(closing, (gap - self.sector.inner_boundary) / (st["speed"] - lead_v), np.inf)
+            lead_r = np.take_along_axis(st["sep"], np.maximum(lead, 0), axis=1)
+            t_los = np.where(closing, (gap - 0.5 * (st["sep"] + lead_r)) / (st["speed"] - lead_v), np.inf)
             tte = np.where(st["on_exit"], -1.0, st["distance"] / st["speed"])
         urgency = np.where(closing, np.minimum(t_los, tte) - 1e3, tte)
         return _command(st, target, urgency=urgency)

@@ -267,7 +267,7 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
             act[ask] = np.asarray(controller.act(obs[ask])).reshape(-1)
             delta = act - 1
             cmd = ask & (delta != 0)
-            valid = cmd & changes_speed(sim.active, sim.speed, delta, sector)
+            valid = cmd & changes_speed(sim.active, sim.cleared, delta, sector, sim.v_low, sim.v_high)
             n_act += cmd.sum(axis=1)
             n_inv += (cmd & ~valid).sum(axis=1)
             b, i = np.nonzero(valid)  # the commands that change a speed, by distance flown
