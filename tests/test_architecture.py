@@ -97,7 +97,7 @@ LAYERS: dict[str, set[str]] = {
 }
 
 OPTIONAL = {"torch", "stable_baselines3", "sb3_contrib", "supersuit", "tqdm", "scipy", "matplotlib", "PIL", "ray"}
-OPTIONAL |= {"numba", "rich", "tensorboard"}
+OPTIONAL |= {"numba", "rich", "tensorboard", "bluesky", "openap"}
 """Optional dependencies (the extras of pyproject.toml): the only modules a function may import."""
 
 
