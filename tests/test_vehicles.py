@@ -98,7 +98,7 @@ def test_masks_and_invalid_counts_follow_the_type_envelope():
     # the speed scale, the ramp of 3.5 m/s^2, the separation radius of a 10.2 m span
     o = obs[9:].reshape(5, 3)
     assert o[1, 0] == np.float32(-1.0)
-    assert o[2, 0] == np.float32((70.0 * 2 / 60 - (2 * 30 / 60 + 1)))
+    assert o[2, 0] == np.float32(70.0 * 2 / 60 - (2 * 30 / 60 + 1))
     t = 10.0 / 3.5
     assert o[3, 0] == np.float32(t / (t + 10.0))
     r = 75.0 * 10.2 / 9.0

@@ -160,7 +160,8 @@ class _Rule:
         separation: every slot of the paper's traffic)."""
         s = self.sector
         a = np.inf if s.accel is None else float(s.accel)
-        return (st["v_low"] == s.v_min) & (st["v_high"] == s.v_max) & (st["accel"] == a) & (st["sep"] == s.inner_boundary)
+        same = (st["v_low"] == s.v_min) & (st["v_high"] == s.v_max)
+        return same & (st["accel"] == a) & (st["sep"] == s.inner_boundary)
 
     def envelope_grid(self, st: dict[str, np.ndarray]) -> np.ndarray:
         """The speeds each slot can be cleared to, ``(B, N, K)``: the sector's grid clipped to the
