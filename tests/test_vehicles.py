@@ -196,3 +196,20 @@ def test_rules_plan_with_the_type_blocks():
     rec = evaluate(tbs, sc, env_kwargs={**tbs.env_kwargs, "sector": sector, "traffic": traffic})
     none = evaluate(make_controller("none"), sc, env_kwargs={"sector": sector, "traffic": traffic})
     assert sum(r["success"] for r in rec) > sum(r["success"] for r in none) + 10
+
+
+def test_compare_flies_the_vehicle_preset(tmp_path):
+    import subprocess
+    import sys
+
+    bad = subprocess.run([sys.executable, "-m", "uam_scripts.compare", "--vehicles", "zeppelin"],
+                         capture_output=True, text=True)  # fmt: skip
+    assert bad.returncode == 2 and "--vehicles" in bad.stderr and "bluesky" in bad.stderr
+    r = subprocess.run(
+        [sys.executable, "-m", "uam_scripts.compare", "--controllers", "none", "tbs", "--accel", "1",
+         "--vehicles", "bluesky", "--episodes", "40", "--workers", "1", "--out", str(tmp_path)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "vehicles bluesky" in json.dumps(summary)

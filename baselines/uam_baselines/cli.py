@@ -19,6 +19,7 @@ from typing import Any
 
 from uam.params import SectorParams, TrafficParams
 from uam.scenario import TRAFFIC_PRESETS, traffic_preset
+from uam.vehicles import VEHICLE_PRESETS
 from uam_baselines.controllers.registry import make_controller, policy_label
 from uam_baselines.flags import Parser, accel_value, add_config_args, config_from_args, field_default, non_negative_int
 from uam_baselines.learn.seeds import plan
@@ -181,6 +182,15 @@ def add_condition_args(p: argparse.ArgumentParser) -> None:
         help="speed changes take time: the speed follows a command at most A m/s^2 (SectorParams.accel; "
         "every controller flies it); 'inf' or omitted: the paper's instant change",
     )
+    p.add_argument(
+        "--vehicles",
+        choices=VEHICLE_PRESETS,
+        default=None,
+        metavar="PRESET",
+        help=f"a mixed airspace: vehicle types drawn per aircraft, one of {', '.join(VEHICLE_PRESETS)} "
+        "(uam.vehicles: 'bluesky' is the paper's eVTOL, BlueSky's EC35 and C550, as measured in BlueSky); "
+        "omitted: the paper's one vehicle",
+    )
     g = p.add_argument_group("perturbations (the paper's experiments)")
     g.add_argument(
         "--blocked",
@@ -207,13 +217,16 @@ def add_condition_args(p: argparse.ArgumentParser) -> None:
 def condition_from_args(
     p: argparse.ArgumentParser, a: argparse.Namespace, traffic: TrafficParams, label: str
 ) -> tuple[dict[str, Any], str]:
-    """The ``Condition`` keywords (``accel``, ``blocked``, ``entry_speed``) of :func:`add_condition_args`'s
+    """The ``Condition`` keywords (``accel``, ``vehicles``, ``blocked``, ``entry_speed``) of :func:`add_condition_args`'s
     flags, checked (exit 2 naming the flag), and the label with them."""
 
     kw: dict[str, Any] = {}
     if getattr(a, "accel", None) is not None:
         kw["accel"] = a.accel
         label += f", accel {a.accel:g} m/s^2"
+    if getattr(a, "vehicles", None) is not None:
+        kw["vehicles"] = a.vehicles
+        label += f", vehicles {a.vehicles}"
     if a.blocked:
         kw["blocked"] = "random"
         label += ", one aircraft blocked"

@@ -19,6 +19,7 @@ import numpy as np
 
 from uam.params import SectorParams, TrafficParams, check
 from uam.scenario import Scenario, sample_scenario
+from uam.vehicles import VEHICLE_PRESETS, with_vehicles
 from uam_baselines.controllers.registry import make_controller
 from uam_baselines.evaluation.evaluate import evaluate
 
@@ -53,6 +54,8 @@ class Condition:
         accel: the sector's ``SectorParams.accel`` [m/s^2] (None: the paper's instant
             speed changes); every controller flies it, and the rules that plan with the
             dynamics are made for it.
+        vehicles: a vehicle-type preset (:data:`uam.vehicles.VEHICLE_PRESETS`) drawn over
+            ``traffic`` (:func:`uam.vehicles.with_vehicles`); None: the paper's one vehicle.
     """
 
     traffic: TrafficParams = field(default_factory=TrafficParams)
@@ -62,11 +65,19 @@ class Condition:
     entry_speed: tuple[int, float] | None = None
     label: str = ""
     accel: float | None = None
+    vehicles: str | None = None
 
     def __post_init__(self) -> None:
         check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         check(self.blocked in (None, "random"), "blocked", "None or 'random'", self.blocked)
         SectorParams(accel=self.accel)  # a bad accel is refused here, naming SectorParams.accel
+        check(self.vehicles is None or self.vehicles in VEHICLE_PRESETS, "vehicles",
+              f"None or one of {list(VEHICLE_PRESETS)}", self.vehicles)  # fmt: skip
+
+    @property
+    def flown_traffic(self) -> TrafficParams:
+        """``traffic`` with the condition's vehicle types (the distribution the scenarios are drawn from)."""
+        return with_vehicles(self.traffic, self.vehicles, self.sector)
 
     @property
     def sector(self) -> SectorParams:
@@ -83,9 +94,10 @@ class Condition:
 
 def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> list[Scenario]:
     stop = cond.episodes if stop is None else stop
+    traffic = cond.flown_traffic
     out = []
     for k in range(start, stop):
-        sc = sample_scenario(np.random.default_rng([cond.seed, k]), cond.traffic)
+        sc = sample_scenario(np.random.default_rng([cond.seed, k]), traffic)
         if cond.blocked == "random":
             sc = sc.with_blocked(int(np.random.default_rng([cond.seed, k, 1]).integers(sc.n_aircraft)))
         if cond.entry_speed is not None:
