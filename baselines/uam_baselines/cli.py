@@ -217,8 +217,8 @@ def add_condition_args(p: argparse.ArgumentParser) -> None:
 def condition_from_args(
     p: argparse.ArgumentParser, a: argparse.Namespace, traffic: TrafficParams, label: str
 ) -> tuple[dict[str, Any], str]:
-    """The ``Condition`` keywords (``accel``, ``vehicles``, ``blocked``, ``entry_speed``) of :func:`add_condition_args`'s
-    flags, checked (exit 2 naming the flag), and the label with them."""
+    """The ``Condition`` keywords (``accel``, ``vehicles``, ``blocked``, ``entry_speed``) of
+    :func:`add_condition_args`'s flags, checked (exit 2 naming the flag), and the label with them."""
 
     kw: dict[str, Any] = {}
     if getattr(a, "accel", None) is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uam.vehicles import VEHICLE_PRESETS
 from uam_baselines.cli import check_out_dir, preload_policies
 from uam_baselines.controllers.registry import CONTROLLERS
 from uam_baselines.evaluation.runner import default_workers
@@ -92,6 +93,13 @@ def main(argv=None) -> None:
         help="speed changes take time: the speed follows a command at most A m/s^2 (SectorParams.accel; every "
         "controller flies it); 'inf' or omitted: the paper's instant change",
     )
+    p.add_argument(
+        "--vehicles",
+        choices=VEHICLE_PRESETS,
+        default=None,
+        metavar="PRESET",
+        help=f"a mixed airspace, one of {', '.join(VEHICLE_PRESETS)} (uam.vehicles); omitted: the paper's one vehicle",
+    )
     p.add_argument("--reference", default="fcfs", help="controller the delays are paired against")
     p.add_argument(
         "--quick",
@@ -141,6 +149,7 @@ def main(argv=None) -> None:
         progress=not a.no_progress,
         labels=labels,
         accel=a.accel,
+        vehicles=a.vehicles,
     )
     print(res["markdown"])
     print(f"files written to {out}/: points.csv, capacity.csv, paired.csv, capacity.md, capacity.json, capacity.png")

@@ -35,6 +35,7 @@ import numpy as np
 from uam.metrics import stream_metrics
 from uam.params import SectorParams, StreamParams, TrafficParams, check
 from uam.stream import sample_streams
+from uam.vehicles import with_vehicles
 from uam_baselines.controllers.learned import controller_slots
 from uam_baselines.controllers.registry import CONTROLLERS, STREAM, make_controller
 from uam_baselines.evaluation.runner import init_worker, run_pool
@@ -96,6 +97,8 @@ class CapacityPoint:
     horizon: float = 3600.0
     accel: float | None = None
     """``SectorParams.accel`` [m/s^2] of the sector flown (None: the paper's instant change)."""
+    vehicles: str | None = None
+    """A vehicle-type preset drawn over the geometry's traffic (:func:`uam.vehicles.with_vehicles`)."""
 
 
 _CACHE: dict[tuple, object] = {}
@@ -123,9 +126,9 @@ def run_point(point: CapacityPoint) -> list[dict]:
     """The records of one point: one per stream (``uam.stream.stream_records`` and ``return``)."""
     ctl = stream_controller(point.controller, point.accel)
     stream = StreamParams(demand=point.demand, slots=point.slots, horizon=point.horizon)
-    traffic = GEOMETRIES[point.geometry]
     sector = SectorParams(accel=point.accel)
-    scen = sample_streams(point.seed, point.hours, stream, traffic)
+    traffic = with_vehicles(GEOMETRIES[point.geometry], point.vehicles, sector)
+    scen = sample_streams(point.seed, point.hours, stream, traffic, sector)
     if getattr(ctl, "kind", "centralized") == "decentralized":
         recs = fly_streams_decentralized(ctl, scen, stream, traffic, sector)
     else:
@@ -188,6 +191,7 @@ def plan_points(
     seed: int,
     horizon: float,
     accel: float | None = None,
+    vehicles: str | None = None,
 ) -> tuple[list[dict], list[tuple[str, int]]]:
     """The sweep's points (each a :class:`CapacityPoint` as a dict, the tasks of the pool) and the
     ``(controller, S)`` not flown (a fixed-size policy flies only its own slot count)."""
@@ -201,7 +205,7 @@ def plan_points(
                 continue
             for g in geometries:
                 for d in demands:
-                    tasks.append(asdict(CapacityPoint(c, g, int(s), float(d), seed, hours, horizon, accel)))
+                    tasks.append(asdict(CapacityPoint(c, g, int(s), float(d), seed, hours, horizon, accel, vehicles)))
     return tasks, skipped
 
 
@@ -318,8 +322,10 @@ def capacity_sweep(
     progress: bool = True,
     labels: dict[str, str] | None = None,
     accel: float | None = None,
+    vehicles: str | None = None,
 ) -> dict:
-    """Fly the sweep (every stream in a sector of ``SectorParams.accel = accel``), write
+    """Fly the sweep (every stream in a sector of ``SectorParams.accel = accel``, with the vehicle
+    types of preset ``vehicles`` where given), write
     ``out_dir``/points.csv, capacity.csv, capacity.md, capacity.json and capacity.png, and return
     ``{"points", "capacity", "paired", "markdown"}``. Interrupted (Ctrl-C), it writes the points
     done so far to points.csv and re-raises."""
@@ -329,7 +335,7 @@ def capacity_sweep(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     sector = SectorParams(accel=accel)
-    tasks, skipped = plan_points(controllers, demands, geometries, slots, hours, seed, horizon, accel)
+    tasks, skipped = plan_points(controllers, demands, geometries, slots, hours, seed, horizon, accel, vehicles)
     done: dict[tuple, list[dict]] = {}
     interrupted = True
     try:
