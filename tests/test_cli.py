@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -251,3 +252,51 @@ def test_ctrl_c_stops_the_pool_without_traceback_or_orphans(tmp_path, module):
     finally:
         if _alive(pgid):
             os.killpg(pgid, signal.SIGKILL)
+
+
+# -- abbreviations ------------------------------------------------------------------------------
+
+
+def console_scripts() -> dict[str, str]:
+    """``name -> "module:function"`` of every command pyproject.toml installs."""
+    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    section = text.split("[project.scripts]", 1)[1].split("\n[", 1)[0]
+    return dict(re.findall(r'^([\w-]+)\s*=\s*"([\w.:]+)"', section, flags=re.M))
+
+
+ABBREVIATIONS = {
+    # command: (a flag's full name, an abbreviation of it, a value the flag refuses). The value is
+    # bad so that, were the abbreviation read as the flag, the command would stop there too (the
+    # full name's line shows it does) instead of flying, training or benchmarking anything.
+    "uam-demo": ("--blocked-share", "--blocked-sh", "2"),
+    "uam-compare": ("--episodes", "--episode", "0"),
+    "uam-experiments": ("--workers", "--work", "0"),
+    "uam-bench": ("--ppo-steps", "--ppo-step", "0"),
+    "uam-capacity": ("--max-delay", "--max-del", "0"),
+    "uam-train-centralized": ("--steps", "--ste", "0"),
+    "uam-train-decentralized": ("--k-intruders", "--k-intr", "0"),
+    "uam-train-imitation": ("--inter-arrival-mean", "--inter-arr", "-5"),
+}
+
+
+def test_every_installed_command_has_an_abbreviation_case():
+    assert set(ABBREVIATIONS) == set(console_scripts())
+
+
+@pytest.mark.parametrize("command", sorted(ABBREVIATIONS))
+def test_every_installed_command_refuses_an_abbreviated_flag(tmp_path, monkeypatch, capsys, command):
+    # in-process, through the function the console script calls
+    import importlib
+
+    module, func = console_scripts()[command].split(":")
+    main = getattr(importlib.import_module(module), func)
+    full, short, bad = ABBREVIATIONS[command]
+    monkeypatch.chdir(tmp_path)
+    rest = ["--out", str(tmp_path / "r")] if command.startswith("uam-train") else []
+    for flag, says in ((full, full), (short, f"unrecognized arguments: {short} {bad}")):
+        with pytest.raises(SystemExit) as e:
+            main([flag, bad, *rest])
+        err = capsys.readouterr().err
+        assert e.value.code == 2, err[-2000:]
+        assert len(err.strip().splitlines()) == 1 and says in err, err
+    assert not (tmp_path / "r").exists() and not (tmp_path / "out").exists()

@@ -61,7 +61,7 @@ def training_parser(doc: str, cls: type, argv=None):
                 for k, r in recipes.items()
             ),
         )
-        pre = argparse.ArgumentParser(add_help=False)
+        pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
         pre.add_argument("--recipe")
         known, _ = pre.parse_known_args(argv)
         if known.recipe in recipes:

@@ -51,10 +51,14 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefau
 
 
 class Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line (status 2), without the usage block."""
+    """An ``ArgumentParser`` whose errors are one line (status 2), without the usage block, and
+    that takes every flag only by its full name: an abbreviation is an unrecognized argument
+    (argparse would read ``--blocked`` as ``--blocked-share`` where only that flag exists, and
+    change its meaning the day a ``--blocked`` is added)."""
 
     def __init__(self, description: str | None = None, **kw: Any):
         kw.setdefault("formatter_class", HelpFormatter)
+        kw.setdefault("allow_abbrev", False)
         super().__init__(description=description, **kw)
 
     def error(self, message: str):  # type: ignore[override]

@@ -10,19 +10,19 @@ evaluation) and ``<name>.evaluations.csv`` (the training curve).
 
 from __future__ import annotations
 
-import argparse
 import shutil
 from pathlib import Path
 
 from uam.metrics import summarize
 from uam_baselines.controllers.registry import PRETRAINED
 from uam_baselines.evaluation.runner import Condition, run_conditions
+from uam_baselines.flags import Parser
 from uam_baselines.policies.cards import read_card, write_card
 from uam_baselines.report.targets import measure_targets
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = Parser(__doc__)
     p.add_argument("--run", required=True, help="training output folder")
     p.add_argument("--name", required=True, help="file stem under baselines/uam_baselines/pretrained/")
     p.add_argument("--model", default="best_model", choices=["best_model", "final_model"])
