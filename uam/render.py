@@ -11,12 +11,14 @@ dropped and made again when next needed.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from uam.core import ACTIVE, COLLIDED, LEFT, MergeSim
 from uam.params import SectorParams
 
-__all__ = ["Renderer", "write_animation"]
+__all__ = ["HALF_EXTENT", "Renderer", "Scene", "scene", "write_animation"]
 
 _BG = (250, 250, 247)
 _ROUTE = (150, 150, 150)
@@ -30,6 +32,38 @@ _LEGEND_BG = (255, 255, 255)
 _LEGEND_EDGE = (190, 190, 190)
 _SCALE_M = 500.0
 """Length of the scale bar [m]."""
+HALF_EXTENT = 2000.0
+"""Half the side of the square drawn [m]: the 4 km x 4 km sector of the paper."""
+
+
+class Scene(NamedTuple):
+    """What a picture of one moment of a :class:`~uam.core.MergeSim` shows (a GIF frame, a step
+    of an HTML replay): the aircraft in the sector and those in a loss of separation, by column
+    (aircraft in arrival order; a stream's slots)."""
+
+    index: np.ndarray
+    """Columns shown: in the sector, or in a loss of separation now."""
+    x: np.ndarray
+    """Positions [m] (merge point at the origin, exit route along +x)."""
+    y: np.ndarray
+    speed: np.ndarray
+    """Speeds [m/s]."""
+    cleared: np.ndarray
+    """Speeds last cleared by a command [m/s] (the speed itself in the paper's instant sector)."""
+    flying: np.ndarray
+    """In the sector (a stream's aircraft fly on through a loss of separation; the paper's stop)."""
+    hit: np.ndarray
+    """In a loss of separation now (within the inner boundary of another aircraft)."""
+
+
+def scene(sim: MergeSim) -> Scene:
+    """The aircraft a picture of ``sim`` shows, in column order (one source for every drawing)."""
+    hit = (sim.status == COLLIDED) | sim.collided
+    idx = np.flatnonzero((sim.status == ACTIVE) | hit)
+    return Scene(
+        idx, sim.x[idx].copy(), sim.y[idx].copy(), sim.speed[idx].copy(), sim.cleared[idx].copy(),
+        sim.status[idx] == ACTIVE, hit[idx],
+    )  # fmt: skip
 
 
 def _font(size: int):
@@ -47,7 +81,7 @@ class Renderer:
     def __init__(self, sector: SectorParams, size: int = 640, human: bool = False):
         self.sector = sector
         self.size = size
-        self.half_extent = 2000.0  # the 4 km x 4 km sector of the paper
+        self.half_extent = HALF_EXTENT
         self.scale = (size / 2) / self.half_extent
         self.human = human
         self._fig = None
@@ -102,14 +136,14 @@ class Renderer:
         r_out = s.outer_boundary * self.scale
         cmd = set(int(i) for i in commanded)
         if sc is not None:
-            active = np.flatnonzero(sim.status == ACTIVE)
-            hit = np.flatnonzero(sim.status == COLLIDED)
-            for i in active:
-                cx, cy = self._px(sim.x[i], sim.y[i])
+            shown = scene(sim)
+            active = shown.index[shown.flying]
+            for x, y in zip(shown.x[shown.flying], shown.y[shown.flying]):
+                cx, cy = self._px(x, y)
                 g.ellipse([cx - r_out, cy - r_out, cx + r_out, cy + r_out], outline=_OUTER)
-            for i in np.concatenate([active, hit]):
-                cx, cy = self._px(sim.x[i], sim.y[i])
-                col = _HIT if sim.status[i] == COLLIDED else (_CMD if i in cmd else _AC)
+            for i, x, y, hit in zip(shown.index, shown.x, shown.y, shown.hit):
+                cx, cy = self._px(x, y)
+                col = _HIT if hit else (_CMD if i in cmd else _AC)
                 g.ellipse([cx - r_in, cy - r_in, cx + r_in, cy + r_in], outline=col, width=2)
                 g.ellipse([cx - 3, cy - 3, cx + 3, cy + 3], fill=col)
                 g.text((cx + r_in + 2, cy - r_in - 2), f"{i + 1}", fill=col, font=self._small)
