@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import tempfile
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -29,6 +30,8 @@ __all__ = [
     "add_condition_args",
     "condition_from_args",
     "check_out_dir",
+    "check_out_file",
+    "condition_flags",
     "training_parser",
     "add_seed_args",
     "preload_policies",
@@ -232,6 +235,27 @@ def condition_from_args(
     return kw, label
 
 
+def condition_flags(a: argparse.Namespace) -> list[str]:
+    """The traffic and condition flags of ``a`` that differ from their defaults, as a command line
+    (what ``uam-demo`` takes to fly an episode of the same condition)."""
+    out: list[str] = []
+    if a.preset != "training":
+        out += ["--preset", a.preset]
+    if a.inter_arrival_mean is not None:
+        out += ["--inter-arrival-mean", f"{a.inter_arrival_mean:g}"]
+    if a.n_routes is not None:
+        out += ["--n-routes", *map(str, a.n_routes)]
+    if getattr(a, "blocked_share", None) is not None:
+        out += ["--blocked-share", f"{a.blocked_share:g}"]
+    if getattr(a, "accel", None) is not None:
+        out += ["--accel", f"{a.accel:g}"]
+    if getattr(a, "blocked", False):
+        out += ["--blocked"]
+    if getattr(a, "entry_speed", None) is not None:
+        out += ["--entry-speed", f"{a.entry_speed:g}", "--entry-aircraft", str(a.entry_aircraft)]
+    return out
+
+
 # -- files -----------------------------------------------------------------
 
 
@@ -254,6 +278,27 @@ def check_out_dir(p: argparse.ArgumentParser, path: str | Path, flag: str = "--o
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             p.error(f"{flag} must be a writable folder; {e.strerror}: {out}")
+    return out
+
+
+def check_out_file(p: argparse.ArgumentParser, value: str | Path, flag: str, suffix: str) -> Path:
+    """Exit 2 unless ``value`` is a path ending in ``suffix`` (``".gif"``, ``".html"``) in an
+    existing, writable folder; nothing is left behind."""
+    out = Path(value)
+    if out.suffix.lower() != suffix:
+        p.error(f"{flag} must be a {suffix} file; got {str(value)!r}")
+    if out.is_dir():
+        p.error(f"{flag} must be a file; {out} is a folder")
+    folder = out.parent
+    if not folder.exists():
+        p.error(f"{flag} must be in an existing folder; {folder} does not exist")
+    if not folder.is_dir():
+        p.error(f"{flag} must be in a folder; {folder} is not a folder")
+    try:  # os.access is not enough (root, read-only mounts, /proc): try it
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".uam-", suffix=suffix):
+            pass
+    except OSError as e:
+        p.error(f"{flag} must be in a writable folder; cannot write in {folder} ({e.strerror})")
     return out
 
 
