@@ -7,6 +7,7 @@ uam-compare --backend ray                # same results, on Ray (pip install 'ua
 uam-compare --blocked                    # Experiment III: one random aircraft per episode ignores commands
 uam-compare --preset figure2 --inter-arrival-mean 5                 # Experiment I: Figure 2 sector, lambda 5 s
 uam-compare --preset figure2 --entry-speed 80 --entry-aircraft 5    # Experiment II: aircraft 5 enters at 80 m/s
+uam-compare --quick --replays 3          # and pages replaying each controller's first 3 failures, in summary.md
 
 Every value is checked (and every --policy loaded) before any episode is flown;
 Ctrl-C stops the workers and exits with status 130.
@@ -18,6 +19,7 @@ from uam_baselines.cli import (
     add_condition_args,
     add_traffic_args,
     check_out_dir,
+    condition_flags,
     condition_from_args,
     preload_policies,
     traffic_from_args,
@@ -70,6 +72,14 @@ def main(argv=None) -> None:
         help="controller the paired tests compare against: a name, a --policy path or its label "
         "(default: ppo, else masked, else fcfs, else the first)",
     )
+    p.add_argument(
+        "--replays",
+        type=non_negative_int,
+        default=0,
+        metavar="K",
+        help="fly each controller's first K failures again and write them as replay pages (OUT/replays/*.html, "
+        "one self-contained file each, to open in a browser), linked from summary.md's table",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     n = QUICK_EPISODES if a.quick else a.episodes
@@ -107,11 +117,15 @@ def main(argv=None) -> None:
         progress=not a.no_progress,
         condition=cond,
         labels=labels,
+        replays=a.replays,
+        demo_flags=condition_flags(a),
     )
     print(res["table"])
+    pages = sum(len(v) for v in res["replays"].values())
     print(
         f"\n{n} paired episodes (seed {a.seed}); files written to {out}/: summary.md, summary.csv, "
         "episodes.csv, paired.csv, summary.json, comparison.png, actions_by_distance.png"
+        + (f", replays/ ({pages} pages of failures)" if a.replays else "")
     )
 
 

@@ -17,6 +17,7 @@ from uam_baselines.evaluation import paper
 from uam_baselines.evaluation.paper import num, pct
 from uam_baselines.evaluation.runner import Condition, run_conditions
 from uam_baselines.report.plots import plot_action_distribution, plot_comparison
+from uam_baselines.report.replay import failure_replays
 
 __all__ = ["compare", "paired_crossing_difference", "summary_table", "display_name"]
 
@@ -35,6 +36,10 @@ COLUMNS = [
     "mean_return_paper",
     "mean_return_delay",
 ]
+
+
+REPLAYS_COLUMN = "replays of failures"
+"""The header of ``summary.md``'s column of links to replay pages (``uam-compare --replays``)."""
 
 
 def display_name(name: str, labels: dict[str, str] | None = None) -> str:
@@ -125,12 +130,19 @@ def compare(
     progress: bool = True,
     condition: Condition | None = None,
     labels: dict[str, str] | None = None,
+    replays: int = 0,
+    demo_flags: Sequence[str] | None = None,
 ) -> dict:
     """Evaluate ``controllers`` on the same ``episodes`` seeded scenarios and write
     ``summary.csv``, ``episodes.csv``, ``paired.csv``, ``summary.md``, ``summary.json``
-    and PNG plots into ``out_dir``. Returns the summaries and paired tests.
+    and PNG plots into ``out_dir``. Returns the summaries and paired tests (and ``replays``).
 
-    ``labels`` maps a controller (a policy path) to its display name."""
+    ``labels`` maps a controller (a policy path) to its display name. With ``replays = K``
+    each controller's first K failures are flown again and written as replay pages into
+    ``out_dir/replays/`` (:func:`uam_baselines.report.replay.failure_replays`; ``demo_flags``
+    puts the ``uam-demo`` command of each on its page), linked from the rows of
+    ``summary.md``'s table."""
+    check(isinstance(replays, int) and replays >= 0, "replays", "an integer >= 0", replays)
     for c in controllers:
         check(
             c in CONTROLLERS or (str(c).endswith(".zip") and Path(c).exists()),
@@ -200,9 +212,10 @@ def compare(
     def name(c: str) -> str:
         return display_name(c, labels)
 
+    pages = failure_replays(by, cond, out, replays, name, demo_flags) if replays else {}
     rows = summary_table(summaries, name)
     text = _text_table(rows)
-    md = _markdown(summaries, paired, rows, cond, ref, name)
+    md = _markdown(summaries, paired, _with_replays(rows, controllers, pages), cond, ref, name)
     (out / "summary.md").write_text(md)
     (out / "summary.json").write_text(
         json.dumps(
@@ -213,6 +226,7 @@ def compare(
                 "labels": {c: name(c) for c in controllers},
                 "summaries": summaries,
                 "paired": paired,
+                **({"replays": pages} if replays else {}),
             },
             indent=2,
             default=float,
@@ -223,7 +237,18 @@ def compare(
     plot_action_distribution(
         {c: by[c] for c in controllers if summaries[c]["n_commands"]}, out / "actions_by_distance.png", name
     )
-    return {"summaries": summaries, "paired": paired, "table": text, "reference": ref}
+    return {"summaries": summaries, "paired": paired, "table": text, "reference": ref, "replays": pages}
+
+
+def _with_replays(rows: list[list[str]], controllers: Sequence[str], pages: dict[str, list[dict]]) -> list[list[str]]:
+    """The table's rows with a column of links to each controller's replays (none asked: as they are)."""
+    if not pages:
+        return rows
+    out = [[*rows[0], REPLAYS_COLUMN]]
+    for row, c in zip(rows[1:], controllers):
+        links = [f"[episode {p['episode']}]({p['file']})" for p in pages.get(c, [])]
+        out.append([*row, ", ".join(links) or "-"])
+    return out
 
 
 def _markdown(summaries, paired, rows, cond, ref, name=display_name) -> str:
@@ -262,6 +287,12 @@ def _markdown(summaries, paired, rows, cond, ref, name=display_name) -> str:
                 f"{_fmt(p['crossing_diff_ci_high'], nd=2)}) |"
             )
         lines.append("")
+    if rows[0][-1] == REPLAYS_COLUMN:
+        lines[4:4] = [
+            "Replays: each controller's first failures, flown again from their seeded scenarios; "
+            "each link is one self-contained page to open in a browser.",
+            "",
+        ]
     lines += ["![comparison](comparison.png)", "", "![actions by distance](actions_by_distance.png)", ""]
     return "\n".join(lines)
 
