@@ -49,6 +49,7 @@ def test_wheel_has_unique_names_and_package_data(wheel):
     for stem in ("ppo", "ppo_masked", "d2ma", "d2mav_a"):
         for ext in ("zip", "json", "evaluations.csv"):
             assert f"uam_baselines/pretrained/{stem}.{ext}" in names, (stem, ext)
+    assert "uam_baselines/report/replay.html" in names  # the replay page's player
     entry = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
     assert "uam-compare = uam_scripts.compare:main" in entry
 
