@@ -332,7 +332,7 @@ OBJECTIVES: dict[str, tuple[str, ...]] = {
 
 * ``"paper"`` (Eq. 26, the default): ``+-L`` on the terminal step; otherwise
   ``beta_s mean_pairs(delta_o - d) + beta_v mean(v) + beta_u [command]``. Its speed term is
-  positive every step, so a longer episode earns more (docs/design.md, "Objectives").
+  positive every step, so a longer episode earns more (docs/design.md, "Options beside the paper").
 * ``"delay"``: what an operator pays, the time every aircraft spends in the sector.
   ``+L`` on success, ``-loss_penalty`` on a loss of separation (terminal step only);
   otherwise ``beta_sd mean_pairs(delta_o - d) + beta_t n_active dt + beta_u [command]``.

@@ -80,8 +80,9 @@ def fly_streams_decentralized(
         stream: the stream's :class:`uam.StreamParams` (``horizon``, ``slots``,
             ``end_on_loss``; the scenarios already fix the traffic, so ``demand`` is not
             used); default ``StreamParams()``.
-        traffic, sector: the traffic the scenarios were drawn with (its route count bounds
-            the aircraft of a stream) and the sector (defaults: the paper's).
+        traffic: the traffic the scenarios were drawn with (its route count bounds the
+            aircraft of a stream; default: the paper's).
+        sector: the sector (default: the paper's).
         env_kwargs: more arguments of :class:`uam.MergeParallelEnv` (``local_reward``,
             ``team_reward``, ``k_intruders``, ...); they override the controller's.
         batch: streams flown in lock-step (one forward pass for all their agents).

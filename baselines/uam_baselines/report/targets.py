@@ -1,4 +1,4 @@
-"""The targets of a robust learned controller (issue 10), measured the way the report pairs them.
+"""The targets of a robust learned controller, measured the way the report pairs them.
 
 :data:`TARGETS` lists each condition (a kind of :data:`uam_baselines.evaluation.paper.CONDITIONS`), its sample
 size and its floor; :func:`measure_targets` flies a controller and the rules beside it on the same
@@ -36,7 +36,7 @@ TARGETS: tuple[Target, ...] = (
     Target("speed", 90.0, 1000, 0.99),
     Target("blocked", None, 6000, 0.95),
 )
-"""Issue 10's targets: the training distribution (>= 99.9 %, <= 42.5 s), the Figure 2 sector at
+"""The targets: the training distribution (>= 99.9 %, <= 42.5 s), the Figure 2 sector at
 lambda = 5, 10, 14, 20 s, 2 to 6 entry routes, aircraft 5 entering at 90 m/s (Figure 11), one
 aircraft ignoring every command (>= 95 %, and significantly above FCFS and MVP)."""
 
