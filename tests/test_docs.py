@@ -1,5 +1,7 @@
 """The documentation site (``mkdocs.yml``, ``docs/``): every ``python`` block of its pages runs,
 and ``mkdocs build --strict`` passes (no broken link, no missing reference, no docstring warning).
+Also: every field of the parameter dataclasses has its row on its env page, and every flag the
+pages give a command is one of that command's flags.
 
 A page's blocks run in order in one namespace (a block may use what an earlier block of its page
 defined), in a temporary working folder. A block that must not run (a long training, say) has
@@ -80,6 +82,10 @@ def test_the_parser_finds_blocks_and_markers():
 
 
 def test_the_pages_have_python_blocks():
+    indented = [
+        f"docs/{page}" for page in PAGES if re.search(r"^[ \t>]+```(?:python|py)\s*$", (DOCS / page).read_text(), re.M)
+    ]
+    assert not indented, f"python blocks must start at the margin to be run: {indented}"
     assert len(RUN_PAGES) >= 6, RUN_PAGES
     assert sum(len(b) for b in BLOCKS.values()) >= 15
 
