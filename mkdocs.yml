@@ -27,6 +27,8 @@ nav:
       - uam/MergeStream-v0: envs/merge-stream.md
       - MergeParallelEnv: envs/parallel.md
       - Real dynamics: dynamics.md
+      - Mixed airspace and BlueSky's types: vehicles.md
+  - Replays in the browser: replays.md
   - Controllers: controllers.md
   - Training: training.md
   - The paper's experiments and ours: experiments.md
