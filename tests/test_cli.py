@@ -276,6 +276,7 @@ ABBREVIATIONS = {
     "uam-train-centralized": ("--steps", "--ste", "0"),
     "uam-train-decentralized": ("--k-intruders", "--k-intr", "0"),
     "uam-train-imitation": ("--inter-arrival-mean", "--inter-arr", "-5"),
+    "uam-measure-vehicles": ("--altitude-ft", "--altitude", "0"),
 }
 
 

@@ -58,14 +58,17 @@ def _action(rng, mask, p_cmd, p_invalid, blocked_slot=None, p_blocked=0.0):
 
 
 def test_observation_sizes_and_spaces():
-    assert OBSERVATIONS == ("paper", "compliance", "cleared", "cleared+compliance")
+    assert OBSERVATIONS == (
+        "paper", "compliance", "cleared", "cleared+compliance", "cleared+type", "cleared+compliance+type"
+    )  # fmt: skip
     assert observation_size("paper", 7) == 21 and observation_size("compliance", 7) == 35
     assert observation_size("cleared", 7) == 28 and observation_size("cleared+compliance", 7) == 42
+    assert observation_size("cleared+type", 7) == 56 and observation_size("cleared+compliance+type", 7) == 70
     env = gymnasium.make("uam/Merge-v0", observation="compliance")
     assert env.observation_space.shape == (50,) and env.action_space.n == 21
     vec = gymnasium.make_vec("uam/Merge-v0", num_envs=3, n_aircraft=4, observation="compliance")
     assert vec.observation_space.shape == (3, 20) and vec.single_observation_space.shape == (20,)
-    names = r"\['paper', 'compliance', 'cleared', 'cleared\+compliance'\]"
+    names = r"\['paper', 'compliance', 'cleared', 'cleared\+compliance', 'cleared\+type', 'cleared\+compliance\+type'\]"
     with pytest.raises(ValueError, match=r"^observation must be one of " + names):
         uam.CentralizedMergeEnv(observation="x")
     with pytest.raises(ValueError, match=r"^observation must be"):

@@ -51,7 +51,7 @@ def test_registry_makes_the_rules_for_the_sector_flown():
         assert CONTROLLERS[name].kind == "rule"
     assert "tbs" in DEFAULT_COMPARISON
     tbs = make_controller("tbs", sector=uam.SectorParams(accel=1.0))
-    assert isinstance(tbs, TimeBased) and tbs.accel == 1.0 and tbs.env_kwargs == {"observation": "cleared"}
+    assert isinstance(tbs, TimeBased) and tbs.accel == 1.0 and tbs.env_kwargs == {"observation": "cleared+type"}
     assert make_controller("tbs").accel == np.inf
     stream = make_controller("tbs", env="uam/MergeStream-v0")
     assert stream.order == "merge"
