@@ -270,7 +270,11 @@ def test_the_slowest_entry_speed_sets_the_minimum_gap():
     rng = np.random.default_rng(0)
     uam.sample_scenario(rng, TrafficParams(min_inter_arrival=1.6))  # 1.6 s * 50 m/s = 80 m > 75 m
     slow = TrafficParams(min_inter_arrival=1.6, perturbed_entry_speeds=(40.0,), perturbed_share=0.1)
-    with pytest.raises(ValueError, match=r"^TrafficParams\.min_inter_arrival must be > the largest separation / slowest entry speed = 75 m / 40"):
+    with pytest.raises(
+        ValueError,
+        match=r"^TrafficParams\.min_inter_arrival must be > the largest separation / slowest entry speed "
+        r"= 75 m / 40 m/s",
+    ):
         uam.sample_scenario(rng, slow)  # 1.6 s * 40 m/s = 64 m
 
 
