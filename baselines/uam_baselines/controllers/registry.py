@@ -68,6 +68,8 @@ class Entry(NamedTuple):
     """The class name of a rule (a key of :data:`uam_baselines.controllers.rules.RULES`)."""
     observation: str = "paper"
     """The observation a rule reads (``"cleared"``: it knows the speeds it cleared)."""
+    options: tuple[tuple[str, object], ...] = ()
+    """Keyword arguments of the rule's class (a tuned variant)."""
 
 
 CONTROLLERS = {
@@ -78,6 +80,16 @@ CONTROLLERS = {
     "tbs": Entry("TBS (time-based)", "rule", None, "TimeBased", "cleared+type"),
     "fcfs-cleared": Entry("FCFS (cleared speed)", "rule", None, "FCFS", "cleared+type"),
     "mvp-cleared": Entry("MVP (cleared speed)", "rule", None, "MVP", "cleared+type"),
+    # TBS for a mixed airspace: earliest deadline first, wider spacing (chosen on 300 episodes of
+    # seed 7 with the bluesky preset at 1 m/s^2; docs/vehicles.md)
+    "tbs-edf": Entry(
+        "TBS (earliest deadline first)",
+        "rule",
+        None,
+        "TimeBased",
+        "cleared+type",
+        (("sequence", "deadline"), ("margin", 100.0), ("min_gap", 100.0), ("push_gap", 300.0)),
+    ),  # fmt: skip
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
@@ -131,7 +143,7 @@ def make_rule(name: str, env: Any = MERGE, observation: str | None = None, secto
     stream = env_id(env) == STREAM
     entry = CONTROLLERS[name]
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
-    return RULES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot")
+    return RULES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **dict(entry.options))
 
 
 def pretrained_path(stem: str) -> Path:

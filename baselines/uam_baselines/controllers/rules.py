@@ -603,15 +603,21 @@ class TimeBased(_Rule):
 
     One command a step, toward the targets (:func:`_command`: slow-downs first, soonest at the
     merge first, then speed-ups in merge order), judged on the cleared speed, which the
-    default ``observation="cleared"`` carries. With ``accel`` None (the paper's instant
-    sector) the profiles are constant speeds and the rule is FCFS's schedule.
+    default ``observation="cleared+type"`` carries (with each slot's vehicle type in a mixed
+    airspace: its envelope, acceleration and separation). With ``accel`` None (the paper's
+    instant sector) the profiles are constant speeds and the rule is FCFS's schedule.
 
     Args:
         sector: the sector flown, ``accel`` included (its limit is what the profiles obey).
         headway: least time between two aircraft at the merge [s].
-        margin: room kept above ``inner_boundary`` on the exit [m].
+        margin: room kept above the pair's separation on the exit [m].
         min_gap: along-track gap [m] below which a follower past the merge does not fly
             faster than its leader.
+        sequence: ``"arrival"`` (first come, first served) or ``"deadline"`` (earliest latest
+            time at the merge first: :meth:`sequence_order`; the registry's ``tbs-edf``).
+        push_gap: a leader on an entry route is not cleared below what its follower there can
+            slow to, when the follower is within this many metres (never binds on the sector's
+            own vehicle).
     """
 
     name = "TBS"
@@ -624,9 +630,14 @@ class TimeBased(_Rule):
         min_gap: float = 200.0,
         observation: str = "cleared+type",
         order: str = "slot",
+        sequence: str = "arrival",
+        push_gap: float = 600.0,
     ):
         super().__init__(sector, observation, order)
         check(headway > 0, "TimeBased.headway", "> 0 s", headway)
+        check(sequence in ("arrival", "deadline"), "TimeBased.sequence", "'arrival' or 'deadline'", sequence)
+        self.sequence = sequence
+        self.push_gap = float(push_gap)
         check(margin >= 0, "TimeBased.margin", ">= 0 m", margin)
         check(min_gap >= 0, "TimeBased.min_gap", ">= 0 m", min_gap)
         self.headway, self.margin, self.min_gap = float(headway), float(margin), float(min_gap)
@@ -708,19 +719,26 @@ class TimeBased(_Rule):
         grids = self.envelope_grid(st)
         other = ~self.own_vehicle(st)  # slots of a type other than the sector's own
         other_prev = np.zeros(b, dtype=bool)  # the previous slot flies another type
-        for i in range(n):
-            act, ex, d, v = active[:, i], on_exit[:, i], dist[:, i], speed[:, i]
-            a, hi, r, grid = st["accel"][:, i], st["v_high"][:, i], st["sep"][:, i], grids[:, i]
+        order = self.sequence_order(st)
+        rows = np.arange(b)
+        for k in range(n):
+            i = order[:, k]  # the k-th aircraft of each row's sequence
+
+            def col(x, i=i):
+                return x[rows, i]
+
+            act, ex, d, v = col(active), col(on_exit), col(dist), col(speed)
+            a, hi, r, grid = col(st["accel"]), col(st["v_high"]), col(st["sep"]), grids[rows, i]
             close_gap = self.min_gap + 0.5 * (r + r_prev)
             # for a vehicle type other than the sector's own (a mixed airspace), also the distance
             # it closes while slowing to its leader's speed (the sector's own vehicle keeps the
             # schedule the single-type tables were measured with)
-            brake = (other[:, i] | other_prev) & np.isfinite(a)
+            brake = (col(other) | other_prev) & np.isfinite(a)
             with np.errstate(invalid="ignore", divide="ignore"):
                 close_gap = close_gap + np.where(brake, np.maximum(v - prev_speed, 0.0) ** 2 / (2 * a), 0.0)
             # past the merge: v_max, unless closing on a leader also past it
             t_exit = -d / np.maximum(v, 1e-9)
-            closing = has_prev & prev_exit & (prev_progress - progress[:, i] < close_gap)
+            closing = has_prev & prev_exit & (prev_progress - col(progress) < close_gap)
             want = np.where(closing, np.minimum(hi, prev_speed), hi)
             # before it: the required time, then the fastest grid speed not early for it
             dd = np.where(ex, 0.0, d)
@@ -734,15 +752,15 @@ class TimeBased(_Rule):
             k = np.where(ok.any(axis=1), np.where(ok, np.arange(grid.shape[1]), -1).max(axis=1), 0)
             fastest = np.take_along_axis(grid, k[:, None], axis=1)[:, 0]
             v_merge = np.take_along_axis(v_u, k[:, None], axis=1)[:, 0]
-            target[:, i] = np.where(act, np.where(ex, want, fastest), target[:, i])
+            target[rows, i] = np.where(act, np.where(ex, want, fastest), col(target))
             t_prev = np.where(act, np.where(ex, t_exit, t_req), t_prev)
             v_prev = np.where(act, np.where(ex, v, v_merge), v_prev)
             a_prev = np.where(act, a, a_prev)
             hi_prev = np.where(act, hi, hi_prev)
             r_prev = np.where(act, r, r_prev)
-            other_prev = np.where(act, other[:, i], other_prev)
+            other_prev = np.where(act, col(other), other_prev)
             prev_exit = np.where(act, ex, prev_exit)
-            prev_progress = np.where(act, progress[:, i], prev_progress)
+            prev_progress = np.where(act, col(progress), prev_progress)
             prev_speed = np.where(act, v, prev_speed)
             has_prev |= act
         # in trail on an entry route: no faster than the leader ahead on it, when close
@@ -750,7 +768,34 @@ class TimeBased(_Rule):
         lead_r = np.take_along_axis(st["sep"], np.maximum(lead, 0), axis=1)
         near = (lead >= 0) & (gap < self.min_gap + 0.5 * (st["sep"] + lead_r))
         lead_c = np.take_along_axis(cleared, np.maximum(lead, 0), axis=1)
-        return np.where(near, np.minimum(target, lead_c), target)
+        target = np.where(near, np.minimum(target, lead_c), target)
+        # and a leader no slower than what a follower on its route can slow to, when that one is
+        # within push_gap (a C550 cannot slow below 65 m/s behind an eVTOL): the sector's own
+        # vehicle flies down to v_min, so this never binds on single-type traffic
+        push = (lead >= 0) & (gap < self.push_gap)
+        r, i = np.nonzero(push)
+        np.maximum.at(target, (r, lead[r, i]), st["v_low"][r, i])
+        return target
+
+    def sequence_order(self, st: dict[str, np.ndarray]) -> np.ndarray:
+        """The merge sequence ``(B, N)``, slot indices in the order the schedule is built:
+        ``sequence="arrival"`` the slots (arrival order: first come, first served);
+        ``"deadline"`` the aircraft past the merge first (furthest first), then those before
+        it by their latest possible time at the merge (slowing at once to the low end of their
+        envelope: earliest deadline first), never ahead of the aircraft ahead of them on their
+        route; free slots last."""
+        b, n = st["active"].shape
+        if self.sequence == "arrival":
+            return np.broadcast_to(np.arange(n), (b, n))
+        active, on_exit, dist = st["active"], st["on_exit"], st["distance"]
+        t_late, _ = self.latest(np.where(on_exit, 0.0, dist), st["speed"], st["v_low"], st["accel"], st["v_high"])
+        key = np.where(on_exit, -1e6 - dist, t_late)  # past the merge: by distance past it (dist < 0 there)
+        lead, _ = self.leader_on_route(st)
+        has = lead >= 0
+        for _ in range(n):  # behind the aircraft ahead on the route
+            key = np.where(has, np.maximum(key, np.take_along_axis(key, np.maximum(lead, 0), axis=1) + 1e-3), key)
+        key = np.where(active, key, np.inf)
+        return np.argsort(key, axis=1, kind="stable")
 
     @staticmethod
     def leader_on_route(st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
