@@ -213,3 +213,24 @@ def test_compare_flies_the_vehicle_preset(tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert "vehicles bluesky" in json.dumps(summary)
+
+
+def test_tbs_edf_holds_the_mixed_airspace_better_than_first_come_first_served():
+    """Earliest deadline first (a C550 that cannot slow is not queued behind a slow eVTOL) on the
+    bluesky preset at 1 m/s^2; on the paper's instant traffic it still flies every episode."""
+    from uam_baselines.controllers.registry import make_controller
+    from uam_baselines.evaluation.evaluate import evaluate
+
+    sector = SectorParams(accel=1.0)
+    traffic = with_vehicles(traffic_preset("training"), "bluesky", sector)
+    sc = sample_scenarios(11, 80, traffic, sector)
+    out = {}
+    for name in ("tbs", "tbs-edf"):
+        ctl = make_controller(name, sector=sector)
+        out[name] = sum(r["success"] for r in evaluate(ctl, sc, env_kwargs={**ctl.env_kwargs, "sector": sector}))
+    assert out["tbs-edf"] >= 0.85 * len(sc) and out["tbs-edf"] > out["tbs"] + 10
+    # the paper's instant sector and traffic: every episode (under accel, on one vehicle type, TBS's
+    # first-come order is the better one: docs/vehicles.md)
+    edf = make_controller("tbs-edf")
+    single = evaluate(edf, sample_scenarios(11, 60, TrafficParams()), env_kwargs=edf.env_kwargs)
+    assert all(r["success"] for r in single)
