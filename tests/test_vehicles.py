@@ -234,3 +234,15 @@ def test_tbs_edf_holds_the_mixed_airspace_better_than_first_come_first_served():
     edf = make_controller("tbs-edf")
     single = evaluate(edf, sample_scenarios(11, 60, TrafficParams()), env_kwargs=edf.env_kwargs)
     assert all(r["success"] for r in single)
+
+
+def test_trainers_take_the_vehicle_preset():
+    from uam_baselines.learn.imitation import ImitationConfig
+    from uam_baselines.learn.ppo_centralized import CentralizedConfig
+
+    for cls in (CentralizedConfig, ImitationConfig):
+        cfg = cls(vehicles="bluesky", accel=1.0)
+        assert [t.name for t in cfg.traffic.vehicles] == ["eVTOL", "EC35", "C550"]
+        assert cfg.traffic.min_inter_arrival == 7.0  # uam.vehicles.entry_gap at 1 m/s^2
+        with pytest.raises(ValueError, match="vehicles"):
+            cls(vehicles="zeppelin")

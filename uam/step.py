@@ -125,6 +125,10 @@ _BLOCKS = {
 }
 
 
+SLOT_SIZES = tuple(sorted({3 + len(b) for b in _BLOCKS.values()}))
+"""The values per slot the observations have (3, 4, 5, 6, 8, 10): what a slot encoder reads."""
+
+
 def observation_blocks(observation: str) -> tuple[str, ...]:
     """The blocks of N values (one per slot) that follow the paper's 3N in ``observation``:
     ``"cleared"`` (cleared speed, scaled to [-1, 1] as the speed), ``"last"`` (-1, 0, +1)

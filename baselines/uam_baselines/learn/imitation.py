@@ -43,6 +43,7 @@ from uam.step import observation_blocks
 from uam.stream import sample_streams
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv, stream_arguments
 from uam.vector import MergeVectorEnv
+from uam.vehicles import VEHICLE_PRESETS, with_vehicles
 from uam_baselines.controllers.learned import SB3Centralized
 from uam_baselines.controllers.registry import MERGE, STREAM, make_rule
 from uam_baselines.evaluation.evaluate import evaluate
@@ -65,7 +66,7 @@ from uam_baselines.policies.policy_io import read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
-EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared")
+EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf")
 """The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
@@ -141,6 +142,12 @@ class ImitationConfig:
         "training, in the evaluations and in the card's env; 'inf' or omitted: the paper's instant change",
         type=accel_value,
     )
+    vehicles: str | None = config_field(
+        None,
+        "a mixed airspace: the vehicle-type preset (uam.vehicles: 'paper' or 'bluesky') drawn over the training "
+        "traffic and its evaluations; omitted: the paper's one vehicle",
+        choices=VEHICLE_PRESETS,
+    )
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
 
@@ -197,6 +204,10 @@ class ImitationConfig:
             self.max_updates,
         )
         check(isinstance(self.traffic, TrafficParams), f"{n}.traffic", "a uam.TrafficParams", self.traffic)
+        check(self.vehicles is None or self.vehicles in VEHICLE_PRESETS, f"{n}.vehicles",
+              f"None or one of {list(VEHICLE_PRESETS)}", self.vehicles)  # fmt: skip
+        if self.vehicles is not None and self.traffic.vehicles is None:
+            self.traffic = with_vehicles(self.traffic, self.vehicles, SectorParams(accel=self.accel))
         if self.env == "stream":
             self.n_aircraft = self.slots  # the policy's N is the slot count
             stream_arguments(**self.env_arguments())  # the traffic must fit the sector and the stream

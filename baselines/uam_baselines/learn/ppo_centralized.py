@@ -9,6 +9,7 @@ from pathlib import Path
 from uam.centralized import CentralizedMergeEnv, observation_size
 from uam.params import SectorParams, check
 from uam.scenario import sample_scenarios
+from uam.vehicles import VEHICLE_PRESETS, with_vehicles
 from uam_baselines.controllers.learned import SB3Centralized
 from uam_baselines.flags import accel_value, config_field, json_object
 from uam_baselines.learn.config import CONFIRM_SEED, EVAL_SEED, TARGET, PPOConfig
@@ -62,6 +63,12 @@ class CentralizedConfig(PPOConfig):
         "written to the card's env_kwargs); 'inf' or omitted: the paper's instant change",
         type=accel_value,
     )
+    vehicles: str | None = config_field(
+        None,
+        "a mixed airspace: the vehicle-type preset (uam.vehicles: 'paper' or 'bluesky') drawn over the training "
+        "traffic and its evaluations; omitted: the paper's one vehicle",
+        choices=VEHICLE_PRESETS,
+    )
     init_from: str = config_field(
         "",
         "start from the weights of this centralized policy file (e.g. a uam-train-imitation run's "
@@ -78,6 +85,10 @@ class CentralizedConfig(PPOConfig):
         if self.accel is not None:  # the env option the policy is trained and flown with
             SectorParams(accel=self.accel)
             self.env_kwargs = {**self.env_kwargs, "accel": self.accel}
+        check(self.vehicles is None or self.vehicles in VEHICLE_PRESETS, "CentralizedConfig.vehicles",
+              f"None or one of {list(VEHICLE_PRESETS)}", self.vehicles)  # fmt: skip
+        if self.vehicles is not None and self.traffic.vehicles is None:
+            self.traffic = with_vehicles(self.traffic, self.vehicles, SectorParams(accel=self.accel))
         check(
             isinstance(self.env_kwargs, dict) and "n_aircraft" not in self.env_kwargs,
             "CentralizedConfig.env_kwargs",

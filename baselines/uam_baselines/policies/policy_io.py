@@ -45,6 +45,7 @@ import numpy as np
 
 from uam.centralized import OBSERVATIONS, observation_size
 from uam.parallel import MergeParallelEnv
+from uam.step import SLOT_SIZES
 from uam_baselines.policies.cards import policy_files
 
 __all__ = [
@@ -241,8 +242,8 @@ def _features_extractor(card_path, name: str, v) -> dict | None:
         return {"class": "SlotAttention", "slots": slots, "embed": embed, "heads": heads, "layers": layers}
     if v["class"] == "SlotEquivariant":
         per = v.get("per_slot")
-        if per not in (3, 4, 5, 6) or type(per) is not int:
-            raise _bad(card_path, f"{name}.per_slot", "3, 4, 5 or 6 (uam.step.observation_blocks)", per)
+        if per not in SLOT_SIZES or type(per) is not int:
+            raise _bad(card_path, f"{name}.per_slot", f"one of {list(SLOT_SIZES)} (uam.step.observation_blocks)", per)
         embed = _pos_int(card_path, f"{name}.embed", v.get("embed"), MAX_WIDTH)
         heads = _pos_int(card_path, f"{name}.heads", v.get("heads"), 64)
         layers = _pos_int(card_path, f"{name}.layers", v.get("layers"), MAX_LAYERS)

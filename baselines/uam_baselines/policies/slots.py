@@ -20,11 +20,12 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from uam.params import check
+from uam.step import SLOT_SIZES
 
 __all__ = ["SlotAttention", "SlotEquivariant", "SlotPolicy"]
 
 
-PER_SLOT = (3, 4, 5, 6)
+PER_SLOT = SLOT_SIZES
 """Values per slot of the centralized observations (:data:`uam.step.OBSERVATIONS`)."""
 
 
