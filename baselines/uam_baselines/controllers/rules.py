@@ -632,12 +632,14 @@ class TimeBased(_Rule):
         order: str = "slot",
         sequence: str = "arrival",
         push_gap: float = 600.0,
+        push_time: float = 0.0,
     ):
         super().__init__(sector, observation, order)
         check(headway > 0, "TimeBased.headway", "> 0 s", headway)
         check(sequence in ("arrival", "deadline"), "TimeBased.sequence", "'arrival' or 'deadline'", sequence)
         self.sequence = sequence
         self.push_gap = float(push_gap)
+        self.push_time = float(push_time)
         check(margin >= 0, "TimeBased.margin", ">= 0 m", margin)
         check(min_gap >= 0, "TimeBased.min_gap", ">= 0 m", min_gap)
         self.headway, self.margin, self.min_gap = float(headway), float(margin), float(min_gap)
@@ -772,7 +774,14 @@ class TimeBased(_Rule):
         # and a leader no slower than what a follower on its route can slow to, when that one is
         # within push_gap (a C550 cannot slow below 65 m/s behind an eVTOL): the sector's own
         # vehicle flies down to v_min, so this never binds on single-type traffic
-        push = (lead >= 0) & (gap < self.push_gap)
+        lead0 = np.maximum(lead, 0)
+        v_l = np.take_along_axis(st["speed"], lead0, axis=1)
+        a_l = np.take_along_axis(st["accel"], lead0, axis=1)
+        dv = np.maximum(st["v_low"] - v_l, 0.0)  # how much faster the follower stays at its slowest
+        with np.errstate(divide="ignore", invalid="ignore"):
+            catch = np.where(dv > 0, dv * dv / (2.0 * a_l) + self.push_time * dv, 0.0)
+        room = 0.5 * (st["sep"] + np.take_along_axis(st["sep"], lead0, axis=1)) + self.margin
+        push = (lead >= 0) & ((gap < self.push_gap) | (gap < room + catch))
         r, i = np.nonzero(push)
         np.maximum.at(target, (r, lead[r, i]), st["v_low"][r, i])
         return target
