@@ -337,14 +337,22 @@ class BatchSim:
         self._n_arrived[rows] = 0
 
     # -- one step ----------------------------------------------------------
-    def step(self, deltas: np.ndarray | None = None, rows: np.ndarray | None = None) -> None:
+    def step(self, deltas: np.ndarray | None = None, rows: np.ndarray | None = None, motion=None) -> None:
         """Advance the episodes in ``rows`` (bool (B,), default: all that are not
         terminated) by one ``dt``. ``deltas[b, i]`` in {-1, 0, +1} is aircraft
         i's command in episode b. Events are in ``arrived``, ``left``,
         ``collided``, ``terminated`` and ``success``; rows that did not step
-        show no events."""
+        show no events.
+
+        ``motion(act)``, if given, is another simulator flying the move phase (BlueSky:
+        ``uam_baselines.integrations.bluesky_sim``): called after the command phase with
+        ``act`` (B, N) bool, the aircraft in the sector that fly this step, it sets their
+        ``speed`` and ``progress`` (metres along the path, as the move phase would) and returns
+        their positions ``(x, y)`` (B, N) [m], which the separation check then uses instead of
+        the route's (an aircraft turning off the route is judged where it is). Leave, arrive,
+        collision and success are this step's own rules."""
         go = ~self.terminated if rows is None else rows & ~self.terminated
-        if self.backend == "numba":
+        if self.backend == "numba" and motion is None:
             K.step(self.floats, self.flags, self.status, self.n_commands, _NO_DELTAS if deltas is None else deltas,
                    deltas is not None, go, self.time, self.next_arrival, self._arrival_pad, self.counts, self.ends,
                    self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
@@ -369,7 +377,9 @@ class BatchSim:
         self.time += self._dt * go
         self.steps += go
         # move (waiting and departed aircraft, and other episodes, stay where they are)
-        if self._dv == math.inf and not self._mixed:
+        if motion is not None:
+            flown = motion(act)
+        elif self._dv == math.inf and not self._mixed:
             self.progress += self.speed * act * self._dt
         else:  # toward the cleared speed by at most dv_max, over the mean speed (uam._kernels._move);
             # an instant aircraft's speed is its cleared speed already: it flies v dt exactly
@@ -388,6 +398,10 @@ class BatchSim:
             np.copyto(self.exited_at, self.time[:, None], where=gone)
         changed |= self._arrive(go)
         self._positions()
+        if motion is not None:  # where the other simulator flew them (new arrivals are at their entry points)
+            kept = act & self.active
+            np.copyto(self.x, flown[0], where=kept)
+            np.copyto(self.y, flown[1], where=kept)
         if changed:
             self._live()
         self._separation(go)

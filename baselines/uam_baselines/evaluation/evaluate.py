@@ -11,6 +11,10 @@ A controller is any object with ``kind`` and ``act``:
 * ``kind == "decentralized"``: ``act(obs (M, D)) -> actions (M,)`` in {0, 1, 2},
   one row per aircraft in the sector (:class:`uam.MergeParallelEnv`), and an
   attribute ``env_kwargs`` (e.g. ``{"k_intruders": 4}``) for the env it expects.
+
+The simulator is the core's (``sim="core"``) or BlueSky (``sim="bluesky"``,
+:class:`uam_baselines.integrations.bluesky_sim.BlueSkyWorld`: the same observations, commands,
+rewards and records, the motion flown by BlueSky; docs/bluesky.md).
 """
 
 from __future__ import annotations
@@ -27,11 +31,31 @@ from uam.parallel import MergeParallelEnv
 from uam.params import OBJECTIVES, RewardParams, check, merge_arguments
 from uam.scenario import Scenario
 from uam.step import CentralizedStep
+from uam_baselines.integrations import bluesky_sim
 from uam_baselines.progress import progress_bar
 
-__all__ = ["evaluate", "DEFAULT_BATCH"]
+__all__ = ["evaluate", "DEFAULT_BATCH", "SIMS", "make_world"]
 
 DEFAULT_BATCH = 1000
+SIMS = ("core", "bluesky")
+"""The simulators :func:`evaluate` flies (``sim=``)."""
+
+
+def make_world(sim: Any):
+    """``sim`` as the evaluator's simulator: None for ``"core"`` (the batched core itself), a
+    :class:`~uam_baselines.integrations.bluesky_sim.BlueSkyWorld` for ``"bluesky"``
+    (``ImportError`` saying how to install BlueSky if it is missing), or an object with
+    ``open``, ``load``, ``advance`` and ``close`` as it is."""
+    if sim is None or sim == "core":
+        return None
+    if isinstance(sim, str):
+        check(sim in SIMS, "sim", f"one of {list(SIMS)}", sim)
+        if not bluesky_sim.available():
+            raise ImportError(f"sim='bluesky' needs BlueSky: {bluesky_sim.INSTALL_HINT}")
+        return bluesky_sim.BlueSkyWorld()
+    ok = all(callable(getattr(sim, m, None)) for m in ("open", "load", "advance", "close"))
+    check(ok, "sim", f"one of {list(SIMS)} or a simulator with open, load, advance and close", sim)
+    return sim
 
 
 def evaluate(
@@ -42,11 +66,13 @@ def evaluate(
     progress: bool = False,
     desc: str | None = None,
     episode_offset: int = 0,
+    sim: Any = "core",
 ) -> list[dict]:
     """Fly ``controller`` over ``scenarios``; returns records in scenario order.
 
     ``env_kwargs`` go to the env (e.g. ``sector=``); ``episode_offset`` is added
-    to the episode numbers in the records (for chunks of a longer list).
+    to the episode numbers in the records (for chunks of a longer list); ``sim`` is the
+    simulator (:data:`SIMS`, or a world object: :func:`make_world`).
     """
     kind = getattr(controller, "kind", None)
     check(kind in ("centralized", "decentralized"), "controller.kind", "'centralized' or 'decentralized'", kind)
@@ -67,13 +93,16 @@ def evaluate(
         f"scenarios of {want} aircraft (the policy {getattr(controller, 'name', '')!r} was trained for N = {want})",
         f"{n} aircraft",
     )
+    world = make_world(sim)
     bar = progress_bar(len(scenarios), desc, progress)
     run = _run_centralized if kind == "centralized" else _run_decentralized
     try:
-        recs = run(controller, scenarios, dict(env_kwargs or {}), min(batch, len(scenarios)), bar)
+        recs = run(controller, scenarios, dict(env_kwargs or {}), min(batch, len(scenarios)), bar, world)
     finally:
         if bar is not None:
             bar.close()
+        if world is not None:
+            world.close()
     for r in recs:
         r["episode"] += episode_offset
     return sorted(recs, key=lambda r: r["episode"])
@@ -110,7 +139,11 @@ class _Row(NamedTuple):
     n: int
 
 
-def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
+def _open(world, sector, n: int, batch: int) -> BatchSim:
+    return BatchSim(sector, n, batch) if world is None else world.open(sector, n, batch)
+
+
+def _run_centralized(controller, scenarios, env_kwargs, batch, bar, world=None) -> list[dict]:
     """Lock-step episodes on the batched core, with the centralizer's own step
     (:class:`uam.step.CentralizedStep`, the one ``uam/Merge-v0`` and its vector env take):
     the records of :class:`uam.CentralizedMergeEnv`."""
@@ -119,7 +152,7 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
     observation = kw.pop("observation", "paper")
     p = merge_arguments(n_aircraft=n, **kw)  # resolves and checks the env's parameters
     sector = p["sector"]
-    sim = BatchSim(sector, n, batch)
+    sim = _open(world, sector, n, batch)
     step = CentralizedStep(sim, p["reward"], observation)
     returns = _ObjectiveReturns(batch)
     episode = np.full(batch, -1)
@@ -136,6 +169,8 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
         take, rest = rows[:k], rows[k:]
         if k:
             sim.load(take, scenarios[nxt : nxt + k])
+            if world is not None:
+                world.load(take)
             episode[take] = np.arange(nxt, nxt + k)
             nxt += k
             ret[take] = 0
@@ -160,7 +195,7 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
         masks = step.masks()
         a = np.zeros(batch, dtype=np.int64)
         a[rows] = np.asarray(controller.act(obs[rows], masks[rows])).reshape(-1)
-        out = step(a, rows=live, on_command=log_commands)
+        out = step(a, rows=live, on_command=log_commands, advance=None if world is None else world.advance)
         np.add(ret, out.reward, out=ret, where=live)
         returns.add(sim, out.commanded, live)
         ended = np.flatnonzero(live & sim.terminated)
@@ -181,7 +216,7 @@ def _run_centralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict
     return records
 
 
-def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[dict]:
+def _run_decentralized(controller, scenarios, env_kwargs, batch, bar, world=None) -> list[dict]:
     """Lock-step episodes on the batched core, with :class:`uam.MergeParallelEnv`'s own rules
     (:mod:`uam.local`): the records of flying each scenario through that env's dicts.
 
@@ -201,7 +236,7 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
     sector, k, skip, team = one.sector, one.k, one.skip_idle, one.team_reward
     lp, rp = one.local_reward, one.reward_params
     one.close()
-    sim = BatchSim(sector, n, batch)
+    sim = _open(world, sector, n, batch)
     returns = _ObjectiveReturns(batch)
     episode = np.full(batch, -1)
     ret = np.zeros(batch)
@@ -241,6 +276,8 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
         if not m:
             return
         sim.load(take, scenarios[nxt : nxt + m])
+        if world is not None:
+            world.load(take)
         episode[take] = np.arange(nxt, nxt + m)
         nxt += m
         for arr in (ret, n_act, n_inv):
@@ -280,7 +317,10 @@ def _run_decentralized(controller, scenarios, env_kwargs, batch, bar) -> list[di
         asking = ask.any(axis=1)  # the rows stepped by the env's step now
         before[asking] = ask[asking]
         commanded[asking] = deltas[asking] != 0
-        sim.step(deltas, rows=live)
+        if world is None:
+            sim.step(deltas, rows=live)
+        else:
+            world.advance(deltas, live)
         returns.add(sim, (deltas != 0).any(axis=1), live)
         # rows whose env.step/reset returns now (with skip_idle, only once an aircraft is in the sector)
         done = live & (sim.terminated | sim.active.any(axis=1)) if skip else live

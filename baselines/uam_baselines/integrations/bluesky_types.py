@@ -64,7 +64,9 @@ __all__ = [
     "SCRIPT",
     "MeasureConfig",
     "MeasurementError",
+    "Session",
     "bluesky_version",
+    "said",
     "check_type_name",
     "known_types",
     "measure_type",
@@ -242,11 +244,12 @@ def _legacy_span(actype: str) -> tuple[float, str] | None:
 # -- the simulator -------------------------------------------------------------------------------
 
 
-class _Sim:
-    """BlueSky started once in this process (a singleton), in a temporary work folder, with what it
-    prints and echoes kept here instead of on the terminal."""
+class Session:
+    """BlueSky started once in this process (a singleton: :meth:`get`), in a temporary work folder,
+    with what it prints and echoes kept here instead of on the terminal. Shared by the type
+    measurements here and the flights of :mod:`uam_baselines.integrations.bluesky_sim`."""
 
-    instance: _Sim | None = None
+    instance: Session | None = None
 
     def __init__(self):
         import bluesky as bs
@@ -266,7 +269,7 @@ class _Sim:
         self.count = 0
 
     @classmethod
-    def get(cls) -> _Sim:
+    def get(cls) -> Session:
         if cls.instance is None:
             cls.instance = cls()
         return cls.instance
@@ -309,7 +312,8 @@ class _Sim:
         return i
 
 
-def _said(echoes: Sequence[str]) -> str:
+def said(echoes: Sequence[str]) -> str:
+    """What BlueSky echoed, as the tail of an error message."""
     text = " | ".join(" ".join(e.split()) for e in echoes if e.strip())
     return f"; BlueSky said: {text}" if text else "; BlueSky said nothing (detached mode drops command errors)"
 
@@ -335,7 +339,7 @@ def slope_10_90(t: Sequence[float], v: Sequence[float]) -> float:
     return float(0.8 * abs(change) / (times[1] - times[0]))
 
 
-def _settle(sim: _Sim, acid: str, cfg: MeasureConfig, what: str) -> tuple[list[float], list[float]]:
+def _settle(sim: Session, acid: str, cfg: MeasureConfig, what: str) -> tuple[list[float], list[float]]:
     """Step until the speed has not changed for ``settle_time``; the (time, TAS) samples."""
     traf = sim.bs.traf
     i = sim.idx(acid)
@@ -354,7 +358,7 @@ def _settle(sim: _Sim, acid: str, cfg: MeasureConfig, what: str) -> tuple[list[f
     return ts[:keep], vs[:keep]
 
 
-def _speed(sim: _Sim, acid: str, kt: float, cfg: MeasureConfig, samples: tuple[list, list] | None = None):
+def _speed(sim: Session, acid: str, kt: float, cfg: MeasureConfig, samples: tuple[list, list] | None = None):
     """``SPD acid kt``, checked to have taken effect, then flown until settled. The settled TAS [m/s]
     and the TAS BlueSky would fly for the command unclamped [m/s]."""
     from bluesky.tools.aero import vcas2tas
@@ -366,7 +370,7 @@ def _speed(sim: _Sim, acid: str, kt: float, cfg: MeasureConfig, samples: tuple[l
     i = sim.idx(acid)
     if abs(float(traf.selspd[i]) - kt * KT) > 1e-6:
         raise MeasurementError(
-            f"SPD {acid} {kt:.6f} did not take: selected speed {float(traf.selspd[i]) / KT:.3f} kt" + _said(said)
+            f"SPD {acid} {kt:.6f} did not take: selected speed {float(traf.selspd[i]) / KT:.3f} kt" + said(said)
         )
     ts, vs = _settle(sim, acid, cfg, f"SPD {kt:g} kt")
     if samples is not None:
@@ -383,7 +387,7 @@ def measure_type(actype: str, config: MeasureConfig | None = None, allow_replace
     or None, ``span_source``, ``notes``, and ``flown_as`` (the type BlueSky actually flew)."""
     cfg = config or MeasureConfig()
     actype = check_type_name(actype)
-    sim = _Sim.get()
+    sim = Session.get()
     bs = sim.bs
     traf = bs.traf
     dt_said = sim.command(f"DT {cfg.dt!r}")  # takes effect once the simulation runs (it has traffic)
@@ -392,12 +396,12 @@ def measure_type(actype: str, config: MeasureConfig | None = None, allow_replace
     said = sim.command(f"CRE {acid} {actype} 52.0 4.0 90 {cfg.altitude_ft:.3f} 100")
     i = traf.id2idx(acid)
     if i < 0:
-        raise MeasurementError(f"CRE {acid} {actype}: BlueSky created no aircraft" + _said(said))
+        raise MeasurementError(f"CRE {acid} {actype}: BlueSky created no aircraft" + said(said))
     try:
         typed = str(traf.type[i]).upper()
         flown = str(traf.perf.actype[i]).upper()
         if typed != actype:
-            raise MeasurementError(f"CRE {acid} {actype}: BlueSky made a {typed}" + _said(said))
+            raise MeasurementError(f"CRE {acid} {actype}: BlueSky made a {typed}" + said(said))
         notes = []
         if flown != actype:
             msg = f"BlueSky flies {actype} as a {flown} (traf.type still says {typed}; traf.perf.actype = {flown})"
@@ -412,7 +416,7 @@ def measure_type(actype: str, config: MeasureConfig | None = None, allow_replace
         axmax_at_max = float(traf.perf.axmax[sim.idx(acid)])
         if abs(float(bs.sim.simdt) - cfg.dt) > 1e-12:
             raise MeasurementError(
-                f"DT {cfg.dt!r} did not take: the simulation steps {bs.sim.simdt} s" + _said(dt_said)
+                f"DT {cfg.dt!r} did not take: the simulation steps {bs.sim.simdt} s" + said(dt_said)
             )
         v_min, want_min = _speed(sim, acid, cfg.slow_kt, cfg)
         axmax_at_min = float(traf.perf.axmax[sim.idx(acid)])
@@ -477,7 +481,7 @@ def measure_type(actype: str, config: MeasureConfig | None = None, allow_replace
     }
 
 
-def _tas_to_kt(sim: _Sim, acid: str) -> Callable[[float], float]:
+def _tas_to_kt(sim: Session, acid: str) -> Callable[[float], float]:
     from bluesky.tools.aero import vtas2cas
 
     alt = float(sim.bs.traf.alt[sim.idx(acid)])

@@ -1,0 +1,383 @@
+"""Fly ``uam`` scenarios in BlueSky: the simulator behind ``evaluate(..., sim="bluesky")`` and
+``uam-compare --sim bluesky`` (docs/bluesky.md).
+
+BlueSky is an optional dependency (the ``bluesky`` extra: ``pip install 'uam-merge[bluesky]'``,
+``bluesky-simulator==1.1.1``); it is imported inside the functions here, so this module imports
+without it. BlueSky is a process-wide singleton: one :class:`BlueSkyWorld` flies at a time in a
+process (its :meth:`~BlueSkyWorld.open` resets BlueSky), in the session of
+:mod:`uam_baselines.integrations.bluesky_types` (started once, in a temporary work folder).
+
+What is flown, for B episodes at once (one BlueSky simulation, each episode in its own sector):
+
+- **Sectors.** Episode row ``b`` has its merge point on a grid around the reference
+  ``BlueSkyConfig.lat``/``lon``, ``spacing`` metres apart (far beyond the 1000 m outer boundary,
+  so sectors never interact; BlueSky's own conflict detection is off). The sector's +x (the exit
+  route) is east, +y north. Points are placed and read back with BlueSky's own geodesy
+  (``bluesky.tools.geo.qdrpos``/``qdrdist``), the functions its autopilot steers with: an aircraft
+  on a straight leg stays on the route line to a millimetre in this frame.
+- **Routes.** An aircraft is created at its arrival time (``traf.cre``) at its entry point (or at
+  its ``start_progress`` along the path), heading for the merge, at its entry speed converted to
+  CAS, at ``altitude_ft``; its route is two waypoints, the merge point and the exit point 1800 m
+  past it (``ADDWPT``: fly-by, BlueSky's default; the bank limit is ``bank_deg``). It is deleted
+  when it leaves (1800 m past the merge), collides, or its episode ends.
+- **Vehicles.** No stock BlueSky type flies 30-90 m/s (docs/vehicles.md): the aircraft fly a
+  performance model defined here (:func:`performance_model`, BlueSky's ``PerfBase`` with the
+  project's numbers), which BlueSky then applies as it applies any: each aircraft's TAS envelope
+  (its vehicle type's ``v_min``..``v_max``, else the sector's 30-90 m/s), where BlueSky clamps
+  the speed it is asked to fly, and its constant acceleration limit ``perf.axmax`` (BlueSky's
+  kinematics accelerate at exactly that limit until the selected speed is reached: the core's
+  model). The acceleration is the vehicle type's, else ``SectorParams.accel``; the paper's
+  instant change (``accel`` None) is flown as ``v_step / dt`` = 10 m/s^2, one speed step within
+  one control step.
+- **Control.** Each control step (the sector's ``dt``, 1 s) the core's command phase decides the
+  cleared speeds (one rule for every simulator, :meth:`uam.core.BatchSim.step`); each changed one
+  is sent as ``SPD acid kt``, its TAS converted to knots CAS at the aircraft's altitude with
+  BlueSky's ``vtas2cas``; BlueSky then runs ``dt / BlueSkyConfig.dt`` steps (20 of 0.05 s). Its
+  state is read back into the core's arrays: ``speed`` is the TAS; the position is projected onto
+  the routes: an aircraft is on its entry route while its distance along the entry direction
+  exceeds its distance along the exit direction (the bisector of the two), and its ``progress``
+  is ``route_length`` minus that distance (on the entry) or plus it (on the exit). Observations
+  (:data:`uam.step.OBSERVATIONS`), rewards, leaving, the records are then the core's own. Losses
+  of separation are judged on BlueSky's positions (the core's rule: ``inner_boundary``, or the
+  mean of the pair's radii).
+
+What BlueSky does silently, and is checked instead: a command dropped in detached mode (after
+the step that runs them, every created aircraft has its two waypoints and every commanded one
+the selected speed sent: :class:`BlueSkyError` otherwise); RESET restores ``DT`` 0.05 and the
+default performance model (both set again at :meth:`~BlueSkyWorld.open`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from uam.core import BatchSim
+from uam.params import SectorParams, check
+from uam_baselines.integrations.bluesky_types import BLUESKY_VERSION, FT, KT, Session, bluesky_version, said
+
+__all__ = ["BlueSkyConfig", "BlueSkyError", "BlueSkyWorld", "INSTALL_HINT", "available", "performance_model"]
+
+INSTALL_HINT = f"pip install 'uam-merge[bluesky]' (bluesky-simulator=={BLUESKY_VERSION})"
+"""What to run when BlueSky is missing."""
+
+NM = 1852.0  # m per nautical mile (BlueSky's geo functions take and give nm)
+
+
+class BlueSkyError(RuntimeError):
+    """BlueSky did not do what it was told (a dropped command, a missing aircraft)."""
+
+
+def available() -> bool:
+    """Is BlueSky installed?"""
+    try:
+        bluesky_version()
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class BlueSkyConfig:
+    """How scenarios are placed and flown in BlueSky.
+
+    Attributes:
+        lat: reference latitude [deg] of the first sector's merge point (default: Delft).
+        lon: reference longitude [deg].
+        altitude_ft: flight altitude [ft], above BlueSky's 75 ft ground phase.
+        dt: BlueSky's integration step [s]; a whole number of them makes the control step.
+        spacing: distance between neighbouring sectors' merge points [m] (sectors are 4 km wide).
+        bank_deg: bank limit in turns [deg] (BlueSky's default is 25).
+        instant_accel: the acceleration [m/s^2] that flies the paper's instant speed change
+            (``SectorParams.accel`` None and no vehicle type of its own); None: ``v_step / dt``.
+    """
+
+    lat: float = 52.0
+    lon: float = 4.37
+    altitude_ft: float = 1000.0
+    dt: float = 0.05
+    spacing: float = 20_000.0
+    bank_deg: float = 25.0
+    instant_accel: float | None = None
+
+    def __post_init__(self):
+        def num(name: str) -> float:
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            check(ok, f"BlueSkyConfig.{name}", "a finite number", v)
+            return float(v)
+
+        check(-60 <= num("lat") <= 60, "BlueSkyConfig.lat", "a latitude in [-60, 60] deg", self.lat)
+        check(-180 <= num("lon") <= 180, "BlueSkyConfig.lon", "a longitude in [-180, 180] deg", self.lon)
+        check(75 < num("altitude_ft") <= 40_000, "BlueSkyConfig.altitude_ft", "in (75, 40000] ft", self.altitude_ft)
+        check(0 < num("dt") <= 1, "BlueSkyConfig.dt", "in (0, 1] s", self.dt)
+        check(num("spacing") >= 10_000, "BlueSkyConfig.spacing", "at least 10000 m (a sector is 4 km)", self.spacing)
+        check(0 < num("bank_deg") < 90, "BlueSkyConfig.bank_deg", "in (0, 90) deg", self.bank_deg)
+        if self.instant_accel is not None:
+            check(num("instant_accel") > 0, "BlueSkyConfig.instant_accel", "None or > 0 m/s^2", self.instant_accel)
+
+    def substeps(self, sector: SectorParams) -> int:
+        """BlueSky steps per control step (``sector.dt / dt``, a whole number)."""
+        k = round(sector.dt / self.dt)
+        check(
+            k >= 1 and abs(k * self.dt - sector.dt) < 1e-9,
+            "BlueSkyConfig.dt",
+            f"a whole fraction of the control step {sector.dt:g} s",
+            self.dt,
+        )
+        return k
+
+
+_MODEL: list = []
+
+
+def performance_model():
+    """The BlueSky performance model the aircraft fly (defined on first use, once per process):
+    ``PerfBase`` with each aircraft's ``vmin``/``vmax`` [m/s TAS] applied to the speed BlueSky
+    is asked to fly, ``axmax`` [m/s^2] left as set at creation (no phase, drag or thrust
+    model: nothing recomputes it). Selected by :meth:`BlueSkyWorld.open`; its name in
+    BlueSky is ``UAMPERFORMANCE``."""
+    if _MODEL:
+        return _MODEL[0]
+    from bluesky.traffic.performance.perfbase import PerfBase
+
+    class UAMPerformance(PerfBase):
+        """The project's vehicles in BlueSky: a TAS envelope and a constant acceleration limit."""
+
+        def limits(self, intent_v, intent_vs, intent_h, ax):
+            return np.minimum(np.maximum(intent_v, self.vmin), self.vmax), intent_vs, intent_h
+
+        def currentlimits(self, id=None):
+            lim = (self.vmin, self.vmax, self.vsmin, self.vsmax)
+            return lim if id is None else tuple(a[id] for a in lim)
+
+    _MODEL.append(UAMPerformance)
+    return UAMPerformance
+
+
+class BlueSkyWorld:
+    """B episodes flown in one BlueSky simulation (the module's doc): the evaluator's
+    simulator for ``sim="bluesky"`` (:func:`uam_baselines.evaluation.evaluate.evaluate`).
+
+    The evaluator calls :meth:`open` (a :class:`uam.core.BatchSim` whose motion BlueSky flies),
+    :meth:`load` after each ``sim.load``, :meth:`advance` instead of ``sim.step``, and
+    :meth:`close`. Every row that has aircraft in BlueSky must step together (BlueSky moves them
+    all): the evaluator steps every live row.
+    """
+
+    name = "bluesky"
+
+    def __init__(self, config: BlueSkyConfig | None = None):
+        self.config = config or BlueSkyConfig()
+        self.sim: BatchSim | None = None
+        self.session: Session | None = None
+
+    # -- the evaluator's interface -----------------------------------------------------------
+
+    def open(self, sector: SectorParams, n_aircraft: int, batch_size: int) -> BatchSim:
+        """Reset BlueSky (RESET, then ``DT``, the performance model) and return the batch it flies."""
+        cfg = self.config
+        self.substeps = cfg.substeps(sector)
+        self.session = s = Session.get()
+        bs = s.bs
+        with s.quiet():
+            bs.sim.reset()
+        performance_model().select()
+        if abs(bs.sim.simdt - cfg.dt) > 1e-12:
+            s.echoes.clear()
+            bs.stack.stack(f"DT {cfg.dt!r}")
+            s.step()  # the stack runs in a step; DT takes effect once traffic makes BlueSky run
+        self.sector = sector
+        self.sim = sim = BatchSim(sector, n_aircraft, batch_size, backend="numpy")
+        self.alt = cfg.altitude_ft * FT
+        b = np.arange(batch_size)
+        cols = max(1, math.ceil(math.sqrt(batch_size)))
+        from bluesky.tools import geo
+
+        # row b's merge point: a grid east and south of the reference, `spacing` apart
+        lat = np.full(batch_size, cfg.lat)
+        lon = np.full(batch_size, cfg.lon)
+        lat, lon = geo.qdrpos(lat, lon, np.full(batch_size, 180.0), (b // cols) * cfg.spacing / NM)
+        lat, lon = geo.qdrpos(lat, lon, np.full(batch_size, 90.0), (b % cols) * cfg.spacing / NM)
+        self.lat0, self.lon0 = np.asarray(lat, float), np.asarray(lon, float)
+        self.in_bs = np.zeros((batch_size, n_aircraft), dtype=bool)  # an aircraft of ours flies in BlueSky
+        self.sent = np.zeros((batch_size, n_aircraft))  # the TAS [m/s] last sent (or created at)
+        self.ids = np.empty((batch_size, n_aircraft), dtype=object)
+        self.loads = np.zeros(batch_size, dtype=np.int64)
+        self.accel = np.zeros((batch_size, n_aircraft))
+        self._pending: tuple[list[str], list[int]] = ([], [])  # created, waypoints to check
+        self._commanded: tuple[list[str], np.ndarray] = ([], np.zeros(0))
+        return sim
+
+    def load(self, rows) -> None:
+        """Episodes just loaded into ``rows`` of the batch (``sim.load``): their aircraft at t = 0 in BlueSky."""
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        sim = self.sim
+        self._delete(self.in_bs & np.isin(np.arange(sim.batch_size), rows)[:, None])
+        self.loads[rows] += 1
+        acc = self.accel
+        s = self.sector
+        instant = self.config.instant_accel or s.v_step / s.dt
+        for r in rows.tolist():
+            sc = sim.scenarios[r]
+            own = s.accel if s.accel is not None else instant
+            if sc.vehicles is None:
+                acc[r] = own
+            else:
+                acc[r] = [t.accel if t.accel is not None else own for t in sc.vehicles]
+        go = np.zeros(sim.batch_size, dtype=bool)
+        go[rows] = True
+        self._create(sim.active & go[:, None])
+
+    def advance(self, deltas, rows) -> None:
+        """One control step of the batch (instead of ``sim.step(deltas, rows=rows)``)."""
+        sim = self.sim
+        sim.step(deltas, rows=rows, motion=self._motion)
+        # left, collided, or their episode ended (a collision ends it with the others still active)
+        self._delete(self.in_bs & ~(sim.active & ~sim.terminated[:, None]))
+        self._create(sim.arrived & sim.active & ~sim.terminated[:, None])
+
+    def close(self) -> None:
+        """Delete every aircraft of ours from BlueSky."""
+        if self.sim is not None and self.session is not None:
+            self._delete(self.in_bs)
+        self.sim = None
+
+    # -- BlueSky -------------------------------------------------------------------------------
+
+    def _motion(self, act: np.ndarray):
+        """The core's move phase, flown by BlueSky (:meth:`uam.core.BatchSim.step`'s ``motion``)."""
+        from bluesky.tools.aero import vtas2cas
+
+        sim, bs = self.sim, self.session.bs
+        stray = self.in_bs & ~act
+        if stray.any():
+            b, i = np.argwhere(stray)[0]
+            raise BlueSkyError(
+                f"episode row {b} has aircraft {i} in BlueSky but does not step: every row with aircraft "
+                "must step together (BlueSky moves them all)"
+            )
+        send = act & (sim.cleared != self.sent)
+        if send.any():
+            kt = vtas2cas(sim.cleared[send], self.alt) / KT
+            ids = self.ids[send].tolist()
+            for acid, v in zip(ids, kt.tolist()):
+                bs.stack.stack(f"SPD {acid} {v:.6f}")
+            self.sent[send] = sim.cleared[send]
+            self._commanded = (ids, kt * KT)
+        self.session.echoes.clear()
+        self.session.step()  # runs the stacked commands, then the first integration step
+        if bs.traf.ntraf and abs(bs.sim.simdt - self.config.dt) > 1e-12:
+            raise BlueSkyError(f"DT {self.config.dt!r} did not take: BlueSky steps {bs.sim.simdt} s")
+        self._check()
+        if self.substeps > 1:
+            self.session.step(self.substeps - 1)
+        return self._read(act)
+
+    def _read(self, act: np.ndarray):
+        """BlueSky's state into ``speed``/``progress`` of ``act``; their positions (x, y) [m]."""
+        from bluesky.tools import geo
+
+        sim, traf = self.sim, self.session.bs.traf
+        b, i = np.nonzero(act)
+        x, y = np.zeros_like(sim.x), np.zeros_like(sim.y)
+        if b.size == 0:
+            return x, y
+        idx = np.asarray(traf.id2idx(self.ids[b, i].tolist()))
+        if (idx < 0).any():
+            raise BlueSkyError(f"aircraft {self.ids[b, i][idx < 0][0]} is gone from BlueSky")
+        qdr, dist = geo.qdrdist(self.lat0[b], self.lon0[b], traf.lat[idx], traf.lon[idx])
+        q, d = np.radians(qdr), np.asarray(dist) * NM
+        px, py = d * np.sin(q), d * np.cos(q)
+        along_entry = px * sim.ux[b, i] + py * sim.uy[b, i]
+        L = self.sector.route_length
+        sim.progress[b, i] = np.where(along_entry > px, L - along_entry, L + px)
+        sim.speed[b, i] = traf.tas[idx]
+        x[b, i], y[b, i] = px, py
+        return x, y
+
+    def _check(self) -> None:
+        """After the step that ran them: the created aircraft have their route, the commanded
+        ones their speed (detached BlueSky drops a failed command without a word)."""
+        traf = self.session.bs.traf
+        ids, nwp = self._pending
+        if ids:
+            idx = traf.id2idx(ids)
+            for acid, k, want in zip(ids, idx, nwp):
+                if k < 0 or traf.ap.route[k].nwp != want:
+                    raise BlueSkyError(
+                        f"ADDWPT {acid}: BlueSky did not take the route ({want} waypoints)" + said(self.session.echoes)
+                    )
+            self._pending = ([], [])
+        ids, cas = self._commanded
+        if ids:
+            idx = np.asarray(traf.id2idx(ids))
+            if (idx < 0).any() or np.abs(traf.selspd[idx] - cas).max() > 1e-6:
+                raise BlueSkyError(f"SPD: BlueSky did not take the speeds sent ({ids[0]}, ...)" + said(self.session.echoes))
+            self._commanded = ([], np.zeros(0))
+
+    def _create(self, new: np.ndarray) -> None:
+        """Create the aircraft ``new`` (B, N) at their position along the path (``sim.progress``)."""
+        if not new.any():
+            return
+        from bluesky.tools.aero import vtas2cas
+
+        sim, bs, cfg = self.sim, self.session.bs, self.config
+        traf = bs.traf
+        L, L2 = self.sector.route_length, self.sector.crossing_distance
+        b, i = np.nonzero(new)
+        p = sim.progress[b, i]
+        entry = p < L
+        ux, uy = sim.ux[b, i], sim.uy[b, i]
+        # on the entry route d (ux, uy) with d = L - p, heading for the merge; on the exit (p - L, 0)
+        px = np.where(entry, (L - p) * ux, p - L)
+        py = np.where(entry, (L - p) * uy, 0.0)
+        lat, lon = self._latlon(b, px, py)
+        hdg = np.where(entry, np.degrees(np.arctan2(-ux, -uy)) % 360.0, 90.0)
+        tas = sim.speed[b, i]
+        ids = [f"U{r}E{int(self.loads[r])}A{k}" for r, k in zip(b.tolist(), i.tolist())]
+        sc = [sim.scenarios[r] for r in b.tolist()]
+        types = [
+            ("UAM" if s.vehicles is None else s.vehicles[k].name.upper()[:8] or "UAM") for s, k in zip(sc, i.tolist())
+        ]
+        m = len(ids)
+        with self.session.quiet():
+            traf.cre(ids, types, lat, lon, hdg, self.alt, vtas2cas(tas, self.alt))
+        perf = traf.perf
+        perf.vmin[-m:] = sim.v_low[b, i]
+        perf.vmax[-m:] = sim.v_high[b, i]
+        perf.axmax[-m:] = self.accel[b, i]
+        traf.ap.bankdef[-m:] = math.radians(cfg.bank_deg)
+        mlat, mlon = self._latlon(b, np.zeros(m), np.zeros(m))
+        xlat, xlon = self._latlon(b, np.full(m, L2 - L), np.zeros(m))
+        mlat, mlon, xlat, xlon = (a.tolist() for a in (mlat, mlon, xlat, xlon))  # floats: numpy's repr is no number
+        nwp = []
+        for k, acid in enumerate(ids):
+            if entry[k]:
+                bs.stack.stack(f"ADDWPT {acid} {mlat[k]!r} {mlon[k]!r}")
+            bs.stack.stack(f"ADDWPT {acid} {xlat[k]!r} {xlon[k]!r}")
+            nwp.append(2 if entry[k] else 1)
+        self._pending = (self._pending[0] + ids, self._pending[1] + nwp)
+        self.ids[b, i] = ids
+        self.in_bs[b, i] = True
+        self.sent[b, i] = tas
+
+    def _latlon(self, b: np.ndarray, px: np.ndarray, py: np.ndarray):
+        """Sector-frame points (x east, y north [m]) of rows ``b`` -> lat, lon [deg] (BlueSky's geodesy)."""
+        from bluesky.tools import geo
+
+        d = np.hypot(px, py)
+        q = np.degrees(np.arctan2(px, py))
+        lat, lon = geo.qdrpos(self.lat0[b], self.lon0[b], q, d / NM)
+        return np.asarray(lat, float).reshape(-1), np.asarray(lon, float).reshape(-1)
+
+    def _delete(self, gone: np.ndarray) -> None:
+        if not gone.any():
+            return
+        traf = self.session.bs.traf
+        idx = [k for k in traf.id2idx(self.ids[gone].tolist()) if k >= 0]
+        if idx:
+            traf.delete(idx)
+        self.in_bs[gone] = False
