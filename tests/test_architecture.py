@@ -67,6 +67,7 @@ LAYERS: dict[str, set[str]] = {
         "uam_baselines.progress",
         "uam_baselines.policies",
         "uam_baselines.controllers",
+        "uam_baselines.integrations",  # the BlueSky simulator (integrations/bluesky_sim.py)
     },
     "uam_baselines.learn": {
         "uam",

@@ -8,6 +8,7 @@ uam-compare --blocked                    # Experiment III: one random aircraft p
 uam-compare --preset figure2 --inter-arrival-mean 5                 # Experiment I: Figure 2 sector, lambda 5 s
 uam-compare --preset figure2 --entry-speed 80 --entry-aircraft 5    # Experiment II: aircraft 5 enters at 80 m/s
 uam-compare --quick --replays 3          # and pages replaying each controller's first 3 failures, in summary.md
+uam-compare --sim bluesky --controllers none fcfs mvp   # flown in BlueSky (pip install 'uam-merge[bluesky]')
 
 Every value is checked (and every --policy loaded) before any episode is flown;
 Ctrl-C stops the workers and exits with status 130.
@@ -25,8 +26,10 @@ from uam_baselines.cli import (
     traffic_from_args,
 )
 from uam_baselines.controllers.registry import CONTROLLERS, DEFAULT_COMPARISON
+from uam_baselines.evaluation.evaluate import SIMS
 from uam_baselines.evaluation.runner import Condition
 from uam_baselines.flags import Parser, non_negative_int, positive_int
+from uam_baselines.integrations.bluesky_sim import INSTALL_HINT, available
 from uam_baselines.report.compare import compare, display_name
 from uam_baselines.signals import cli_main
 
@@ -64,6 +67,13 @@ def main(argv=None) -> None:
     add_condition_args(p)
     p.add_argument("--out", default=None, help="output folder (default: out/compare, or out/compare_quick)")
     p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
+    p.add_argument(
+        "--sim",
+        choices=SIMS,
+        default="core",
+        help="the simulator: the project's core, or BlueSky (every controller flies BlueSky's dynamics; "
+        "docs/bluesky.md)",
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: start one here)")
     p.add_argument(
@@ -98,6 +108,10 @@ def main(argv=None) -> None:
         if a.reference not in by_name:
             p.error(f"--reference must be one of the compared controllers {sorted(by_name)}; got {a.reference!r}")
         reference = by_name[a.reference]
+    if a.sim == "bluesky" and not available():
+        p.error(f"--sim bluesky needs BlueSky: {INSTALL_HINT}")
+    if a.sim == "bluesky" and a.replays:
+        p.error("--replays flies the failures again in the core: not with --sim bluesky")
     if a.backend == "ray":
         try:
             import ray  # noqa: F401
@@ -105,6 +119,9 @@ def main(argv=None) -> None:
             p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
     traffic, label = traffic_from_args(p, a)
     perturb, label = condition_from_args(p, a, traffic, label)
+    if a.sim != "core":
+        perturb["sim"] = a.sim
+        label += ", flown in BlueSky"
     check_out_dir(p, out)  # every check passed: now create it
     cond = Condition(traffic=traffic, seed=a.seed, episodes=n, label=label, **perturb)
     res = compare(

@@ -21,7 +21,7 @@ from uam.params import SectorParams, TrafficParams, check
 from uam.scenario import Scenario, sample_scenario
 from uam.vehicles import VEHICLE_PRESETS, with_vehicles
 from uam_baselines.controllers.registry import make_controller
-from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.evaluate import SIMS, evaluate
 
 __all__ = [
     "Condition",
@@ -31,11 +31,17 @@ __all__ = [
     "run_pool",
     "init_worker",
     "CHUNK",
+    "CHUNKS",
     "default_workers",
 ]
 
 CHUNK = 1000
 """Episodes per task (fixed, so batches and hence results never depend on the workers)."""
+CHUNKS = {"core": CHUNK, "bluesky": 250}
+"""Episodes per task for each simulator (:data:`uam_baselines.evaluation.evaluate.SIMS`): BlueSky
+flies a task's episodes as sectors of one simulation, and its tasks are smaller so that 1000
+episodes keep several workers busy (fixed too: an episode's BlueSky placement, hence its
+record, depends only on its task)."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,8 @@ class Condition:
             dynamics are made for it.
         vehicles: a vehicle-type preset (:data:`uam.vehicles.VEHICLE_PRESETS`) drawn over
             ``traffic`` (:func:`uam.vehicles.with_vehicles`); None: the paper's one vehicle.
+        sim: the simulator that flies the episodes (:data:`uam_baselines.evaluation.evaluate.SIMS`):
+            ``"core"`` (``uam.core``) or ``"bluesky"`` (BlueSky: docs/bluesky.md).
     """
 
     traffic: TrafficParams = field(default_factory=TrafficParams)
@@ -66,6 +74,7 @@ class Condition:
     label: str = ""
     accel: float | None = None
     vehicles: str | None = None
+    sim: str = "core"
 
     def __post_init__(self) -> None:
         check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
@@ -73,6 +82,7 @@ class Condition:
         SectorParams(accel=self.accel)  # a bad accel is refused here, naming SectorParams.accel
         check(self.vehicles is None or self.vehicles in VEHICLE_PRESETS, "vehicles",
               f"None or one of {list(VEHICLE_PRESETS)}", self.vehicles)  # fmt: skip
+        check(self.sim in SIMS, "sim", f"one of {list(SIMS)}", self.sim)
 
     @property
     def flown_traffic(self) -> TrafficParams:
@@ -132,6 +142,7 @@ def run_task(task: tuple[str, dict, int, int]) -> list[dict]:
         scenarios_for(cond, start, stop),
         env_kwargs=cond.env_kwargs,
         episode_offset=start,
+        sim=cond.sim,
     )
     for r in recs:
         r["controller"] = name
@@ -176,9 +187,10 @@ def run_conditions(
     tasks, owners = [], []
     for ci, cond in enumerate(conditions):
         d = asdict(cond)
+        chunk = CHUNKS[cond.sim]
         for name in controllers:
-            for s in range(0, cond.episodes, CHUNK):
-                tasks.append((name, d, s, min(s + CHUNK, cond.episodes)))
+            for s in range(0, cond.episodes, chunk):
+                tasks.append((name, d, s, min(s + chunk, cond.episodes)))
                 owners.append(ci)
     total = sum(t[3] - t[2] for t in tasks)
     bar = None

@@ -12,9 +12,11 @@ What is flown, for B episodes at once (one BlueSky simulation, each episode in i
 - **Sectors.** Episode row ``b`` has its merge point on a grid around the reference
   ``BlueSkyConfig.lat``/``lon``, ``spacing`` metres apart (far beyond the 1000 m outer boundary,
   so sectors never interact; BlueSky's own conflict detection is off). The sector's +x (the exit
-  route) is east, +y north. Points are placed and read back with BlueSky's own geodesy
-  (``bluesky.tools.geo.qdrpos``/``qdrdist``), the functions its autopilot steers with: an aircraft
-  on a straight leg stays on the route line to a millimetre in this frame.
+  route) is east, +y north. Points are placed and read back in the frame BlueSky moves aircraft
+  in: a sphere of radius ``bluesky.tools.aero.Rearth``, flat around each merge point (x from the
+  longitude at the mean latitude), so an aircraft at TAS v advances v dt a step to the millimetre.
+  BlueSky's autopilot steers with WGS84 bearings (``geo.qdrdist``): on a straight leg an aircraft
+  stays within 8 cm of the route line in this frame.
 - **Routes.** An aircraft is created at its arrival time (``traf.cre``) at its entry point (or at
   its ``start_progress`` along the path), heading for the merge, at its entry speed converted to
   CAS, at ``altitude_ft``; its route is two waypoints, the merge point and the exit point 1800 m
@@ -62,8 +64,6 @@ __all__ = ["BlueSkyConfig", "BlueSkyError", "BlueSkyWorld", "INSTALL_HINT", "ava
 
 INSTALL_HINT = f"pip install 'uam-merge[bluesky]' (bluesky-simulator=={BLUESKY_VERSION})"
 """What to run when BlueSky is missing."""
-
-NM = 1852.0  # m per nautical mile (BlueSky's geo functions take and give nm)
 
 
 class BlueSkyError(RuntimeError):
@@ -194,14 +194,12 @@ class BlueSkyWorld:
         self.alt = cfg.altitude_ft * FT
         b = np.arange(batch_size)
         cols = max(1, math.ceil(math.sqrt(batch_size)))
-        from bluesky.tools import geo
+        from bluesky.tools.aero import Rearth
 
-        # row b's merge point: a grid east and south of the reference, `spacing` apart
-        lat = np.full(batch_size, cfg.lat)
-        lon = np.full(batch_size, cfg.lon)
-        lat, lon = geo.qdrpos(lat, lon, np.full(batch_size, 180.0), (b // cols) * cfg.spacing / NM)
-        lat, lon = geo.qdrpos(lat, lon, np.full(batch_size, 90.0), (b % cols) * cfg.spacing / NM)
-        self.lat0, self.lon0 = np.asarray(lat, float), np.asarray(lon, float)
+        # row b's merge point: a grid south and east of the reference, `spacing` apart
+        self.radius = float(Rearth)
+        self.lat0 = cfg.lat - np.degrees((b // cols) * cfg.spacing / self.radius)
+        self.lon0 = cfg.lon + np.degrees((b % cols) * cfg.spacing / (self.radius * np.cos(np.radians(self.lat0))))
         self.in_bs = np.zeros((batch_size, n_aircraft), dtype=bool)  # an aircraft of ours flies in BlueSky
         self.sent = np.zeros((batch_size, n_aircraft))  # the TAS [m/s] last sent (or created at)
         self.ids = np.empty((batch_size, n_aircraft), dtype=object)
@@ -278,8 +276,6 @@ class BlueSkyWorld:
 
     def _read(self, act: np.ndarray):
         """BlueSky's state into ``speed``/``progress`` of ``act``; their positions (x, y) [m]."""
-        from bluesky.tools import geo
-
         sim, traf = self.sim, self.session.bs.traf
         b, i = np.nonzero(act)
         x, y = np.zeros_like(sim.x), np.zeros_like(sim.y)
@@ -288,9 +284,7 @@ class BlueSkyWorld:
         idx = np.asarray(traf.id2idx(self.ids[b, i].tolist()))
         if (idx < 0).any():
             raise BlueSkyError(f"aircraft {self.ids[b, i][idx < 0][0]} is gone from BlueSky")
-        qdr, dist = geo.qdrdist(self.lat0[b], self.lon0[b], traf.lat[idx], traf.lon[idx])
-        q, d = np.radians(qdr), np.asarray(dist) * NM
-        px, py = d * np.sin(q), d * np.cos(q)
+        px, py = self._local(b, traf.lat[idx], traf.lon[idx])
         along_entry = px * sim.ux[b, i] + py * sim.uy[b, i]
         L = self.sector.route_length
         sim.progress[b, i] = np.where(along_entry > px, L - along_entry, L + px)
@@ -315,7 +309,9 @@ class BlueSkyWorld:
         if ids:
             idx = np.asarray(traf.id2idx(ids))
             if (idx < 0).any() or np.abs(traf.selspd[idx] - cas).max() > 1e-6:
-                raise BlueSkyError(f"SPD: BlueSky did not take the speeds sent ({ids[0]}, ...)" + said(self.session.echoes))
+                raise BlueSkyError(
+                    f"SPD: BlueSky did not take the speeds sent ({ids[0]}, ...)" + said(self.session.echoes)
+                )
             self._commanded = ([], np.zeros(0))
 
     def _create(self, new: np.ndarray) -> None:
@@ -365,13 +361,16 @@ class BlueSkyWorld:
         self.sent[b, i] = tas
 
     def _latlon(self, b: np.ndarray, px: np.ndarray, py: np.ndarray):
-        """Sector-frame points (x east, y north [m]) of rows ``b`` -> lat, lon [deg] (BlueSky's geodesy)."""
-        from bluesky.tools import geo
+        """Sector-frame points (x east, y north [m]) of rows ``b`` -> lat, lon [deg] (the module's frame)."""
+        lat = self.lat0[b] + np.degrees(py / self.radius)
+        lon = self.lon0[b] + np.degrees(px / (self.radius * np.cos(np.radians(0.5 * (lat + self.lat0[b])))))
+        return lat, lon
 
-        d = np.hypot(px, py)
-        q = np.degrees(np.arctan2(px, py))
-        lat, lon = geo.qdrpos(self.lat0[b], self.lon0[b], q, d / NM)
-        return np.asarray(lat, float).reshape(-1), np.asarray(lon, float).reshape(-1)
+    def _local(self, b: np.ndarray, lat: np.ndarray, lon: np.ndarray):
+        """lat, lon [deg] -> sector-frame points of rows ``b`` (the inverse of :meth:`_latlon`)."""
+        y = np.radians(lat - self.lat0[b]) * self.radius
+        x = np.radians(lon - self.lon0[b]) * self.radius * np.cos(np.radians(0.5 * (lat + self.lat0[b])))
+        return x, y
 
     def _delete(self, gone: np.ndarray) -> None:
         if not gone.any():

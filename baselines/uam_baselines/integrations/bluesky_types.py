@@ -415,9 +415,7 @@ def measure_type(actype: str, config: MeasureConfig | None = None, allow_replace
         v_max, want_max = _speed(sim, acid, cfg.fast_kt, cfg)
         axmax_at_max = float(traf.perf.axmax[sim.idx(acid)])
         if abs(float(bs.sim.simdt) - cfg.dt) > 1e-12:
-            raise MeasurementError(
-                f"DT {cfg.dt!r} did not take: the simulation steps {bs.sim.simdt} s" + said(dt_said)
-            )
+            raise MeasurementError(f"DT {cfg.dt!r} did not take: the simulation steps {bs.sim.simdt} s" + said(dt_said))
         v_min, want_min = _speed(sim, acid, cfg.slow_kt, cfg)
         axmax_at_min = float(traf.perf.axmax[sim.idx(acid)])
         clamped_min, clamped_max = abs(v_min - want_min) > 1e-3, abs(v_max - want_max) > 1e-3

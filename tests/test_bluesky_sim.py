@@ -1,0 +1,152 @@
+"""The BlueSky simulator (uam_baselines.integrations.bluesky_sim): records like the core's, the same
+record twice, an aircraft left alone keeps its speed and its route, the vehicle BlueSky flies is the
+one defined, and uam-compare's --sim flag. Rules only: the BlueSky CI venv has no torch. Where
+BlueSky is needed the test skips without it; BlueSky starts once per process (10-30 s)."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from uam.params import SectorParams, TrafficParams
+from uam.scenario import Scenario, sample_scenario
+from uam_baselines.controllers.registry import make_controller
+from uam_baselines.evaluation import evaluate as evaluate_module
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.integrations import bluesky_sim
+from uam_baselines.integrations.bluesky_sim import BlueSkyConfig, BlueSkyWorld
+from uam_baselines.integrations.bluesky_types import slope_10_90
+from uam_scripts import compare as compare_script
+
+
+def scenario(k: int = 3) -> Scenario:
+    return sample_scenario(np.random.default_rng([2023, k]), TrafficParams())
+
+
+def same(a, b) -> bool:
+    """Equal records, NaN equal to NaN (json writes both as NaN)."""
+    return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
+# -- without BlueSky -------------------------------------------------------------------------
+
+
+def test_module_imports_without_bluesky():
+    code = (
+        "import sys, uam_baselines.integrations.bluesky_sim, uam_baselines.evaluation.runner; "
+        "sys.exit(1 if 'bluesky' in sys.modules else 0)"
+    )
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_bad_sim_exits_2_naming_the_flag(capsys):
+    with pytest.raises(SystemExit) as e:
+        compare_script.main(["--sim", "xplane", "--controllers", "fcfs"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--sim" in err and "xplane" in err
+
+
+def test_no_bluesky_says_how_to_install(monkeypatch, capsys, tmp_path):
+    monkeypatch.setattr(compare_script, "available", lambda: False)
+    with pytest.raises(SystemExit) as e:
+        compare_script.main(["--sim", "bluesky", "--controllers", "fcfs", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "pip install 'uam-merge[bluesky]'" in err
+    monkeypatch.setattr(bluesky_sim, "available", lambda: False)
+    with pytest.raises(ImportError, match=r"pip install 'uam-merge\[bluesky\]'"):
+        evaluate(make_controller("fcfs"), [scenario()], sim="bluesky")
+
+
+def test_config_refuses_bad_values():
+    with pytest.raises(ValueError, match="BlueSkyConfig.spacing"):
+        BlueSkyConfig(spacing=100.0)
+    with pytest.raises(ValueError, match="BlueSkyConfig.dt"):
+        BlueSkyConfig(dt=0.3).substeps(SectorParams())
+    with pytest.raises(ValueError, match="sim"):
+        evaluate(make_controller("fcfs"), [scenario()], sim="xplane")
+
+
+# -- in BlueSky ------------------------------------------------------------------------------
+
+
+def test_fcfs_record_has_every_field_and_repeats():
+    pytest.importorskip("bluesky")
+    sc, ctl = [scenario()], make_controller("fcfs")
+    core = evaluate(ctl, sc)[0]
+    rec = evaluate(ctl, sc, sim="bluesky")[0]
+    assert set(rec) == set(core)
+    for k, v in core.items():
+        assert type(rec[k]) is type(v), k
+    assert rec["n_aircraft"] == 10 and len(rec["crossing_times"]) == 10
+    assert rec["success"] != rec["collision"] and rec["n_actions"] > 0
+    assert same(evaluate(ctl, sc, sim="bluesky")[0], rec)  # flown again after a RESET: the same record
+
+
+def test_an_aircraft_left_alone_keeps_its_speed_and_route():
+    """No command: the TAS stays the entry speed (1e-6 m/s), the aircraft on its route line (10 cm
+    across it: BlueSky steers with WGS84 bearings) flying v dt a second along it (1 cm): all the way on route 180 (no turn; it crosses
+    in 72 s, as in the core), up to 900 m on route 90 (BlueSky's fly-by turn at the merge starts
+    about 790 m before it at 60 m/s)."""
+    pytest.importorskip("bluesky")
+    sc = Scenario(entry_angles=(180.0, 90.0), routes=(180.0, 90.0), arrival_times=(0.0, 0.0), entry_speeds=(50.0, 60.0))
+    world = BlueSkyWorld()
+    sim = world.open(SectorParams(), 2, 1)
+    v0, straight_until = np.array([50.0, 60.0]), np.array([math.inf, 900.0])
+    checked = 0
+    try:
+        sim.load([0], [sc])
+        world.load([0])
+        while not sim.terminated[0]:
+            before, flying = sim.progress[0].copy(), sim.active[0].copy()
+            world.advance(None, np.array([True]))
+            on = flying & sim.active[0]
+            assert np.allclose(sim.speed[0][on], v0[on], atol=1e-6)
+            line = on & (sim.progress[0] < straight_until)
+            across = -sim.x[0] * sim.uy[0] + sim.y[0] * sim.ux[0]  # off the entry line (route 180: off the exit too)
+            assert np.all(np.abs(across[line & sim.on_entry[0]]) < 0.1)
+            assert np.allclose((sim.progress[0] - before)[line], v0[line], atol=0.01)
+            checked += int(line.sum())
+        assert sim.success[0] and checked > 80
+        assert sim.crossing_times[0, 0] == pytest.approx(72.0, abs=1.0)
+    finally:
+        world.close()
+
+
+def test_bluesky_flies_the_vehicle_as_defined():
+    """The performance model: SPD far below and far above the envelope settles at its ends (30 and
+    90 m/s TAS), and a step accelerates at the acceleration set (here the sector's 1.5 m/s^2)."""
+    pytest.importorskip("bluesky")
+    from bluesky.tools.aero import vtas2cas
+
+    sector = SectorParams(accel=1.5)
+    sc = Scenario(entry_angles=(180.0,), routes=(180.0,), arrival_times=(0.0,), entry_speeds=(50.0,))
+    world = BlueSkyWorld()
+    world.open(sector, 1, 1).load([0], [sc])
+    world.load([0])
+    bs, s = world.session.bs, world.session
+    try:
+        acid = world.ids[0, 0]
+        s.step()
+        i = bs.traf.id2idx(acid)
+        assert bs.traf.perf.axmax[i] == 1.5 and type(bs.traf.perf).__name__ != "OpenAP"
+        kt = float(vtas2cas(80.0, bs.traf.alt[i])) / 0.514444
+        bs.stack.stack(f"SPD {acid} {kt:.6f}")
+        t, v = [], []
+        for _ in range(30 * 20):
+            s.step()
+            i = bs.traf.id2idx(acid)
+            t.append(float(bs.sim.simt))
+            v.append(float(bs.traf.tas[i]))
+        assert v[-1] == pytest.approx(80.0, abs=1e-6)
+        assert slope_10_90(t, v) == pytest.approx(1.5, rel=1e-3)
+        for kt, edge in ((5.0, 30.0), (500.0, 90.0)):
+            bs.stack.stack(f"SPD {acid} {kt}")
+            s.step(60 * 20)
+            assert float(bs.traf.tas[bs.traf.id2idx(acid)]) == pytest.approx(edge, abs=1e-6)
+    finally:
+        world.close()
