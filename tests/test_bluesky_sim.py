@@ -14,7 +14,6 @@ import pytest
 from uam.params import SectorParams, TrafficParams
 from uam.scenario import Scenario, sample_scenario
 from uam_baselines.controllers.registry import make_controller
-from uam_baselines.evaluation import evaluate as evaluate_module
 from uam_baselines.evaluation.evaluate import evaluate
 from uam_baselines.integrations import bluesky_sim
 from uam_baselines.integrations.bluesky_sim import BlueSkyConfig, BlueSkyWorld
@@ -89,9 +88,9 @@ def test_fcfs_record_has_every_field_and_repeats():
 
 def test_an_aircraft_left_alone_keeps_its_speed_and_route():
     """No command: the TAS stays the entry speed (1e-6 m/s), the aircraft on its route line (10 cm
-    across it: BlueSky steers with WGS84 bearings) flying v dt a second along it (1 cm): all the way on route 180 (no turn; it crosses
-    in 72 s, as in the core), up to 900 m on route 90 (BlueSky's fly-by turn at the merge starts
-    about 790 m before it at 60 m/s)."""
+    across it: BlueSky steers with WGS84 bearings) flying v dt a second along it (1 cm): all the
+    way on route 180 (no turn; it crosses in 72 s, as in the core), up to 900 m on route 90
+    (BlueSky's fly-by turn at the merge starts about 790 m before it at 60 m/s)."""
     pytest.importorskip("bluesky")
     sc = Scenario(entry_angles=(180.0, 90.0), routes=(180.0, 90.0), arrival_times=(0.0, 0.0), entry_speeds=(50.0, 60.0))
     world = BlueSkyWorld()
