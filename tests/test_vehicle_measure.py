@@ -88,7 +88,7 @@ def test_shipped_file_is_package_data():
     py = tomllib.loads((ROOT / "pyproject.toml").read_text())
     assert "data/*.json" in py["tool"]["setuptools"]["package-data"]["uam"]
     assert py["project"]["scripts"]["uam-measure-vehicles"] == "uam_scripts.measure_vehicles:main"
-    assert py["project"]["optional-dependencies"]["bluesky"] == [f"bluesky-simulator=={BLUESKY_VERSION}"]
+    assert py["project"]["optional-dependencies"]["bluesky"][0] == f"bluesky-simulator=={BLUESKY_VERSION}"
 
 
 def test_module_imports_without_bluesky():

@@ -195,9 +195,12 @@ def run_conditions(
     total = sum(t[3] - t[2] for t in tasks)
     bar = None
     if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, desc=desc, unit="ep")
+        try:
+            from tqdm.auto import tqdm
+        except ImportError:  # tqdm comes with the train and bluesky extras; without it, no bar
+            tqdm = None
+        if tqdm is not None:
+            bar = tqdm(total=total, desc=desc, unit="ep")
     results: list[list[dict]] = [[] for _ in conditions]
 
     def collect(i: int, recs: list[dict]) -> None:
