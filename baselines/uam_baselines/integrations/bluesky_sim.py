@@ -60,7 +60,20 @@ from uam.core import BatchSim
 from uam.params import SectorParams, check
 from uam_baselines.integrations.bluesky_types import BLUESKY_VERSION, FT, KT, Session, bluesky_version, said
 
-__all__ = ["BlueSkyConfig", "BlueSkyError", "BlueSkyWorld", "INSTALL_HINT", "available", "performance_model"]
+__all__ = [
+    "BlueSkyConfig",
+    "BlueSkyError",
+    "BlueSkyWorld",
+    "INSTALL_HINT",
+    "MERGE_ZONE",
+    "SEGMENTS",
+    "available",
+    "core_commands",
+    "cross_check",
+    "cross_check_table",
+    "flown_accel",
+    "performance_model",
+]
 
 INSTALL_HINT = f"pip install 'uam-merge[bluesky]' (bluesky-simulator=={BLUESKY_VERSION})"
 """What to run when BlueSky is missing."""
@@ -92,6 +105,13 @@ class BlueSkyConfig:
         bank_deg: bank limit in turns [deg] (BlueSky's default is 25).
         instant_accel: the acceleration [m/s^2] that flies the paper's instant speed change
             (``SectorParams.accel`` None and no vehicle type of its own); None: ``v_step / dt``.
+        refresh_turns: BlueSky sizes a fly-by turn (where to start it) at the speed the aircraft
+            flies when the waypoint becomes active, never again: an aircraft sped up on the entry
+            route then starts its turn at the merge too late and overshoots the exit route by
+            hundreds of metres. False (default): BlueSky as it is. True: once a commanded speed is
+            reached on the entry route, ``DIRECT acid <merge waypoint>`` makes BlueSky size the
+            turn again, at that speed (what an FMS does continuously); at 90 m/s and 25 degrees
+            the turn then starts up to 1.8 km before the merge (docs/bluesky.md).
     """
 
     lat: float = 52.0
@@ -101,6 +121,7 @@ class BlueSkyConfig:
     spacing: float = 20_000.0
     bank_deg: float = 25.0
     instant_accel: float | None = None
+    refresh_turns: bool = False
 
     def __post_init__(self):
         def num(name: str) -> float:
@@ -117,6 +138,7 @@ class BlueSkyConfig:
         check(0 < num("bank_deg") < 90, "BlueSkyConfig.bank_deg", "in (0, 90) deg", self.bank_deg)
         if self.instant_accel is not None:
             check(num("instant_accel") > 0, "BlueSkyConfig.instant_accel", "None or > 0 m/s^2", self.instant_accel)
+        check(isinstance(self.refresh_turns, bool), "BlueSkyConfig.refresh_turns", "True or False", self.refresh_turns)
 
     def substeps(self, sector: SectorParams) -> int:
         """BlueSky steps per control step (``sector.dt / dt``, a whole number)."""
@@ -205,6 +227,7 @@ class BlueSkyWorld:
         self.ids = np.empty((batch_size, n_aircraft), dtype=object)
         self.loads = np.zeros(batch_size, dtype=np.int64)
         self.accel = np.zeros((batch_size, n_aircraft))
+        self.refresh = np.zeros((batch_size, n_aircraft), dtype=bool)  # a turn to size again at a new speed
         self._pending: tuple[list[str], list[int]] = ([], [])  # created, waypoints to check
         self._commanded: tuple[list[str], np.ndarray] = ([], np.zeros(0))
         return sim
@@ -216,11 +239,9 @@ class BlueSkyWorld:
         self._delete(self.in_bs & np.isin(np.arange(sim.batch_size), rows)[:, None])
         self.loads[rows] += 1
         acc = self.accel
-        s = self.sector
-        instant = self.config.instant_accel or s.v_step / s.dt
+        own = flown_accel(self.sector, self.config)
         for r in rows.tolist():
             sc = sim.scenarios[r]
-            own = s.accel if s.accel is not None else instant
             if sc.vehicles is None:
                 acc[r] = own
             else:
@@ -257,7 +278,10 @@ class BlueSkyWorld:
                 f"episode row {b} has aircraft {i} in BlueSky but does not step: every row with aircraft "
                 "must step together (BlueSky moves them all)"
             )
+        if self.config.refresh_turns:
+            self._refresh_turns(act)
         send = act & (sim.cleared != self.sent)
+        self.refresh |= send
         if send.any():
             kt = vtas2cas(sim.cleared[send], self.alt) / KT
             ids = self.ids[send].tolist()
@@ -273,6 +297,20 @@ class BlueSkyWorld:
         if self.substeps > 1:
             self.session.step(self.substeps - 1)
         return self._read(act)
+
+    def _refresh_turns(self, act: np.ndarray) -> None:
+        """``DIRECT`` to the merge waypoint for the aircraft that reached a commanded speed while
+        it is still their active waypoint (``BlueSkyConfig.refresh_turns``)."""
+        sim, bs = self.sim, self.session.bs
+        due = self.refresh & act & (np.abs(sim.speed - sim.cleared) < 1e-6)
+        if not due.any():
+            return
+        self.refresh[due] = False
+        ids = self.ids[due].tolist()
+        for acid, k in zip(ids, bs.traf.id2idx(ids)):
+            route = bs.traf.ap.route[k]
+            if k >= 0 and route.nwp == 2 and route.iactwp == 0:  # the merge waypoint: the turn not begun
+                bs.stack.stack(f"DIRECT {acid} {route.wpname[0]}")
 
     def _read(self, act: np.ndarray):
         """BlueSky's state into ``speed``/``progress`` of ``act``; their positions (x, y) [m]."""
@@ -358,6 +396,7 @@ class BlueSkyWorld:
         self._pending = (self._pending[0] + ids, self._pending[1] + nwp)
         self.ids[b, i] = ids
         self.in_bs[b, i] = True
+        self.refresh[b, i] = False
         self.sent[b, i] = tas
 
     def _latlon(self, b: np.ndarray, px: np.ndarray, py: np.ndarray):
@@ -380,3 +419,101 @@ class BlueSkyWorld:
         if idx:
             traf.delete(idx)
         self.in_bs[gone] = False
+
+
+# -- the core and BlueSky side by side -----------------------------------------------------------
+
+SEGMENTS = ("entry", "merge", "exit")
+"""Where a cross-check sample is, by the core's position: more than ``MERGE_ZONE`` before the
+merge, within it, more than it past the merge."""
+MERGE_ZONE = 600.0
+"""Half-length [m] of the stretch around the merge a cross-check reports apart (BlueSky's
+fly-by turn starts 550 m before the merge at 60 m/s on a 90-degree route)."""
+
+
+def flown_accel(sector: SectorParams, config: BlueSkyConfig | None = None) -> float:
+    """The acceleration [m/s^2] BlueSky flies an aircraft without a vehicle type of its own."""
+    cfg = config or BlueSkyConfig()
+    if sector.accel is not None:
+        return float(sector.accel)
+    return float(cfg.instant_accel or sector.v_step / sector.dt)
+
+
+def core_commands(controller, scenario, sector: SectorParams) -> np.ndarray:
+    """The per-aircraft commands ``(T, N)`` (-1, 0, +1 each step) a centralized ``controller``
+    (``act(obs, masks)``) gives flying ``scenario`` in the core under ``sector``."""
+    from uam.params import RewardParams
+    from uam.step import CentralizedStep
+
+    sim = BatchSim(sector, scenario.n_aircraft, 1, backend="numpy")
+    sim.load([0], [scenario])
+    step = CentralizedStep(sim, RewardParams(), getattr(controller, "env_kwargs", {}).get("observation", "paper"))
+    out = []
+    while not sim.terminated[0]:
+        a = np.asarray(controller.act(step.observe(), step.masks())).reshape(1)
+        step(a.astype(np.int64))
+        out.append(step.deltas[0].copy())
+    return np.array(out, dtype=np.int64).reshape(-1, scenario.n_aircraft)
+
+
+def cross_check(scenario, commands: np.ndarray, sector: SectorParams, config: BlueSkyConfig | None = None) -> dict:
+    """Fly ``scenario`` in the core (with BlueSky's acceleration, :func:`flown_accel`) and in
+    BlueSky side by side, both given ``commands`` ``(T, N)`` step by step (open loop). Returns,
+    per segment (:data:`SEGMENTS`), the samples of every aircraft in the sector in both after each
+    step: ``position`` (distance between the two positions [m]), ``along`` (BlueSky's progress
+    along the path minus the core's [m]), ``speed`` (BlueSky's TAS minus the core's [m/s]);
+    and ``steps`` flown, ``core_end`` and ``bluesky_end`` (``"success"``, ``"collision"`` or
+    ``"running"``)."""
+    from dataclasses import replace
+
+    matched = replace(sector, accel=flown_accel(sector, config))
+    n = scenario.n_aircraft
+    core = BatchSim(matched, n, 1, backend="numpy")
+    world = BlueSkyWorld(config)
+    blue = world.open(matched, n, 1)
+    out = {s: {"position": [], "along": [], "speed": []} for s in SEGMENTS}
+    try:
+        core.load([0], [scenario])
+        blue.load([0], [scenario])
+        world.load([0])
+        t = 0
+        while not (core.terminated[0] or blue.terminated[0]):
+            d = commands[t][None, :] if t < len(commands) else np.zeros((1, n), dtype=np.int64)
+            core.step(d)
+            world.advance(d, np.array([True]))
+            t += 1
+            both = core.active[0] & blue.active[0]
+            seg = np.where(core.before_merge[0] > MERGE_ZONE, 0, np.where(core.before_merge[0] >= -MERGE_ZONE, 1, 2))
+            pos = np.hypot(blue.x[0] - core.x[0], blue.y[0] - core.y[0])
+            for k, name in enumerate(SEGMENTS):
+                m = both & (seg == k)
+                out[name]["position"] += pos[m].tolist()
+                out[name]["along"] += (blue.progress[0] - core.progress[0])[m].tolist()
+                out[name]["speed"] += (blue.speed[0] - core.speed[0])[m].tolist()
+    finally:
+        world.close()
+
+    def end(s: BatchSim) -> str:
+        return "success" if s.success[0] else "collision" if s.collision[0] else "running"
+
+    return {**out, "steps": t, "core_end": end(core), "bluesky_end": end(blue)}
+
+
+def cross_check_table(checks) -> str:
+    """Cross-checks (:func:`cross_check`) pooled as a Markdown table, one row per segment."""
+    rows = [
+        "| segment | samples | position: mean / max [m] | along-track: mean / max abs [m] | speed: max abs [m/s] |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name in SEGMENTS:
+        pos = np.concatenate([np.asarray(c[name]["position"]) for c in checks])
+        along = np.concatenate([np.asarray(c[name]["along"]) for c in checks])
+        speed = np.concatenate([np.asarray(c[name]["speed"]) for c in checks])
+        if pos.size == 0:
+            rows.append(f"| {name} | 0 | - | - | - |")
+            continue
+        rows.append(
+            f"| {name} | {pos.size} | {pos.mean():.3f} / {pos.max():.3f} | {along.mean():+.3f} / "
+            f"{np.abs(along).max():.3f} | {np.abs(speed).max():.2e} |"
+        )
+    return "\n".join(rows)
