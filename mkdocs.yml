@@ -28,6 +28,7 @@ nav:
       - MergeParallelEnv: envs/parallel.md
       - Real dynamics: dynamics.md
       - Mixed airspace and BlueSky's types: vehicles.md
+      - Flying in BlueSky: bluesky.md
   - Replays in the browser: replays.md
   - Controllers: controllers.md
   - Training: training.md

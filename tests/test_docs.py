@@ -32,6 +32,8 @@ NOT_RUN = {
         "training.md",
         "from uam_baselines.learn.ppo_centralized import CentralizedConfig, train_centralized",
     ): "trains the paper's 3M steps",
+    ("bluesky.md", "import numpy as np"): "needs BlueSky (the bluesky extra), which the docs venv has not",
+    ("bluesky.md", "from dataclasses import replace"): "needs BlueSky (the bluesky extra)",
 }
 """The blocks marked ``<!-- no-test -->``: (page, first line of the block) -> why it does not run."""
 
