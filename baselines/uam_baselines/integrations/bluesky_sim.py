@@ -52,12 +52,13 @@ default performance model (both set again at :meth:`~BlueSkyWorld.open`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from uam.core import BatchSim
-from uam.params import SectorParams, check
+from uam.params import RewardParams, SectorParams, check
+from uam.step import CentralizedStep
 from uam_baselines.integrations.bluesky_types import BLUESKY_VERSION, FT, KT, Session, bluesky_version, said
 
 __all__ = [
@@ -442,9 +443,6 @@ def flown_accel(sector: SectorParams, config: BlueSkyConfig | None = None) -> fl
 def core_commands(controller, scenario, sector: SectorParams) -> np.ndarray:
     """The per-aircraft commands ``(T, N)`` (-1, 0, +1 each step) a centralized ``controller``
     (``act(obs, masks)``) gives flying ``scenario`` in the core under ``sector``."""
-    from uam.params import RewardParams
-    from uam.step import CentralizedStep
-
     sim = BatchSim(sector, scenario.n_aircraft, 1, backend="numpy")
     sim.load([0], [scenario])
     step = CentralizedStep(sim, RewardParams(), getattr(controller, "env_kwargs", {}).get("observation", "paper"))
@@ -464,8 +462,6 @@ def cross_check(scenario, commands: np.ndarray, sector: SectorParams, config: Bl
     along the path minus the core's [m]), ``speed`` (BlueSky's TAS minus the core's [m/s]);
     and ``steps`` flown, ``core_end`` and ``bluesky_end`` (``"success"``, ``"collision"`` or
     ``"running"``)."""
-    from dataclasses import replace
-
     matched = replace(sector, accel=flown_accel(sector, config))
     n = scenario.n_aircraft
     core = BatchSim(matched, n, 1, backend="numpy")
