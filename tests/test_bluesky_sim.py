@@ -15,6 +15,7 @@ from uam.params import SectorParams, TrafficParams
 from uam.scenario import Scenario, sample_scenario
 from uam_baselines.controllers.registry import make_controller
 from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.runner import Condition, run_conditions, scenarios_for
 from uam_baselines.integrations import bluesky_sim
 from uam_baselines.integrations.bluesky_sim import BlueSkyConfig, BlueSkyWorld
 from uam_baselines.integrations.bluesky_types import slope_10_90
@@ -68,6 +69,8 @@ def test_config_refuses_bad_values():
         BlueSkyConfig(dt=0.3).substeps(SectorParams())
     with pytest.raises(ValueError, match="sim"):
         evaluate(make_controller("fcfs"), [scenario()], sim="xplane")
+    with pytest.raises(ValueError, match="sim"):
+        Condition(sim="xplane")
 
 
 # -- in BlueSky ------------------------------------------------------------------------------
@@ -84,6 +87,17 @@ def test_fcfs_record_has_every_field_and_repeats():
     assert rec["n_aircraft"] == 10 and len(rec["crossing_times"]) == 10
     assert rec["success"] != rec["collision"] and rec["n_actions"] > 0
     assert same(evaluate(ctl, sc, sim="bluesky")[0], rec)  # flown again after a RESET: the same record
+
+
+def test_the_runner_flies_a_bluesky_condition():
+    """uam-compare's path (a Condition with sim="bluesky", its tasks) gives evaluate's records."""
+    pytest.importorskip("bluesky")
+    cond = Condition(seed=5, episodes=2, sim="bluesky")
+    (recs,) = run_conditions(["none"], [cond], workers=1, progress=False)
+    want = evaluate(make_controller("none"), scenarios_for(cond), sim="bluesky")
+    assert [r["episode"] for r in recs] == [0, 1]
+    for r, w in zip(recs, want):
+        assert same({k: r[k] for k in w}, w)
 
 
 def test_an_aircraft_left_alone_keeps_its_speed_and_route():
