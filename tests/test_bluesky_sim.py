@@ -163,3 +163,23 @@ def test_bluesky_flies_the_vehicle_as_defined():
             assert float(bs.traf.tas[bs.traf.id2idx(acid)]) == pytest.approx(edge, abs=1e-6)
     finally:
         world.close()
+
+
+def test_a_signal_inside_bluesky_is_held_not_lost():
+    """BlueSky's bare ``except:`` clauses would swallow a Ctrl-C: inside ``shielded`` it is held
+    and raised when the block ends."""
+    import os
+    import signal
+
+    from uam_baselines.integrations.bluesky_types import Session
+
+    session = Session.__new__(Session)  # shielded needs no running BlueSky
+    reached = False
+    with pytest.raises(KeyboardInterrupt):
+        with session.shielded():
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+            except:  # noqa: E722 - what BlueSky does
+                pass
+            reached = True
+    assert reached

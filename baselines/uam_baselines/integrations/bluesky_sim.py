@@ -235,7 +235,10 @@ class BlueSkyWorld:
 
     def load(self, rows) -> None:
         """Episodes just loaded into ``rows`` of the batch (``sim.load``): their aircraft at t = 0 in BlueSky."""
-        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        with self.session.shielded():
+            self._load(np.asarray(rows, dtype=np.int64).reshape(-1))
+
+    def _load(self, rows: np.ndarray) -> None:
         sim = self.sim
         self._delete(self.in_bs & np.isin(np.arange(sim.batch_size), rows)[:, None])
         self.loads[rows] += 1
@@ -254,15 +257,17 @@ class BlueSkyWorld:
     def advance(self, deltas, rows) -> None:
         """One control step of the batch (instead of ``sim.step(deltas, rows=rows)``)."""
         sim = self.sim
-        sim.step(deltas, rows=rows, motion=self._motion)
-        # left, collided, or their episode ended (a collision ends it with the others still active)
-        self._delete(self.in_bs & ~(sim.active & ~sim.terminated[:, None]))
-        self._create(sim.arrived & sim.active & ~sim.terminated[:, None])
+        with self.session.shielded():  # a Ctrl-C inside BlueSky's bare excepts would be lost
+            sim.step(deltas, rows=rows, motion=self._motion)
+            # left, collided, or their episode ended (a collision ends it with the others still active)
+            self._delete(self.in_bs & ~(sim.active & ~sim.terminated[:, None]))
+            self._create(sim.arrived & sim.active & ~sim.terminated[:, None])
 
     def close(self) -> None:
         """Delete every aircraft of ours from BlueSky."""
         if self.sim is not None and self.session is not None:
-            self._delete(self.in_bs)
+            with self.session.shielded():
+                self._delete(self.in_bs)
         self.sim = None
 
     # -- BlueSky -------------------------------------------------------------------------------

@@ -43,7 +43,9 @@ import io
 import json
 import math
 import re
+import signal
 import tempfile
+import threading
 import time
 import warnings
 import xml.etree.ElementTree as ET
@@ -273,6 +275,28 @@ class Session:
         if cls.instance is None:
             cls.instance = cls()
         return cls.instance
+
+    @contextlib.contextmanager
+    def shielded(self):
+        """Hold Ctrl-C and SIGTERM while inside ``with`` and raise them when it ends: BlueSky has
+        bare ``except:`` clauses (``traf.id2idx``, its stack) that would swallow the
+        KeyboardInterrupt of a signal arriving inside them. Only Python handlers are held (the
+        default ``KeyboardInterrupt`` one, ``cli_main``'s); an ignored or default signal (a pool
+        worker's) is left as it is."""
+        held: list[int] = []
+        old = {}
+        if threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGINT, signal.SIGTERM):
+                h = signal.getsignal(s)
+                if callable(h):
+                    old[s] = signal.signal(s, lambda signum, frame: held.append(signum))
+        try:
+            yield
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+        if held:
+            old[held[0]](held[0], None)  # the handler that was there: it raises
 
     @contextlib.contextmanager
     def quiet(self):
