@@ -132,7 +132,12 @@ class BlueSkyConfig:
             return float(v)
 
         check(-60 <= num("lat") <= 60, "BlueSkyConfig.lat", "a latitude in [-60, 60] deg", self.lat)
-        check(-180 <= num("lon") <= 180, "BlueSkyConfig.lon", "a longitude in [-180, 180] deg", self.lon)
+        check(
+            -170 <= num("lon") <= 170,
+            "BlueSkyConfig.lon",
+            "a longitude in [-170, 170] deg (the grid goes east)",
+            self.lon,
+        )
         check(75 < num("altitude_ft") <= 40_000, "BlueSkyConfig.altitude_ft", "in (75, 40000] ft", self.altitude_ft)
         check(0 < num("dt") <= 1, "BlueSkyConfig.dt", "in (0, 1] s", self.dt)
         check(num("spacing") >= 10_000, "BlueSkyConfig.spacing", "at least 10000 m (a sector is 4 km)", self.spacing)
