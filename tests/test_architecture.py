@@ -74,6 +74,7 @@ LAYERS: dict[str, set[str]] = {
         "uam_baselines.policies",
         "uam_baselines.controllers",
         "uam_baselines.evaluation",
+        "uam_baselines.integrations",  # the RLlib trainer flies the RLlib adapter
     },
     "uam_baselines.integrations": {"uam"},
     "uam_baselines.report": {

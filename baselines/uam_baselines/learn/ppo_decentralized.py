@@ -50,6 +50,9 @@ __all__ = [
     "AircraftPool",
     "SeedableVecEnv",
     "DecentralizedConfig",
+    "ATTENTION",
+    "TRAINERS",
+    "decentralized_card",
     "make_pool_vec_env",
     "train_decentralized",
     "VARIANTS",
@@ -232,6 +235,10 @@ class SeedableVecEnv(VecEnvWrapper):
         return [e.par_env for e in self.venv.vec_envs]
 
 
+TRAINERS = ("sb3", "rllib")
+"""Who trains a decentralized recipe: SB3 over SuperSuit (:func:`train_decentralized`) or RLlib
+(:func:`uam_baselines.learn.ppo_rllib.train_decentralized_rllib`)."""
+
 VARIANTS = {
     # name: (k_intruders, attention, command penalty)
     "d2ma": (4, False, 0.0),
@@ -266,6 +273,19 @@ class DecentralizedConfig(PPOConfig):
         "Ctrl-C also saves one, and --resume continues from the newest that loads",
     )
 
+    trainer: str = config_field(
+        "sb3",
+        "sb3: SB3 PPO over SuperSuit's vectorized aircraft pools, here; rllib: RLlib PPO on Ray (the cluster "
+        "at RAY_ADDRESS if set, else a Ray started here; pip install 'uam-merge[rllib]'), exported into the "
+        "same policy format",
+        choices=list(TRAINERS),
+    )
+    env_runners: int = config_field(
+        1,
+        "with --trainer rllib: RLlib env runners (one CPU each, each flying --n-sectors sectors; "
+        "0: the driver samples)",
+    )
+
     INT_FIELDS = PPOConfig.INT_FIELDS + ("n_envs", "n_slots", "n_sectors")
 
     def __post_init__(self) -> None:
@@ -277,6 +297,13 @@ class DecentralizedConfig(PPOConfig):
             f"{n}.k_intruders",
             "None or an integer >= 1",
             self.k_intruders,
+        )
+        check(self.trainer in TRAINERS, f"{n}.trainer", f"one of {list(TRAINERS)}", self.trainer)
+        check(
+            isinstance(self.env_runners, int) and not isinstance(self.env_runners, bool) and self.env_runners >= 0,
+            f"{n}.env_runners",
+            "an integer >= 0",
+            self.env_runners,
         )
         check(
             self.command_penalty is None or self.command_penalty <= 0,
@@ -308,6 +335,29 @@ class DecentralizedConfig(PPOConfig):
         }
 
 
+ATTENTION = {"embed": 32, "heads": 2}
+"""D2MAV-A's attention over intruders (:class:`~uam_baselines.policies.extractors.IntruderAttention`)."""
+
+
+def decentralized_card(cfg: DecentralizedConfig) -> dict:
+    """The card fields of a decentralized policy that say what it sees and which network it is
+    (what :mod:`uam_baselines.policies.policy_io` rebuilds it from), whichever trainer made it."""
+    return {
+        "kind": "decentralized",
+        "algorithm": "PPO (shared parameters)",
+        "variant": cfg.variant,
+        "n_aircraft": cfg.n_aircraft,
+        "k_intruders": cfg.k,
+        "observation_shape": [N_OWN + N_INT * cfg.k],
+        "attention": cfg.attention,
+        "command_penalty": cfg.penalty,
+        "team_reward": cfg.team_reward,
+        "policy": policy_card_entry(
+            cfg.net_arch, {"class": "IntruderAttention", **ATTENTION} if cfg.attention else None
+        ),
+    }
+
+
 def make_pool_vec_env(cfg: DecentralizedConfig) -> SeedableVecEnv:
     import supersuit as ss
 
@@ -332,23 +382,8 @@ def train_decentralized(
     vec = make_pool_vec_env(cfg)
     extra: dict[str, Any] = {}
     if cfg.attention:
-        extra = dict(features_extractor_class=IntruderAttention, features_extractor_kwargs=dict(embed=32, heads=2))
-    card = {
-        "kind": "decentralized",
-        "algorithm": "PPO (shared parameters)",
-        "variant": cfg.variant,
-        "n_aircraft": cfg.n_aircraft,
-        "k_intruders": cfg.k,
-        "observation_shape": [N_OWN + N_INT * cfg.k],
-        "attention": cfg.attention,
-        "command_penalty": cfg.penalty,
-        "team_reward": cfg.team_reward,
-        # what a loader rebuilds the network from (uam_baselines.policies.policy_io)
-        "policy": policy_card_entry(
-            cfg.net_arch,
-            {"class": "IntruderAttention", **extra["features_extractor_kwargs"]} if cfg.attention else None,
-        ),
-    }
+        extra = dict(features_extractor_class=IntruderAttention, features_extractor_kwargs=dict(ATTENTION))
+    card = decentralized_card(cfg)
     scen = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
     # a stop at stop_at_success is confirmed on as many other held-out episodes
     confirm = sample_scenarios(CONFIRM_SEED, cfg.eval_episodes, cfg.traffic) if cfg.stop_at_success else None
