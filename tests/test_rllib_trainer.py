@@ -14,11 +14,10 @@ import pytest
 
 from uam.metrics import summarize
 from uam.scenario import sample_scenarios
+from uam_baselines.learn.ppo_rllib import rllib_missing
 from uam_scripts import train_decentralized
 
-HAVE_RLLIB = all(importlib.util.find_spec(m) is not None for m in ("torch", "ray", "stable_baselines3")) and (
-    importlib.util.find_spec("ray.rllib") is not None
-)
+HAVE_RLLIB = rllib_missing() is None
 needs_rllib = pytest.mark.skipif(not HAVE_RLLIB, reason="needs the rllib extra (ray[rllib], torch, SB3)")
 
 SHORT = ["--n-steps", "32", "--batch-size", "128", "--n-epochs", "2", "--eval-episodes", "4", "--no-progress"]

@@ -261,6 +261,9 @@ class DecentralizedConfig(PPOConfig):
     command_penalty: float | None = config_field(
         None, "override the variant's penalty per speed change (<= 0)", type=float
     )
+    collision_penalty: float = config_field(
+        -1.0, "local reward of an aircraft in a loss of separation (<= 0; Brittain's -1)"
+    )
     n_envs: int = config_field(2, "SuperSuit copies of the aircraft pool (concat_vec_envs_v1)")
     n_slots: int = config_field(16, "agent slots per pool")
     n_sectors: int = config_field(4, "sectors flown together in one pool")
@@ -305,6 +308,7 @@ class DecentralizedConfig(PPOConfig):
             "an integer >= 0",
             self.env_runners,
         )
+        check(self.collision_penalty <= 0, f"{n}.collision_penalty", "a number <= 0", self.collision_penalty)
         check(
             self.command_penalty is None or self.command_penalty <= 0,
             f"{n}.command_penalty",
@@ -330,7 +334,7 @@ class DecentralizedConfig(PPOConfig):
         return {
             "k_intruders": self.k,
             "team_reward": self.team_reward,
-            "local_reward": LocalRewardParams(command=self.penalty),
+            "local_reward": LocalRewardParams(collision=self.collision_penalty, command=self.penalty),
             "traffic": self.traffic,
         }
 
@@ -351,6 +355,7 @@ def decentralized_card(cfg: DecentralizedConfig) -> dict:
         "observation_shape": [N_OWN + N_INT * cfg.k],
         "attention": cfg.attention,
         "command_penalty": cfg.penalty,
+        "collision_penalty": cfg.collision_penalty,
         "team_reward": cfg.team_reward,
         "policy": policy_card_entry(
             cfg.net_arch, {"class": "IntruderAttention", **ATTENTION} if cfg.attention else None

@@ -33,6 +33,7 @@ RLlib is imported inside the functions: this module loads without it.
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import io
 import json
@@ -75,12 +76,17 @@ INSTALL_HINT = (
 
 
 def rllib_missing() -> str | None:
-    """What is missing for ``--trainer rllib`` (``None``: RLlib, torch and SB3 all import)."""
+    """What is missing for ``--trainer rllib`` (``None``: RLlib, torch and SB3 all import).
+
+    RLlib is imported to find out: Ray's own extra ships the ``ray.rllib`` package without
+    RLlib's dependencies, so a package that is there may still not import."""
     for module in ("ray", "torch", "stable_baselines3"):
         if importlib.util.find_spec(module) is None:
             return module
-    if importlib.util.find_spec("ray.rllib") is None:
-        return "ray.rllib"
+    try:
+        importlib.import_module("ray.rllib.algorithms.ppo")
+    except ImportError as e:
+        return f"ray[rllib] (importing RLlib fails: {type(e).__name__}: {e})"
     return None
 
 
