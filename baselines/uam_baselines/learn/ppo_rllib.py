@@ -241,14 +241,16 @@ def train_decentralized_rllib(
     stop: list[int] = []
     confirmations: list[dict] = []
     reached = False
-    algo = rllib_config(cfg, card).build_algo()
+    algo = None
     t0 = time.time()
     eval_s = 0.0
     steps = env_steps = iteration = 0
     next_eval, next_ckpt = cfg.eval_freq, cfg.checkpoint_freq
     policy = None
     try:
-        with SaveAndStop(say, on_first=stop.append):
+        with SaveAndStop(say, on_first=stop.append):  # a signal while the env runners start stops here too
+            algo = rllib_config(cfg, card).build_algo()
+            t0 = time.time()
             while steps < cfg.total_timesteps and not stop:
                 result = algo.train()
                 iteration += 1
@@ -286,7 +288,8 @@ def train_decentralized_rllib(
         if policy is None or policy.num_timesteps != steps:
             policy = export(algo, steps, iteration)
     finally:
-        algo.stop()
+        if algo is not None:
+            algo.stop()
         if started:
             ray.shutdown()
     wall = time.time() - t0
