@@ -175,11 +175,16 @@ def test_a_signal_inside_bluesky_is_held_not_lost():
 
     session = Session.__new__(Session)  # shielded needs no running BlueSky
     reached = False
-    with pytest.raises(KeyboardInterrupt):
-        with session.shielded():
-            try:
-                os.kill(os.getpid(), signal.SIGINT)
-            except:  # noqa: E722 - what BlueSky does
-                pass
-            reached = True
+    # Python's own Ctrl-C handler, as a command has it (a pytest-xdist worker ignores SIGINT)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with session.shielded():
+                try:
+                    os.kill(os.getpid(), signal.SIGINT)
+                except:  # noqa: E722 - what BlueSky does
+                    pass
+                reached = True
+    finally:
+        signal.signal(signal.SIGINT, before)
     assert reached
