@@ -246,3 +246,19 @@ def test_trainers_take_the_vehicle_preset():
         assert cfg.traffic.min_inter_arrival == 7.0  # uam.vehicles.entry_gap at 1 m/s^2
         with pytest.raises(ValueError, match="vehicles"):
             cls(vehicles="zeppelin")
+
+
+def test_a_replay_names_each_aircrafts_vehicle_type(tmp_path):
+    from uam_baselines.controllers.registry import make_controller
+    from uam_baselines.report.replay import episode_env, record, write_html
+
+    sector = SectorParams(accel=1.0)
+    traffic = with_vehicles(TrafficParams(), "bluesky", sector)
+    sc = sample_scenarios(2023, 1, traffic, sector)[0]
+    ctl = make_controller("tbs-edf", sector=sector)
+    env = episode_env(ctl, traffic, accel=1.0)
+    replay, _ = record(ctl, env, sc, name="tbs-edf")
+    assert replay["types"] == {str(k + 1): t.name for k, t in enumerate(sc.vehicles)}
+    assert all("c" in f for f in replay["frames"])  # the cleared speeds, which take time to reach
+    page = write_html(replay, tmp_path / "mix.html").read_text()
+    assert '"types":{"1":' in page

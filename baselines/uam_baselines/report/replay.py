@@ -190,7 +190,7 @@ class Recorder:
             "v": _round(sc.speed),
             "n": int(sc.flying.sum()),  # in the sector (the paper's aircraft in a collision are not)
         }
-        if s.accel is not None:
+        if s.accel is not None or sim.scenario.vehicles is not None:  # speeds that take time to change
             frame["c"] = _round(sc.cleared)
         blocked = sim.blocked[sc.index]
         if blocked.any():  # ignores every command (the paper's communication loss)
@@ -206,7 +206,8 @@ class Recorder:
         for a, i in enumerate(hit):
             for j in hit[a + 1 :]:
                 d = math.hypot(sc.x[i] - sc.x[j], sc.y[i] - sc.y[j])
-                if d <= s.inner_boundary:
+                # the pair's separation: the mean of the two radii (inner_boundary for the paper's vehicle)
+                if d <= 0.5 * (sim.sep_radius[sc.index[i]] + sim.sep_radius[sc.index[j]]):
                     los.append([int(ids[sc.index[i]]), int(ids[sc.index[j]]), round(d, 2)])
         frame["los"] = los
         self.frames.append(frame)
@@ -249,6 +250,10 @@ class Recorder:
                 "exit_route": s.route_number(0),
             },
             "routes": [{"angle": float(a), "number": s.route_number(a)} for a in sim.scenario.entry_angles],
+            # each aircraft's vehicle type by ID, in a mixed airspace (Scenario.vehicles)
+            "types": None
+            if sim.scenario.vehicles is None
+            else {str(k + 1): t.name for k, t in enumerate(sim.scenario.vehicles)},
             "frames": self.frames,
         }
 
