@@ -273,9 +273,17 @@ class VehicleType:
         """Its separation radius [m]: ``inner_boundary * span / REFERENCE_SPAN``."""
         return sector.inner_boundary * self.span / REFERENCE_SPAN
 
+    def acceleration(self, sector: SectorParams) -> float | None:
+        """Its acceleration [m/s^2] in ``sector``: its own, else the sector's (None: instant)."""
+        return self.accel if self.accel is not None else sector.accel
+
+    def entry(self, traffic_speed: float) -> float:
+        """Its entry speed [m/s]: its own, else the traffic's ``traffic_speed``."""
+        return traffic_speed if self.entry_speed is None else self.entry_speed
+
     def step_change(self, sector: SectorParams) -> float:
         """The most its speed changes in one step [m/s] (inf: instant)."""
-        a = self.accel if self.accel is not None else sector.accel
+        a = self.acceleration(sector)
         return math.inf if a is None else a * sector.dt
 
 
@@ -577,7 +585,7 @@ def check_compatible(sector: SectorParams, traffic: TrafficParams) -> None:
             f"{sector.v_max}] m/s",
             (t.v_min, t.v_max),
         )
-        v0 = traffic.entry_speed if t.entry_speed is None else t.entry_speed
+        v0 = t.entry(traffic.entry_speed)
         check(
             t.v_min <= v0 <= t.v_max,
             f"{name}.entry_speed" if t.entry_speed is not None else "TrafficParams.entry_speed",

@@ -129,10 +129,9 @@ def entry_gap(types, traffic: TrafficParams, sector: SectorParams, dt: float = 0
     worst = 0.0
     for lead in types:
         for foll in types:
-            v_l = lead.entry_speed if lead.entry_speed is not None else traffic.entry_speed
-            v_f = foll.entry_speed if foll.entry_speed is not None else traffic.entry_speed
-            a_l = lead.accel if lead.accel is not None else sector.accel
-            a_f = foll.accel if foll.accel is not None else sector.accel
+            v0 = v_l = lead.entry(traffic.entry_speed)
+            v_f = foll.entry(traffic.entry_speed)
+            a_l, a_f = lead.acceleration(sector), foll.acceleration(sector)
             if v_f <= v_l:
                 continue
             closed, t = 0.0, 0.0
@@ -144,7 +143,6 @@ def entry_gap(types, traffic: TrafficParams, sector: SectorParams, dt: float = 0
                 if a_l is None and a_f is None:
                     break
             need = 0.5 * (lead.separation(sector) + foll.separation(sector)) + max(closed, 0.0)
-            v0 = lead.entry_speed if lead.entry_speed is not None else traffic.entry_speed
             worst = max(worst, need / v0)
     return worst
 
