@@ -112,3 +112,51 @@ def test_the_shipped_dynamics_policy_loads_from_its_card_and_flies_the_target_co
     for accel in (None, 0.5):  # other dynamics than its card's: it flies them (less well)
         s, _, _ = fly(ctl, accel, SCENARIOS[:100])
         assert 0.3 <= s <= 1.0
+
+
+def _state(speed, cleared, accel):
+    n = len(speed)
+    one = np.ones((1, n))
+    return {
+        "active": np.ones((1, n), dtype=bool),
+        "on_exit": np.zeros((1, n), dtype=bool),
+        "distance": 1000.0 * one,
+        "speed": np.asarray([speed], float),
+        "cleared": np.asarray([cleared], float),
+        "accel": accel * one,
+    }
+
+
+def test_a_deferred_command_waits_while_it_would_change_nothing_within_the_step():
+    from uam_baselines.controllers.rules import _command
+
+    # slot 0 still ramps from 40 to its cleared 60 m/s (20 s at 1 m/s^2): a speed-up to 70 would
+    # change nothing for 19 s, while slot 1 flies its cleared 50 m/s and wants 60 now
+    st, target = _state([40.0, 50.0], [60.0, 50.0], 1.0), np.array([[70.0, 60.0]])
+    assert _command(st, target)[0] == 2  # without deferral: speed-ups in slot order, slot 0
+    assert _command(st, target, defer_dt=1.0)[0] == 4  # slot 1's, which acts now
+    # a slow-down of an aircraft ramping up acts now (it reverses the ramp), and goes first
+    assert _command(st, np.array([[50.0, 60.0]]), defer_dt=1.0)[0] == 1
+    # within one step of its cleared speed, the ramping aircraft's command acts now
+    st = _state([59.5, 50.0], [60.0, 50.0], 1.0)
+    assert _command(st, target, defer_dt=1.0)[0] == 2
+    # only deferred commands left: the one that can wait least goes
+    st = _state([40.0, 55.0], [60.0, 60.0], 1.0)
+    assert _command(st, np.array([[70.0, 70.0]]), defer_dt=1.0)[0] == 4
+    # under instant speed changes every command acts now: the order without deferral
+    st = _state([60.0, 50.0], [60.0, 50.0], np.inf)
+    assert _command(st, target, defer_dt=1.0)[0] == _command(st, target)[0] == 2
+
+
+def test_tbs_defer_holds_the_figure2_sector_at_lambda_5_where_tbs_falls():
+    sector = uam.SectorParams(accel=1.0)
+    f5 = uam.sample_scenarios(5, 200, uam.traffic_preset("figure2", inter_arrival_mean=5.0))
+    s_tbs, _, _ = fly(make_controller("tbs", sector=sector), 1.0, f5)
+    s_def, crossing, _ = fly(make_controller("tbs-defer", sector=sector), 1.0, f5)
+    assert s_tbs < 0.9 and s_def >= 0.98 and crossing <= 56.0
+    s, crossing, _ = fly(make_controller("tbs-defer", sector=sector), 1.0)
+    assert s >= 0.995 and crossing <= 50.0
+    s, _, _ = fly(make_controller("tbs-defer", sector=uam.SectorParams(accel=0.5)), 0.5)
+    assert s >= 0.99
+    # under the paper's instant change nothing is deferred: TBS's decisions, less the in-trail gap
+    assert make_controller("tbs-defer").defer and make_controller("tbs-defer").min_gap == 100.0

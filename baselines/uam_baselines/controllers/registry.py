@@ -90,6 +90,12 @@ CONTROLLERS = {
         "cleared+type",
         (("sequence", "deadline"), ("margin", 100.0), ("min_gap", 100.0), ("push_gap", 300.0)),
     ),  # fmt: skip
+    # TBS whose command waits while it would change nothing within the step (an aircraft still
+    # ramping toward its cleared speed), and a 100 m in-trail gap past the merge (chosen on 1000
+    # episodes of seed 7, training and Figure 2 at 1 m/s^2; docs/dynamics.md)
+    "tbs-defer": Entry(
+        "TBS (deferred commands)", "rule", None, "TimeBased", "cleared+type", (("defer", True), ("min_gap", 100.0))
+    ),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
@@ -108,6 +114,7 @@ DEFAULT_COMPARISON = [
     "mvp",
     "fcfs-blockage",
     "tbs",
+    "tbs-defer",
     "ppo",
     "masked",
     "fast",

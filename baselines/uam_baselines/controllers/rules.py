@@ -77,22 +77,52 @@ def _first_argmin(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def _command(
-    st: dict[str, np.ndarray], target: np.ndarray, free: np.ndarray | None = None, urgency: np.ndarray | None = None
+    st: dict[str, np.ndarray],
+    target: np.ndarray,
+    free: np.ndarray | None = None,
+    urgency: np.ndarray | None = None,
+    defer_dt: float | None = None,
 ) -> np.ndarray:
     """The one command a step toward per-slot target speeds ``(B, N)``: slow-downs first (the
     lowest ``urgency`` first, by default the soonest at the merge; ties to the earlier slot),
     then speed-ups in slot order, each where the target differs from the cleared speed
-    (``st["cleared"]``: what the rule knows it cleared)."""
+    (``st["cleared"]``: what the rule knows it cleared).
+
+    With ``defer_dt`` (the step [s]), a command that would change nothing within the next step
+    waits: an aircraft still ramping toward its cleared speed, further from it than its
+    acceleration (``st["accel"]``) covers in ``defer_dt``, flies the same whether its cleared
+    speed moves on now or later. Commands that act now go first (in the order above), then the
+    deferred ones by the least time they can wait. Under instant speed changes every command
+    acts now, and the order is the one above."""
     active, cleared, on_exit = st["active"], st["cleared"], st["on_exit"]
     free = active if free is None else free
     down = free & (target < cleared - 1e-9)
     if urgency is None:
         with np.errstate(divide="ignore", invalid="ignore"):
             urgency = np.where(on_exit, -1.0, st["distance"] / st["speed"])  # time to the merge; -1 past it
-    i_down = _first_argmin(urgency, down)
     up = free & (target > cleared + 1e-9)
-    i_up = up.argmax(axis=1)
-    return np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
+    if defer_dt is None:
+        i_down = _first_argmin(urgency, down)
+        i_up = up.argmax(axis=1)
+        return np.where(down.any(axis=1), 2 * i_down + 1, np.where(up.any(axis=1), 2 * i_up + 2, 0))
+    a, v = st["accel"], st["speed"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.where(up, cleared - v, v - cleared)  # how far the speed still has to go toward cleared
+        wait = np.where(np.isfinite(a), gap / a - defer_dt, -np.inf)
+    now = wait <= 1e-9
+    i_down = _first_argmin(urgency, down & now)
+    i_up = (up & now).argmax(axis=1)
+    later = (up | down) & ~now
+    i_late = _first_argmin(np.where(later, wait, np.inf), later)
+    return np.where(
+        (down & now).any(axis=1),
+        2 * i_down + 1,
+        np.where(
+            (up & now).any(axis=1),
+            2 * i_up + 2,
+            np.where(later.any(axis=1), 2 * i_late + 1 + np.take_along_axis(up, i_late[:, None], 1)[:, 0], 0),
+        ),
+    )
 
 
 class _Rule:
@@ -618,6 +648,10 @@ class TimeBased(_Rule):
         push_gap: a leader on an entry route is not cleared below what its follower there can
             slow to, when the follower is within this many metres (never binds on the sector's
             own vehicle).
+        defer: a command that would change nothing within the step waits (an aircraft still
+            ramping toward its cleared speed flies the same whether that moves on now or later;
+            :func:`_command`), so that the one command a step goes where it acts now (the
+            registry's ``tbs-defer``). Under instant speed changes it changes nothing.
     """
 
     name = "TBS"
@@ -633,8 +667,10 @@ class TimeBased(_Rule):
         sequence: str = "arrival",
         push_gap: float = 600.0,
         push_time: float = 0.0,
+        defer: bool = False,
     ):
         super().__init__(sector, observation, order)
+        self.defer = bool(defer)
         check(headway > 0, "TimeBased.headway", "> 0 s", headway)
         check(sequence in ("arrival", "deadline"), "TimeBased.sequence", "'arrival' or 'deadline'", sequence)
         self.sequence = sequence
@@ -831,7 +867,7 @@ class TimeBased(_Rule):
             t_los = np.where(closing, (gap - 0.5 * (st["sep"] + lead_r)) / (st["speed"] - lead_v), np.inf)
             tte = np.where(st["on_exit"], -1.0, st["distance"] / st["speed"])
         urgency = np.where(closing, np.minimum(t_los, tte) - 1e3, tte)
-        return _command(st, target, urgency=urgency)
+        return _command(st, target, urgency=urgency, defer_dt=self.sector.dt if self.defer else None)
 
 
 RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage, "TimeBased": TimeBased}

@@ -66,7 +66,7 @@ from uam_baselines.policies.policy_io import read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
-EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf")
+EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf", "tbs-defer")
 """The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
