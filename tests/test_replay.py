@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uam.params import StreamParams, TrafficParams
+from uam.params import SectorParams, StreamParams, TrafficParams
 from uam.render import scene
 from uam.stream import sample_stream
 from uam.stream_env import MergeStreamEnv
@@ -69,6 +69,7 @@ def pages(tmp_path_factory):
     out["accel"] = fly_recorded("tbs", Condition(seed=2023, episodes=4, blocked="random", accel=1.0), 3)[0]
     out["decentralized"] = fly_recorded("d2ma", Condition(seed=0, episodes=1))[0]
     out["stream"] = fly_stream("none", 1200.0, 120.0)[0]
+    out["mixed"] = fly_recorded("none", Condition(seed=2023, episodes=1, vehicles="bluesky", accel=1.0))[0]
     return {k: (write_html(r, d / f"{k}.html"), r) for k, r in out.items()}
 
 
@@ -124,6 +125,20 @@ def test_acceleration_limits_record_the_cleared_speed_and_the_blocked_aircraft(p
     assert any(abs(c - v) > 1 for f in frames for c, v in zip(f["c"], f["v"]))  # accelerating toward a clearance
     blocked = {i for f in frames for i in f.get("b", [])}
     assert len(blocked) == 1
+
+
+def test_a_mixed_airspace_records_each_type_and_its_radius_and_losses_by_the_pair(pages):
+    _, r = pages["mixed"]
+    sector = SectorParams(accel=1.0)
+    sc = scenarios_for(Condition(seed=2023, episodes=1, vehicles="bluesky", accel=1.0))[0]
+    assert r["types"] == {str(k + 1): t.name for k, t in enumerate(sc.vehicles)}
+    assert r["radii"] == {str(k + 1): pytest.approx(t.separation(sector), abs=0.01) for k, t in enumerate(sc.vehicles)}
+    assert len(set(r["radii"].values())) > 1  # more than one size flies
+    losses = [(a, b, d) for f in r["frames"] for a, b, d in f["los"]]
+    assert losses  # no control: some pair loses its separation
+    for a, b, d in losses:
+        assert d <= 0.5 * (r["radii"][str(a)] + r["radii"][str(b)]) + 0.01
+    assert pages["collision"][1]["radii"] is None
 
 
 @pytest.mark.parametrize("name", ["none", "fcfs", "d2ma"])
@@ -216,7 +231,7 @@ def opened(browser):
         p.close()
 
 
-@pytest.mark.parametrize("kind", ["collision", "accel", "decentralized", "stream"])
+@pytest.mark.parametrize("kind", ["collision", "accel", "decentralized", "stream", "mixed"])
 def test_page_loads_with_no_console_error_and_no_request(opened, pages, kind):
     path, r = pages[kind]
     page = opened(path)

@@ -254,6 +254,10 @@ class Recorder:
             "types": None
             if sim.scenario.vehicles is None
             else {str(k + 1): t.name for k, t in enumerate(sim.scenario.vehicles)},
+            # and its separation radius [m] (a pair's separation is the mean of the two)
+            "radii": None
+            if sim.scenario.vehicles is None
+            else {str(k + 1): round(t.separation(s), 2) for k, t in enumerate(sim.scenario.vehicles)},
             "frames": self.frames,
         }
 
