@@ -150,7 +150,9 @@ def make_rule(name: str, env: Any = MERGE, observation: str | None = None, secto
     stream = env_id(env) == STREAM
     entry = CONTROLLERS[name]
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
-    return RULES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **dict(entry.options))
+    rule = RULES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **dict(entry.options))
+    rule.name = entry.display  # a tuned variant is named as in the tables (tbs-defer: "TBS (deferred commands)")
+    return rule
 
 
 def pretrained_path(stem: str) -> Path:
