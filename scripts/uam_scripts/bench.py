@@ -21,6 +21,7 @@ from uam_baselines.report.bench import (
     bench_stream,
     bench_vector,
     bench_vector_aircraft,
+    dynamics_paths,
 )
 
 
@@ -61,6 +62,9 @@ def main(argv=None) -> None:
         cp, me = bench_single("CartPole-v1", int(50_000 * f)), bench_single("uam/Merge-v0", int(50_000 * f))
         rows.append(("CartPole-v1, single env", f"{cp:,.0f} steps/s"))
         rows.append(("uam/Merge-v0, single env", f"{me:,.0f} steps/s ({me / cp:.2f}x CartPole)"))
+        for label, kw in dynamics_paths():
+            m = bench_single("uam/Merge-v0", int(50_000 * f), **kw)
+            rows.append((f"uam/Merge-v0, single env, {label}", f"{m:,.0f} steps/s ({m / cp:.2f}x CartPole)"))
         for b in (16, 256, 4096):
             n = max(2, int(f * 200_000 / b))
             c = bench_vector("CartPole-v1", b, n * 4, "vector_entry_point")
@@ -75,6 +79,15 @@ def main(argv=None) -> None:
             if b <= 256:
                 s = bench_vector("uam/Merge-v0", b, max(2, n // 4), "sync")
                 rows.append((f"make_vec B = {b}: uam/Merge-v0 sync", f"{s:,.0f} env-steps/s ({s / c:.3f}x CartPole)"))
+            if b == 256:  # the real-dynamics paths beside the paper's, same run
+                for label, kw in dynamics_paths():
+                    u, ac = bench_vector_aircraft("uam/Merge-v0", b, n * 2, "vector_entry_point", **kw)
+                    rows.append(
+                        (
+                            f"make_vec B = {b}: uam/Merge-v0 vector_entry_point, {label}",
+                            f"{u:,.0f} env-steps/s ({u / c:.3f}x CartPole), {ac:,.0f} aircraft-steps/s",
+                        )
+                    )
     if a.recipes:
         r = bench_ppo_recipes(a.ppo_steps * 2)
         base = next(iter(r.values()))

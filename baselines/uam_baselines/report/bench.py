@@ -21,7 +21,8 @@ from uam.core import MergeSim
 from uam.metrics import stream_metrics
 from uam.parallel import MergeParallelEnv
 from uam.params import SectorParams
-from uam.scenario import sample_scenarios
+from uam.scenario import sample_scenarios, traffic_preset
+from uam.vehicles import with_vehicles
 from uam_baselines.controllers.rules import NoAction
 from uam_baselines.evaluation.evaluate import evaluate
 from uam_baselines.evaluation.runner import run_pool
@@ -122,10 +123,22 @@ def bench_ppo(steps: int = 32_768, seed: int = 0) -> dict[str, float]:
     return out
 
 
-def bench_single(env_id: str, steps: int = 50_000, seed: int = 0) -> float:
-    """Steps/s of one ``gymnasium.make(env_id)`` with random actions (reset on episode end)."""
+def dynamics_paths() -> list[tuple[str, dict]]:
+    """The real-dynamics env options benchmarked beside the paper's defaults (label, env kwargs):
+    a 1 m/s^2 acceleration limit, and the mixed ``bluesky`` vehicle preset at 1 m/s^2 with the
+    observation that carries the types."""
+    mixed = with_vehicles(traffic_preset("training"), "bluesky", SectorParams(accel=1.0))
+    return [
+        ("accel 1 m/s^2", {"accel": 1.0}),
+        ("mixed preset at 1 m/s^2", {"accel": 1.0, "traffic": mixed, "observation": "cleared+type"}),
+    ]
 
-    env = gymnasium.make(env_id).unwrapped  # no wrappers: the env's own cost
+
+def bench_single(env_id: str, steps: int = 50_000, seed: int = 0, **env_kwargs) -> float:
+    """Steps/s of one ``gymnasium.make(env_id, **env_kwargs)`` with random actions (reset on
+    episode end)."""
+
+    env = gymnasium.make(env_id, **env_kwargs).unwrapped  # no wrappers: the env's own cost
     env.action_space.seed(seed)
     actions = [int(env.action_space.sample()) for _ in range(steps)]
     env.reset(seed=seed)
@@ -143,12 +156,14 @@ def bench_vector(env_id: str, num_envs: int, steps: int, mode: str, seed: int = 
     return bench_vector_aircraft(env_id, num_envs, steps, mode, seed)[0]
 
 
-def bench_vector_aircraft(env_id: str, num_envs: int, steps: int, mode: str, seed: int = 0) -> tuple[float, float]:
-    """(env-steps/s, aircraft-steps/s) of ``gymnasium.make_vec`` with random actions and
-    Gymnasium's autoreset; aircraft-steps count the aircraft in the sector each step
-    (``info["active"]``; 0 for envs without that key)."""
+def bench_vector_aircraft(
+    env_id: str, num_envs: int, steps: int, mode: str, seed: int = 0, **env_kwargs
+) -> tuple[float, float]:
+    """(env-steps/s, aircraft-steps/s) of ``gymnasium.make_vec`` (``env_kwargs`` to the env) with
+    random actions and Gymnasium's autoreset; aircraft-steps count the aircraft in the sector
+    each step (``info["active"]``; 0 for envs without that key)."""
 
-    envs = gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode)
+    envs = gymnasium.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, **env_kwargs)
     envs.action_space.seed(seed)
     actions = [envs.action_space.sample() for _ in range(steps)]
     envs.reset(seed=seed)
