@@ -19,7 +19,16 @@ from uam_baselines.evaluation.runner import Condition, run_conditions
 from uam_baselines.report.plots import plot_action_distribution, plot_comparison
 from uam_baselines.report.replay import failure_replays
 
-__all__ = ["compare", "paired_crossing_difference", "summary_table", "display_name"]
+__all__ = [
+    "compare",
+    "paired_crossing_difference",
+    "summary_table",
+    "display_name",
+    "sim_to_sim",
+    "sim_to_sim_table",
+    "write_sim_to_sim",
+    "SIM_TO_SIM_COLUMNS",
+]
 
 COLUMNS = [
     "controller",
@@ -37,6 +46,27 @@ COLUMNS = [
     "mean_return_delay",
 ]
 
+
+SIM_TO_SIM_COLUMNS = [
+    "controller",
+    "episodes",
+    "core_success_rate",
+    "core_success_ci_low",
+    "core_success_ci_high",
+    "bluesky_success_rate",
+    "bluesky_success_ci_low",
+    "bluesky_success_ci_high",
+    "only_core_won",
+    "only_bluesky_won",
+    "mcnemar_p",
+    "core_crossing_time",
+    "bluesky_crossing_time",
+    "crossing_pairs",
+    "crossing_diff",
+    "crossing_diff_ci_low",
+    "crossing_diff_ci_high",
+]
+"""The columns of ``sim_to_sim.csv`` (:func:`sim_to_sim`'s rows); ``crossing_diff`` is BlueSky - core."""
 
 REPLAYS_COLUMN = "replays of failures"
 """The header of ``summary.md``'s column of links to replay pages (``uam-compare --replays``)."""
@@ -237,7 +267,151 @@ def compare(
     plot_action_distribution(
         {c: by[c] for c in controllers if summaries[c]["n_commands"]}, out / "actions_by_distance.png", name
     )
-    return {"summaries": summaries, "paired": paired, "table": text, "reference": ref, "replays": pages}
+    return {
+        "summaries": summaries,
+        "paired": paired,
+        "table": text,
+        "reference": ref,
+        "replays": pages,
+        "records": recs,
+    }
+
+
+def _by_episode(records: Sequence[dict], controller: str, which: str) -> list[dict]:
+    recs = sorted((r for r in records if r["controller"] == controller), key=lambda r: r["episode"])
+    if not recs:
+        raise ValueError(f"sim_to_sim: the {which} records have no episode of controller {controller!r}")
+    return recs
+
+
+def sim_to_sim(core: Sequence[dict], bluesky: Sequence[dict], controllers: Sequence[str] | None = None) -> list[dict]:
+    """Every controller flown in the core and in BlueSky, paired: one row per controller
+    (:data:`SIM_TO_SIM_COLUMNS`).
+
+    ``core`` and ``bluesky`` are the records of the same seeded scenarios flown in each
+    simulator (``record["controller"]`` and ``record["episode"]`` pair them; every controller
+    must have the same episodes in both, else ValueError). ``controllers``: the rows, in
+    order (default: the controllers of ``core``, in order of first appearance). A row has
+    each simulator's :func:`uam.metrics.summarize` success rate (Wilson 95 % CI) and crossing
+    time, McNemar's exact test on success (:func:`uam.metrics.mcnemar_test`: ``only_core_won``,
+    ``only_bluesky_won``, ``mcnemar_p``) and the mean per-episode crossing-time difference
+    BlueSky - core over the episodes both won, with its 95 % CI
+    (:func:`paired_crossing_difference`)."""
+    if controllers is None:
+        controllers = list(dict.fromkeys(r["controller"] for r in core))
+    rows = []
+    for c in controllers:
+        a, b = _by_episode(core, c, "core"), _by_episode(bluesky, c, "BlueSky")
+        ea, eb = [r["episode"] for r in a], [r["episode"] for r in b]
+        if ea != eb:
+            raise ValueError(
+                f"sim_to_sim: controller {c!r} must have the same episodes in both record lists; "
+                f"got {len(ea)} in the core and {len(eb)} in BlueSky, "
+                f"{len(set(ea) ^ set(eb))} of them in one only"
+            )
+        sa, sb = summarize(a), summarize(b)
+        m = mcnemar_test([r["success"] for r in a], [r["success"] for r in b])
+        t = paired_crossing_difference(b, a)
+        rows.append(
+            {
+                "controller": c,
+                "episodes": len(a),
+                **{f"core_{k}": sa[k] for k in ("success_rate", "success_ci_low", "success_ci_high")},
+                **{f"bluesky_{k}": sb[k] for k in ("success_rate", "success_ci_low", "success_ci_high")},
+                "only_core_won": m["a_only"],
+                "only_bluesky_won": m["b_only"],
+                "mcnemar_p": m["p_value"],
+                "core_crossing_time": sa["mean_crossing_time"],
+                "bluesky_crossing_time": sb["mean_crossing_time"],
+                "crossing_pairs": t["pairs"],
+                "crossing_diff": t["mean_diff"],
+                "crossing_diff_ci_low": t["ci_low"],
+                "crossing_diff_ci_high": t["ci_high"],
+            }
+        )
+    return rows
+
+
+def sim_to_sim_table(rows: Sequence[dict], name=display_name) -> list[list[str]]:
+    """:func:`sim_to_sim`'s rows as table cells (a header row first)."""
+
+    def success(r: dict, sim: str) -> str:
+        return (
+            f"{_fmt(r[f'{sim}_success_rate'], True)} "
+            f"[{_fmt(r[f'{sim}_success_ci_low'], True)}, {_fmt(r[f'{sim}_success_ci_high'], True)}]"
+        )
+
+    out = [
+        [
+            "controller",
+            "core: success [95 % CI]",
+            "BlueSky: success [95 % CI]",
+            "only core won",
+            "only BlueSky won",
+            "McNemar p",
+            "core: crossing [s]",
+            "BlueSky: crossing [s]",
+            "both won",
+            "BlueSky - core [s] (95 % CI)",
+        ]
+    ]
+    for r in rows:
+        out.append(
+            [
+                name(r["controller"]),
+                success(r, "core"),
+                success(r, "bluesky"),
+                str(r["only_core_won"]),
+                str(r["only_bluesky_won"]),
+                f"{r['mcnemar_p']:.3g}",
+                _fmt(r["core_crossing_time"]),
+                _fmt(r["bluesky_crossing_time"]),
+                str(r["crossing_pairs"]),
+                f"{_fmt(r['crossing_diff'], nd=2)} ({_fmt(r['crossing_diff_ci_low'], nd=2)}, "
+                f"{_fmt(r['crossing_diff_ci_high'], nd=2)})",
+            ]
+        )
+    return out
+
+
+def write_sim_to_sim(
+    core: Sequence[dict],
+    bluesky: Sequence[dict],
+    out_dir: str | Path,
+    condition: Condition | None = None,
+    controllers: Sequence[str] | None = None,
+    labels: dict[str, str] | None = None,
+) -> dict:
+    """Write :func:`sim_to_sim`'s table as ``sim_to_sim.csv`` and ``sim_to_sim.md`` into
+    ``out_dir`` (``condition``, the core's, titles the page). Returns the ``rows`` and the
+    plain-text ``table``."""
+    rows = sim_to_sim(core, bluesky, controllers)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_csv(out / "sim_to_sim.csv", rows, SIM_TO_SIM_COLUMNS)
+
+    def name(c: str) -> str:
+        return display_name(c, labels)
+
+    cells = sim_to_sim_table(rows, name)
+    where = f": {condition.label}" if condition is not None and condition.label else ""
+    n = {r["episodes"] for r in rows}
+    seeded = f" (seed {condition.seed})" if condition is not None else ""
+    md = [
+        f"# The core and BlueSky side by side{where}",
+        "",
+        f"{'/'.join(map(str, sorted(n)))} seeded scenarios{seeded}, each controller flown on the same ones "
+        "in the project's core and in BlueSky (docs/bluesky.md). Success: Wilson 95 % CI. "
+        "Only core / BlueSky won: the discordant episodes, whose counts McNemar's exact test compares. "
+        "Crossing time: mean over the aircraft of successful episodes; BlueSky - core: the mean "
+        "per-episode crossing-time difference over the episodes both simulators won (their number: "
+        "both won), with its 95 % CI.",
+        "",
+        md_table(cells),
+        "",
+    ]
+    (out / "sim_to_sim.md").write_text("\n".join(md))
+    return {"rows": rows, "table": _text_table(cells)}
 
 
 def _with_replays(rows: list[list[str]], controllers: Sequence[str], pages: dict[str, list[dict]]) -> list[list[str]]:
