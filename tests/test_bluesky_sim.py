@@ -42,21 +42,26 @@ def test_module_imports_without_bluesky():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
-def test_bad_sim_exits_2_naming_the_flag(capsys):
+@pytest.mark.parametrize("sims", [["xplane"], ["core", "xplane"], ["core", "core"]])
+def test_bad_sim_exits_2_naming_the_flag(capsys, tmp_path, sims):
     with pytest.raises(SystemExit) as e:
-        compare_script.main(["--sim", "xplane", "--controllers", "fcfs"])
+        compare_script.main(["--sim", *sims, "--controllers", "fcfs", "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     err = capsys.readouterr().err
-    assert "--sim" in err and "xplane" in err
+    assert len(err.strip().splitlines()) == 1 and "--sim" in err and sims[-1] in err
+    assert "core" in err and "bluesky" in err  # the allowed values
+    assert not (tmp_path / "o").exists()
 
 
-def test_no_bluesky_says_how_to_install(monkeypatch, capsys, tmp_path):
+@pytest.mark.parametrize("sims", [["bluesky"], ["core", "bluesky"]])
+def test_no_bluesky_says_how_to_install(monkeypatch, capsys, tmp_path, sims):
     monkeypatch.setattr(compare_script, "available", lambda: False)
     with pytest.raises(SystemExit) as e:
-        compare_script.main(["--sim", "bluesky", "--controllers", "fcfs", "--out", str(tmp_path / "o")])
+        compare_script.main(["--sim", *sims, "--controllers", "fcfs", "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "pip install 'uam-merge[bluesky]'" in err
+    assert not (tmp_path / "o").exists()
     monkeypatch.setattr(bluesky_sim, "available", lambda: False)
     with pytest.raises(ImportError, match=r"pip install 'uam-merge\[bluesky\]'"):
         evaluate(make_controller("fcfs"), [scenario()], sim="bluesky")
@@ -98,6 +103,33 @@ def test_the_runner_flies_a_bluesky_condition():
     assert [r["episode"] for r in recs] == [0, 1]
     for r, w in zip(recs, want):
         assert same({k: r[k] for k in w}, w)
+
+
+def test_compare_both_sims_writes_the_sim_to_sim_table(tmp_path, capsys):
+    """uam-compare --sim core bluesky: each simulator's files in its folder, and sim_to_sim.md /
+    .csv with one row per controller, its numbers those of the two folders' records."""
+    pytest.importorskip("bluesky")
+    import csv
+
+    out = tmp_path / "cmp"
+    args = ["--sim", "core", "bluesky", "--controllers", "fcfs", "--episodes", "4", "--workers", "1"]
+    compare_script.main([*args, "--out", str(out), "--no-progress"])
+    assert "core vs BlueSky, paired:" in capsys.readouterr().out
+    for sim in ("core", "bluesky"):
+        assert (out / sim / "summary.md").exists() and (out / sim / "episodes.csv").exists()
+    md = (out / "sim_to_sim.md").read_text()
+    assert "| controller | core: success [95 % CI] | BlueSky: success [95 % CI] |" in md
+    assert sum(line.startswith("| FCFS |") for line in md.splitlines()) == 1
+    with open(out / "sim_to_sim.csv") as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["controller"] == "fcfs" and row["episodes"] == "4"
+    won = {}
+    for sim in ("core", "bluesky"):
+        with open(out / sim / "episodes.csv") as f:
+            won[sim] = [r["success"] == "True" for r in csv.DictReader(f)]
+        assert float(row[f"{sim}_success_rate"]) == sum(won[sim]) / 4
+    assert int(row["only_core_won"]) == sum(c and not b for c, b in zip(won["core"], won["bluesky"]))
+    assert int(row["only_bluesky_won"]) == sum(b and not c for c, b in zip(won["core"], won["bluesky"]))
 
 
 def test_an_aircraft_left_alone_keeps_its_speed_and_route():

@@ -9,6 +9,11 @@ uam-compare --preset figure2 --inter-arrival-mean 5                 # Experiment
 uam-compare --preset figure2 --entry-speed 80 --entry-aircraft 5    # Experiment II: aircraft 5 enters at 80 m/s
 uam-compare --quick --replays 3          # and pages replaying each controller's first 3 failures, in summary.md
 uam-compare --sim bluesky --controllers none fcfs mvp   # flown in BlueSky (pip install 'uam-merge[bluesky]')
+uam-compare --sim core bluesky --controllers fcfs tbs   # both, and OUT/sim_to_sim.md: core vs BlueSky, paired
+
+With both simulators, each one's files go to OUT/core/ and OUT/bluesky/, and sim_to_sim.md /
+sim_to_sim.csv in OUT/ put each controller's two results side by side (McNemar's exact test on
+success, the paired crossing-time difference).
 
 Every value is checked (and every --policy loaded) before any episode is flown;
 Ctrl-C stops the workers and exits with status 130.
@@ -30,7 +35,7 @@ from uam_baselines.evaluation.evaluate import SIMS
 from uam_baselines.evaluation.runner import Condition
 from uam_baselines.flags import Parser, non_negative_int, positive_int
 from uam_baselines.integrations.bluesky_sim import INSTALL_HINT, available
-from uam_baselines.report.compare import compare, display_name
+from uam_baselines.report.compare import compare, display_name, write_sim_to_sim
 from uam_baselines.signals import cli_main
 
 QUICK_EPISODES = 200
@@ -69,10 +74,12 @@ def main(argv=None) -> None:
     p.add_argument("--workers", type=positive_int, default=None, help="parallel workers (default: all cores)")
     p.add_argument(
         "--sim",
+        nargs="+",
         choices=SIMS,
-        default="core",
-        help="the simulator: the project's core, or BlueSky (every controller flies BlueSky's dynamics; "
-        "docs/bluesky.md)",
+        default=["core"],
+        metavar="SIM",
+        help=f"the simulator, from {list(SIMS)}: the project's core, or BlueSky (every controller flies BlueSky's "
+        "dynamics; docs/bluesky.md); both: each flown, and the two side by side in OUT/sim_to_sim.md",
     )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--ray-address", default=None, help="an existing Ray cluster (default: start one here)")
@@ -108,9 +115,12 @@ def main(argv=None) -> None:
         if a.reference not in by_name:
             p.error(f"--reference must be one of the compared controllers {sorted(by_name)}; got {a.reference!r}")
         reference = by_name[a.reference]
-    if a.sim == "bluesky" and not available():
+    sims = [s for s in SIMS if s in a.sim]
+    if len(sims) < len(a.sim):
+        p.error(f"--sim takes each of {list(SIMS)} at most once; got {a.sim}")
+    if "bluesky" in sims and not available():
         p.error(f"--sim bluesky needs BlueSky: {INSTALL_HINT}")
-    if a.sim == "bluesky" and a.replays:
+    if "bluesky" in sims and a.replays:
         p.error("--replays flies the failures again in the core: not with --sim bluesky")
     if a.backend == "ray":
         try:
@@ -119,29 +129,50 @@ def main(argv=None) -> None:
             p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
     traffic, label = traffic_from_args(p, a)
     perturb, label = condition_from_args(p, a, traffic, label)
-    if a.sim != "core":
-        perturb["sim"] = a.sim
-        label += ", flown in BlueSky"
     check_out_dir(p, out)  # every check passed: now create it
-    cond = Condition(traffic=traffic, seed=a.seed, episodes=n, label=label, **perturb)
-    res = compare(
-        ctls,
-        out,
-        workers=a.workers,
-        backend=a.backend,
-        ray_address=a.ray_address,
-        reference=reference,
-        progress=not a.no_progress,
-        condition=cond,
-        labels=labels,
-        replays=a.replays,
-        demo_flags=condition_flags(a),
-    )
-    print(res["table"])
+    conds = {
+        sim: Condition(
+            traffic=traffic,
+            seed=a.seed,
+            episodes=n,
+            label=label + (", flown in BlueSky" if sim == "bluesky" else ""),
+            sim=sim,
+            **perturb,
+        )
+        for sim in sims
+    }
+    results = {}
+    for sim, cond in conds.items():
+        if len(sims) > 1:
+            print(f"{'BlueSky' if sim == 'bluesky' else 'core'}:", flush=True)
+        results[sim] = res = compare(
+            ctls,
+            out if len(sims) == 1 else out / sim,
+            workers=a.workers,
+            backend=a.backend,
+            ray_address=a.ray_address,
+            reference=reference,
+            progress=not a.no_progress,
+            condition=cond,
+            labels=labels,
+            replays=a.replays,
+            demo_flags=condition_flags(a),
+        )
+        print(res["table"] + ("\n" if len(sims) > 1 else ""))
+    files = "summary.md, summary.csv, episodes.csv, paired.csv, summary.json, comparison.png, actions_by_distance.png"
+    if len(sims) > 1:
+        core, bluesky = results["core"]["records"], results["bluesky"]["records"]
+        s2s = write_sim_to_sim(core, bluesky, out, conds["core"], ctls, labels)
+        print("core vs BlueSky, paired:")
+        print(s2s["table"])
+        print(
+            f"\n{n} paired episodes (seed {a.seed}); files written to {out}/: sim_to_sim.md, sim_to_sim.csv, "
+            f"and in core/ and bluesky/ each: {files}"
+        )
+        return
     pages = sum(len(v) for v in res["replays"].values())
     print(
-        f"\n{n} paired episodes (seed {a.seed}); files written to {out}/: summary.md, summary.csv, "
-        "episodes.csv, paired.csv, summary.json, comparison.png, actions_by_distance.png"
+        f"\n{n} paired episodes (seed {a.seed}); files written to {out}/: {files}"
         + (f", replays/ ({pages} pages of failures)" if a.replays else "")
     )
 
