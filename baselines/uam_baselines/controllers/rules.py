@@ -856,7 +856,9 @@ class TimeBased(_Rule):
         return lead, gap.min(axis=2)
 
     def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:
-        target = self.targets(st)
+        # within each slot's envelope: a target below it (a C550 in trail behind a slower eVTOL)
+        # would ask for a slow-down that changes nothing, every step, while others wait
+        target = np.clip(self.targets(st), st["v_low"], st["v_high"])
         # slow-downs by urgency: an aircraft closing on its leader on the route first (by the
         # time to lose separation), then the soonest at the merge
         lead, gap = self.leader_on_route(st)
