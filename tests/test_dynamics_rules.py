@@ -114,6 +114,19 @@ def test_the_shipped_dynamics_policy_loads_from_its_card_and_flies_the_target_co
         assert 0.3 <= s <= 1.0
 
 
+
+def test_the_learned_controller_for_real_dynamics_loads_from_its_card_and_flies_the_target_conditions():
+    ctl = make_controller("tbs-defer-dagger")
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    s, crossing, _ = fly(ctl, 1.0, uam.sample_scenarios(4242, 300))
+    assert s >= 0.97 and crossing <= 50.0  # 99.18 % and 49.37 s on its card's 6000 episodes
+    f2 = uam.sample_scenarios(4242, 200, uam.traffic_preset("figure2", inter_arrival_mean=10.0))
+    s, _, _ = fly(ctl, 1.0, f2)
+    assert s >= 0.95  # 99.1 % on 1000 (docs/dynamics.md); tbs-dagger 84.9 %
+    f5 = uam.sample_scenarios(4242, 100, uam.traffic_preset("figure2", inter_arrival_mean=5.0))
+    s, _, _ = fly(ctl, 1.0, f5)
+    assert s >= 0.7  # 81.9 % on 1000; tbs-dagger 3.4 %
+
 def _state(speed, cleared, accel):
     n = len(speed)
     one = np.ones((1, n))

@@ -44,15 +44,17 @@ def main(argv=None) -> None:
     shutil.copy(run / "evaluations.csv", PRETRAINED / f"{a.name}.evaluations.csv")
     card["shipped_model"] = a.model
     write_card(PRETRAINED / f"{a.name}.json", card)
-    (recs,) = run_conditions(
-        [str(dst)], [Condition(seed=a.seed, episodes=a.episodes, label="training")], workers=a.workers, desc=a.name
-    )
+    # flown under the dynamics it was trained for (the card's env: an acceleration limit, if any)
+    accel = card.get("env_kwargs", {}).get("accel")
+    cond = Condition(seed=a.seed, episodes=a.episodes, label="training", accel=accel)
+    (recs,) = run_conditions([str(dst)], [cond], workers=a.workers, desc=a.name)
     s = summarize(recs)
     card["evaluation"] = {
         "episodes": a.episodes,
         "seed": a.seed,
         "deterministic": True,
         "traffic": "training distribution",
+        "accel": accel,
         **s,
     }
     write_card(PRETRAINED / f"{a.name}.json", card)

@@ -103,6 +103,7 @@ CONTROLLERS = {
     "stream": Entry("Stream (DAgger, equivariant)", "policy", "stream"),
     "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
     "tbs-dagger": Entry("DAgger of TBS (1 m/s^2)", "policy", "tbs_dagger"),
+    "tbs-defer-dagger": Entry("DAgger of TBS-defer (1 m/s^2, randomized)", "policy", "tbs_defer_dagger"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
