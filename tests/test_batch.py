@@ -48,9 +48,9 @@ def test_vector_env_equals_sync_vector_of_single_envs(mode):
     """make_vec's batched env against Gymnasium's SyncVectorEnv of single envs: every
     observation, reward, termination and info, across many autoresets."""
     b = 6
-    fast = gymnasium.make_vec("uam/Merge-v0", num_envs=b, vectorization_mode="vector_entry_point")
+    fast = gymnasium.make_vec("uam/Merge-v0", num_envs=b, vectorization_mode="vector_entry_point", sampler="per-env")
     if mode == "SameStep":
-        fast = MergeVectorEnv(num_envs=b, autoreset_mode=mode)
+        fast = MergeVectorEnv(num_envs=b, autoreset_mode=mode, sampler="per-env")
     assert isinstance(fast, MergeVectorEnv)
     ref = gymnasium.vector.SyncVectorEnv(
         [lambda: gymnasium.make("uam/Merge-v0").unwrapped for _ in range(b)], autoreset_mode=mode
@@ -77,7 +77,7 @@ def test_vector_env_equals_sync_vector_of_single_envs(mode):
 
 def test_sub_env_i_is_the_single_env_seeded_s_plus_i():
     b, s = 4, 100
-    vec = MergeVectorEnv(num_envs=b)
+    vec = MergeVectorEnv(num_envs=b, sampler="per-env")
     obs, _ = vec.reset(seed=s)
     for i in range(b):
         single = uam.CentralizedMergeEnv()
@@ -85,7 +85,7 @@ def test_sub_env_i_is_the_single_env_seeded_s_plus_i():
         np.testing.assert_array_equal(obs[i], o)
         assert vec.sim.scenarios[i] == single.sim.scenario
     # later episodes do not depend on num_envs: sub-env 0 of a 1-env and a 4-env vector
-    one = MergeVectorEnv(num_envs=1)
+    one = MergeVectorEnv(num_envs=1, sampler="per-env")
     one.reset(seed=s)
     seen = [[], []]
     for env, k in ((one, 0), (vec, 1)):
@@ -177,7 +177,7 @@ def test_bad_actions_and_options_name_the_field():
 
 
 def test_reset_mask_resets_only_those():
-    vec = MergeVectorEnv(num_envs=3)
+    vec = MergeVectorEnv(num_envs=3, sampler="per-env")
     vec.reset(seed=0)
     for _ in range(30):
         vec.step(np.zeros(3, dtype=np.int64))
@@ -193,7 +193,7 @@ def test_reset_mask_resets_only_those():
 def test_unbatch_info_gives_the_single_env_info():
     from uam.vector import unbatch_info
 
-    vec = MergeVectorEnv(num_envs=2)
+    vec = MergeVectorEnv(num_envs=2, sampler="per-env")
     single = uam.CentralizedMergeEnv()
     vec.reset(seed=3)
     single.reset(seed=3)

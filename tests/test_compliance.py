@@ -147,10 +147,10 @@ def test_vector_env_equals_single_envs_and_tracks_commands(mode):
     b, n = 4, 10
     kw = dict(observation="compliance", blocked_share=1.0)
     if mode == "NextStep":
-        fast = gymnasium.make_vec("uam/Merge-v0", num_envs=b, **kw)
+        fast = gymnasium.make_vec("uam/Merge-v0", num_envs=b, sampler="per-env", **kw)
     else:
-        fast = MergeVectorEnv(num_envs=b, autoreset_mode=mode, **kw)
-    paper = MergeVectorEnv(num_envs=b, autoreset_mode=mode, blocked_share=1.0)
+        fast = MergeVectorEnv(num_envs=b, autoreset_mode=mode, sampler="per-env", **kw)
+    paper = MergeVectorEnv(num_envs=b, autoreset_mode=mode, sampler="per-env", blocked_share=1.0)
     ref = gymnasium.vector.SyncVectorEnv(
         [lambda: gymnasium.make("uam/Merge-v0", **kw).unwrapped for _ in range(b)], autoreset_mode=mode
     )

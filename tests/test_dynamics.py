@@ -122,7 +122,7 @@ def test_numpy_equals_numba_under_acceleration(accel):
 
 def test_make_vec_equals_sync_vector_env_under_acceleration():
     kw = dict(accel=1.0, observation="cleared+compliance")
-    vec = gymnasium.make_vec("uam/Merge-v0", num_envs=4, **kw)
+    vec = gymnasium.make_vec("uam/Merge-v0", num_envs=4, sampler="per-env", **kw)
     sync = gymnasium.make_vec("uam/Merge-v0", num_envs=4, vectorization_mode="sync", **kw)
     o1, _ = vec.reset(seed=3)
     o2, _ = sync.reset(seed=3)

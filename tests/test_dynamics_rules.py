@@ -114,7 +114,6 @@ def test_the_shipped_dynamics_policy_loads_from_its_card_and_flies_the_target_co
         assert 0.3 <= s <= 1.0
 
 
-
 def test_the_learned_controller_for_real_dynamics_loads_from_its_card_and_flies_the_target_conditions():
     ctl = make_controller("tbs-defer-dagger")
     assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
@@ -126,6 +125,7 @@ def test_the_learned_controller_for_real_dynamics_loads_from_its_card_and_flies_
     f5 = uam.sample_scenarios(4242, 100, uam.traffic_preset("figure2", inter_arrival_mean=5.0))
     s, _, _ = fly(ctl, 1.0, f5)
     assert s >= 0.7  # 81.9 % on 1000; tbs-dagger 3.4 %
+
 
 def _state(speed, cleared, accel):
     n = len(speed)

@@ -107,7 +107,7 @@ def test_masks_and_invalid_counts_follow_the_type_envelope():
 
 def test_make_vec_equals_sync_vector_env_with_types():
     kw = dict(accel=1.0, vehicles=(PAPER_VEHICLE, HELI, JET), min_inter_arrival=8.0, observation="cleared+type")
-    a = gymnasium.make_vec("uam/Merge-v0", num_envs=4, vectorization_mode="vector_entry_point", **kw)
+    a = gymnasium.make_vec("uam/Merge-v0", num_envs=4, vectorization_mode="vector_entry_point", sampler="per-env", **kw)
     b = gymnasium.vector.SyncVectorEnv([lambda: gymnasium.make("uam/Merge-v0", **kw) for _ in range(4)])
     oa, _ = a.reset(seed=11)
     ob, _ = b.reset(seed=11)

@@ -97,14 +97,21 @@ def _positions_row(b, f, bo, L):
 
 
 @_jit
-def _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live):
+def _pairs_row(b, f, bo, status, pair_i, pair_j, pair_d, pair_live):
     """Pair distances of row ``b``; marks aircraft in loss of separation (within the mean of the
-    pair's separation radii); True if any."""
+    pair's separation radii); True if any. A distance is computed for the pairs of aircraft that
+    have both appeared and of which one flew this step (in the sector, or leaving it now); the
+    others keep theirs, which is still their distance (neither moved), or which is not read
+    (an aircraft waiting to arrive). ``uam.core.BatchSim._separation`` does the same."""
     for i in range(bo.shape[2]):
         bo[B_COLLIDED, b, i] = False
     hit = False
     for p in range(pair_i.size):
         a, c = pair_i[p], pair_j[p]
+        if status[b, a] == WAITING or status[b, c] == WAITING:
+            continue
+        if not (bo[B_ACTIVE, b, a] or bo[B_ACTIVE, b, c] or bo[B_LEFT, b, a] or bo[B_LEFT, b, c]):
+            continue
         d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
         pair_d[b, p] = d
         if d <= 0.5 * (f[F_SEP, b, a] + f[F_SEP, b, c]) and pair_live[b, p]:
@@ -179,7 +186,7 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
         _positions_row(b, f, bo, L)
         if changed:
             _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        hit = _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live)
+        hit = _pairs_row(b, f, bo, status, pair_i, pair_j, pair_d, pair_live)
         if hit:
             for i in range(n):
                 if bo[B_COLLIDED, b, i]:
@@ -269,7 +276,7 @@ def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair
         _arrive_row(b, time[b], f, bo, status, next_arrival, arrival_pad, ri)
         _positions_row(b, f, bo, L)
         _live_row(b, bo, pair_i, pair_j, pair_live, ri)
-        _pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live)
+        _pairs_row(b, f, bo, status, pair_i, pair_j, pair_d, pair_live)
 
 
 # -- the stream (uam.stream.StreamSim): slots recycled, arrivals queued -----------------

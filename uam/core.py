@@ -41,7 +41,7 @@ import numpy as np
 
 from uam import _kernels as K
 from uam.params import RewardParams, SectorParams, check
-from uam.scenario import EXIT, Scenario
+from uam.scenario import EXIT, Scenario, ScenarioBatch
 
 __all__ = [
     "BatchSim",
@@ -211,7 +211,8 @@ class BatchSim:
         self.next_arrival = np.full(b, np.inf)
         """Time of each episode's next arrival [s] (inf when all have arrived)."""
         self._rows = np.arange(b)
-        self.scenarios: list[Scenario | None] = [None] * b
+        self.scenarios: list[Scenario | None] = _Scenarios([None] * b)
+        """The scenario each row flies (None before its first)."""
         k = 2.0 / (s.v_max - s.v_min)
         self.obs_constants = np.array([k, 2.0 * s.v_min / (s.v_max - s.v_min) + 1.0, 2.0 / s.route_length])
         """Eq. 20's scaling: speed * c0 - c1, distance * c2 - 1."""
@@ -257,18 +258,69 @@ class BatchSim:
             if validate:
                 sc.validate(self.sector)
             check(sc.n_aircraft == n, "scenario", f"a scenario of {n} aircraft", f"{sc.n_aircraft} aircraft")
-        angle = np.array([sc.routes for sc in scenarios], dtype=float).reshape(rows.size, n)
+        types = None
+        if any(sc.vehicles is not None for sc in scenarios):
+            types = [[None] * n if sc.vehicles is None else list(sc.vehicles) for sc in scenarios]
+        self._load_rows(
+            rows,
+            np.array([sc.routes for sc in scenarios], dtype=float).reshape(rows.size, n),
+            [sc.arrival_times for sc in scenarios],
+            [sc.entry_speeds for sc in scenarios],
+            [sc.blocked_mask for sc in scenarios],
+            [sc.start_progress or (0.0,) * n for sc in scenarios],
+            None if types is None else self._type_arrays(types),
+        )
+        for r, sc in zip(rows.tolist(), scenarios):
+            self.scenarios[r] = sc
+
+    def load_batch(self, rows: Sequence[int], batch: ScenarioBatch, index: Sequence[int]) -> None:
+        """Start scenario ``index[k]`` of ``batch`` (:func:`uam.scenario.sample_batch`, drawn
+        for this sector) in row ``rows[k]``: the same as :meth:`load` of those scenarios,
+        without building them (``scenarios[r]`` holds them, built when read)."""
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        if rows.size == 0:
+            return
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        check(batch.routes.shape[1] == self.n, "batch", f"scenarios of {self.n} aircraft",
+              f"{batch.routes.shape[1]} aircraft")  # fmt: skip
+        arrays = None
+        if batch.vehicles is not None:
+            s = self.sector
+            per_type = np.array([[t.v_min, t.v_max, t.step_change(s), t.separation(s)] for t in batch.types])
+            arrays = tuple(per_type[batch.vehicles[index], q] for q in range(4))
+        blocked = False if batch.blocked is None else batch.blocked[index]
+        self._load_rows(rows, batch.routes[index], batch.arrival_times[index], batch.entry_speeds[index],
+                        blocked, 0.0, arrays)  # fmt: skip
+        for r, i in zip(rows.tolist(), index.tolist()):
+            self.scenarios[r] = _Lazy(batch, i)
+
+    def _type_arrays(self, types: list[list]) -> tuple[np.ndarray, ...]:
+        """(v_low, v_high, dv_max, sep_radius), each (rows, N), of each row's vehicle types
+        (None: the sector's own vehicle)."""
+        s, own = self.sector, self._own_type
+
+        def values(t):
+            return own if t is None else (t.v_min, t.v_max, t.step_change(s), t.separation(s))
+
+        per = np.array([[values(t) for t in row] for row in types])
+        return tuple(per[:, :, q] for q in range(4))
+
+    def _load_rows(self, rows, angle, arrival, speeds, blocked, start, types) -> None:
+        """Rows ``rows`` start the episodes given as arrays (:meth:`load` and :meth:`load_batch`):
+        route angles, arrival times, entry speeds, blocked flags, start progress and the
+        vehicle-type arrays (``None``: the sector's own vehicle)."""
+        n = self.n
         theta = np.deg2rad(angle)
         self.route_angle[rows] = angle
         self.angle_norm[rows] = angle / 180.0 - 1.0  # the paper's [0, 360] -> [-1, 1]
         self.ux[rows] = np.cos(theta)
         self.uy[rows] = np.sin(theta)
-        self.arrival_times[rows] = [sc.arrival_times for sc in scenarios]
+        self.arrival_times[rows] = arrival
         self._arrival_pad[rows, :n] = self.arrival_times[rows]
-        self.entry_speeds[rows] = [sc.entry_speeds for sc in scenarios]
-        self.blocked[rows] = [sc.blocked_mask for sc in scenarios]
-        self.start_progress[rows] = [sc.start_progress or (0.0,) * n for sc in scenarios]
-        self._load_types(rows, scenarios)
+        self.entry_speeds[rows] = speeds
+        self.blocked[rows] = blocked
+        self.start_progress[rows] = start
+        self._load_types(rows, types)
         self._clear(rows)
         self.next_arrival[rows] = self._arrival_pad[rows, 0]
         if self.backend == "numba":
@@ -292,26 +344,19 @@ class BatchSim:
                 f"aircraft that start more than inner_boundary = {self.sector.inner_boundary} m apart",
                 f"aircraft {hit} in loss of separation at t = 0",
             )
-        for r, sc in zip(rows.tolist(), scenarios):
-            self.scenarios[r] = sc
 
-    def _load_types(self, rows: np.ndarray, scenarios: Sequence[Scenario]) -> None:
+    def _load_types(self, rows: np.ndarray, types: tuple[np.ndarray, ...] | None) -> None:
         """Each aircraft's vehicle type into ``v_low``, ``v_high``, ``dv_max``, ``sep_radius``
-        and ``pair_sep`` (the sector's own values for a scenario without types)."""
+        and ``pair_sep`` (``types`` None: the sector's own values)."""
         arrays = (self.v_low, self.v_high, self.dv_max, self.sep_radius)
-        typed = [k for k, sc in enumerate(scenarios) if sc.vehicles is not None]
-        if not typed and not self._mixed:
+        if types is None and not self._mixed:
             return  # every row still holds the sector's own values
-        for a, v in zip(arrays, self._own_type):
-            a[rows] = v
-        s = self.sector
-        for k in typed:
-            r = rows[k]
-            for i, t in enumerate(scenarios[k].vehicles):
-                self.v_low[r, i], self.v_high[r, i] = t.v_min, t.v_max
-                self.dv_max[r, i] = t.step_change(s)
-                self.sep_radius[r, i] = t.separation(s)
-        if typed:
+        if types is None:
+            for a, v in zip(arrays, self._own_type):
+                a[rows] = v
+        else:
+            for a, v in zip(arrays, types):
+                a[rows] = v
             self._mixed = True
         sep = self.sep_radius[rows]
         self.pair_sep[rows] = 0.5 * (sep[:, self.pair_i] + sep[:, self.pair_j])
@@ -448,7 +493,11 @@ class BatchSim:
         """Pairwise distances; marks the aircraft of episodes ``go`` in loss of separation
         and ends their episodes."""
         i, j = self.pair_i, self.pair_j
-        np.hypot(self.x[:, i] - self.x[:, j], self.y[:, i] - self.y[:, j], out=self.pair_d)
+        # the pairs whose distance can have changed (uam._kernels._pairs_row): both appeared, one flew
+        appeared = self.status != WAITING
+        flew = self.active | self.left
+        fresh = appeared[:, i] & appeared[:, j] & (flew[:, i] | flew[:, j])
+        np.hypot(self.x[:, i] - self.x[:, j], self.y[:, i] - self.y[:, j], out=self.pair_d, where=fresh)
         hit = self.pair_d <= (self.pair_sep if self._mixed else self.sector.inner_boundary)
         hit &= self.pair_live
         if not np.count_nonzero(hit):
@@ -492,6 +541,33 @@ BatchSim.VIEWS = tuple(set(BatchSim.ROW_ARRAYS) - {"route_angle", "status", "n_c
     "success",
     "collision",
 )
+
+
+class _Lazy(NamedTuple):
+    """Scenario ``index`` of a :class:`ScenarioBatch`, built when first read."""
+
+    batch: ScenarioBatch
+    index: int
+
+
+class _Scenarios(list):
+    """A list of each row's :class:`Scenario` whose entries loaded from a batch
+    (:meth:`BatchSim.load_batch`) are built when read."""
+
+    def __getitem__(self, k):
+        v = super().__getitem__(k)
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        if isinstance(v, _Lazy):
+            v = v.batch.scenario(v.index)
+            super().__setitem__(k, v)
+        return v
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def __reduce__(self):
+        return (_Scenarios, (list(self),))
 
 
 def global_observation(sim, out: np.ndarray | None = None) -> np.ndarray:

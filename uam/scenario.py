@@ -26,6 +26,8 @@ __all__ = [
     "Scenario",
     "sample_scenario",
     "sample_scenarios",
+    "ScenarioBatch",
+    "sample_batch",
     "draw_vehicles",
     "TRAFFIC_PRESETS",
     "traffic_preset",
@@ -332,6 +334,136 @@ def sample_scenario(
         blocked=blocked,
         vehicles=vehicles,
     )
+
+
+class ScenarioBatch(NamedTuple):
+    """``k`` scenarios of ``n`` aircraft as arrays (what :func:`sample_batch` draws), each
+    aircraft in arrival order as in :class:`Scenario`; :meth:`scenario` gives one as a
+    :class:`Scenario`."""
+
+    routes: np.ndarray
+    """(k, n) route angle of each aircraft [deg]."""
+    arrival_times: np.ndarray
+    """(k, n) [s], non-decreasing along each row."""
+    entry_speeds: np.ndarray
+    """(k, n) [m/s]."""
+    blocked: np.ndarray | None
+    """(k, n) bool, or None when the traffic never blocks an aircraft."""
+    vehicles: np.ndarray | None
+    """(k, n) index into ``traffic.vehicles``, or None without types."""
+    route_sets: np.ndarray
+    """(k, G) bool over the sector's angle grid: the episode's entry routes."""
+    grid: np.ndarray
+    """(G,) the sector's entry angles, ascending [deg]."""
+    types: tuple[VehicleType, ...] | None
+    """``traffic.vehicles``."""
+    any_blocked: np.ndarray | None
+    """(k,) bool: the scenario has a blocked aircraft (None: none has)."""
+
+    def __len__(self) -> int:
+        return self.routes.shape[0]
+
+    def scenario(self, i: int) -> Scenario:
+        """Scenario ``i`` of the batch."""
+        blocked = None
+        if self.any_blocked is not None and self.any_blocked[i]:
+            blocked = tuple(self.blocked[i].tolist())
+        return Scenario.unchecked(
+            entry_angles=tuple(self.grid[self.route_sets[i]].tolist()),
+            routes=tuple(self.routes[i].tolist()),
+            arrival_times=tuple(self.arrival_times[i].tolist()),
+            entry_speeds=tuple(self.entry_speeds[i].tolist()),
+            blocked=blocked,
+            vehicles=None if self.vehicles is None else tuple(self.types[j] for j in self.vehicles[i].tolist()),
+        )
+
+
+def sample_batch(
+    rng: np.random.Generator,
+    k: int,
+    traffic: TrafficParams | None = None,
+    sector: SectorParams | None = None,
+) -> ScenarioBatch:
+    """``k`` scenarios from the distribution of :func:`sample_scenario`, drawn together with
+    array operations (a batched vector env's sampler, tens of times faster per scenario).
+
+    Every draw is the one :func:`sample_scenario` makes (route count, routes without
+    replacement, each aircraft's route, gaps, per-route arrival times, the perturbed entry
+    speed, the blocked aircraft, the vehicle types), with the same probabilities, so the
+    scenarios have the same distribution (``tests/test_sampler.py`` compares their statistics);
+    the random numbers are consumed in another order, so a seed gives other scenarios than
+    :func:`sample_scenario` with that seed.
+    """
+    traffic = traffic or _TRAFFIC
+    sector = sector or _SECTOR
+    check(is_integer(k) and k >= 1, "k", "an integer >= 1", k)
+    c = _constants(traffic, sector)
+    n = traffic.n_aircraft
+    order_g = np.argsort(c.grid, kind="stable")
+    grid = c.grid[order_g]
+    g = grid.size
+    rows = np.arange(k)
+    if traffic.entry_angles is not None:
+        route_sets = np.broadcast_to(np.isin(grid, c.fixed_angles), (k, g)).copy()
+        counts = np.full(k, c.fixed_angles.size)
+    else:
+        check(
+            int(c.route_counts.max()) <= g,
+            "TrafficParams.n_routes_choices",
+            f"route counts <= {g} (the size of the angle grid)",
+            traffic.n_routes_choices,
+        )
+        counts = c.route_counts[rng.integers(c.route_counts.size, size=k)].astype(np.int64)
+        # a uniform subset of size counts[s]: the grid columns of the counts[s] smallest of g uniforms
+        rank = np.argsort(np.argsort(rng.random((k, g)), axis=1), axis=1)
+        route_sets = rank < counts[:, None]
+    # the episode's routes in ascending order, padded: table[s, r] is its r-th route
+    pos = np.cumsum(route_sets, axis=1) - 1
+    table = np.zeros((k, g))
+    ss, cols = np.nonzero(route_sets)
+    table[ss, pos[ss, cols]] = grid[cols]
+    route_idx = rng.integers(0, counts[:, None], size=(k, n))
+    lam = traffic.inter_arrival_mean
+    if traffic.inter_arrival_range is not None:
+        lam = rng.uniform(*traffic.inter_arrival_range, size=k)[:, None]
+    if traffic.arrival_process == "poisson":
+        gaps = rng.poisson(lam, size=(k, n)).astype(float)
+    else:
+        gaps = rng.exponential(lam, size=(k, n))
+    gaps = np.maximum(gaps, traffic.min_inter_arrival)
+    # per route, the cumulative gaps in draw order (adding the zeros of the other routes changes no sum)
+    m = int(counts.max())
+    onehot = route_idx[:, :, None] == np.arange(m)
+    sums = np.cumsum(np.where(onehot, gaps[:, :, None], 0.0), axis=1)
+    times = np.take_along_axis(sums, route_idx[:, :, None], axis=2)[:, :, 0]
+    order = np.argsort(times, axis=1, kind="stable")
+    times = np.take_along_axis(times, order, axis=1)
+    routes = table[rows[:, None], np.take_along_axis(route_idx, order, axis=1)]
+    speeds = np.full((k, n), float(traffic.entry_speed))
+    perturbed = None
+    if traffic.perturbed_share > 0:
+        hit = rng.random(k) < traffic.perturbed_share
+        who = rng.integers(n, size=k)
+        grid_v = np.asarray(traffic.perturbed_entry_speeds, dtype=float)
+        v = grid_v[rng.integers(grid_v.size, size=k)]
+        perturbed = hit[:, None] & (np.arange(n) == who[:, None])
+        speeds = np.where(perturbed, v[:, None], speeds)
+    blocked = any_blocked = None
+    if traffic.blocked_share > 0:
+        any_blocked = rng.random(k) < traffic.blocked_share
+        who = rng.integers(n, size=k)
+        blocked = any_blocked[:, None] & (np.arange(n) == who[:, None])
+    vehicles = None
+    types = traffic.vehicles
+    if types is not None:
+        if len(types) > 1:
+            vehicles = rng.choice(len(types), size=(k, n), p=traffic.vehicle_shares)
+        else:
+            vehicles = np.zeros((k, n), dtype=np.int64)
+        own = np.array([np.nan if t.entry_speed is None else t.entry_speed for t in types])[vehicles]
+        keep = np.isnan(own) if perturbed is None else np.isnan(own) | perturbed
+        speeds = np.where(keep, speeds, own)
+    return ScenarioBatch(routes, times, speeds, blocked, vehicles, route_sets, grid, types, any_blocked)
 
 
 def _segment_cumsum(values: np.ndarray, counts: np.ndarray) -> np.ndarray:

@@ -18,7 +18,7 @@ from gymnasium.vector.vector_env import AutoresetMode
 
 from uam.core import BatchSim
 from uam.params import check, merge_arguments
-from uam.scenario import Scenario, sample_scenario
+from uam.scenario import Scenario, sample_batch, sample_scenario
 from uam.step import NO_COMMAND, OBSERVATIONS, CentralizedStep
 from uam.vectorize import (
     STEP_INFO_KEYS,
@@ -30,23 +30,36 @@ from uam.vectorize import (
     unbatch_info,
 )
 
-__all__ = ["MergeVectorEnv", "unbatch_info"]
+__all__ = ["MergeVectorEnv", "SAMPLERS", "unbatch_info"]
+
+SAMPLERS = ("batched", "per-env")
+"""How :class:`MergeVectorEnv` draws its episodes (see its "Seeding and the sampler")."""
 
 
 class MergeVectorEnv(CentralizedVectorEnv):
     """``num_envs`` copies of ``uam/Merge-v0`` advanced together.
 
-    Sub-env i behaves exactly as a :class:`uam.CentralizedMergeEnv` with the
-    same arguments: step by step the same observations, rewards, terminations
+    With ``sampler="per-env"``, sub-env i behaves exactly as a
+    :class:`uam.CentralizedMergeEnv` with the same arguments: step by step the same observations, rewards, terminations
     and infos (batched as :class:`gymnasium.vector.SyncVectorEnv` batches them:
     each key an array over sub-envs with a ``"_key"`` mask; the terminal-only
     keys are masked to the sub-envs that ended), bit for bit.
 
-    ## Seeding
-    As ``SyncVectorEnv``: ``reset(seed=s)`` seeds sub-env i as a single env's
-    ``reset(seed=s + i)`` (a list seeds each one), so each sub-env's first
-    episode is the single env's, and its later episodes come from its own
-    generator (they do not depend on ``num_envs``).
+    ## Seeding and the sampler
+    ``sampler="batched"`` (default): the episodes of all sub-envs are drawn from
+    one generator, many at once (:func:`uam.scenario.sample_batch`: the same
+    distribution as the single env's, drawn with array operations, which makes
+    resets nearly free). ``reset(seed=s)`` (an int) seeds that generator; the run
+    is reproducible from ``s``, but which scenario a sub-env gets depends on
+    ``num_envs`` and on the order episodes end (as in Gymnasium's own batched
+    ``CartPoleVectorEnv``).
+
+    ``sampler="per-env"``: as ``SyncVectorEnv``, ``reset(seed=s)`` seeds sub-env i
+    as a single env's ``reset(seed=s + i)`` (a list seeds each one), so each
+    sub-env's first episode is the single env's, and its later episodes come from
+    its own generator (they do not depend on ``num_envs``). With it, sub-env i is
+    step for step the single env (the equality below); the project's trainers use
+    it, so their recipes give the shipped policies.
 
     ## Autoreset
     ``autoreset_mode="NextStep"`` (default, Gymnasium 1.x): the step after a
@@ -59,7 +72,7 @@ class MergeVectorEnv(CentralizedVectorEnv):
     ``(num_envs, 2N + 1)`` (sb3-contrib convention).
 
     ## Arguments
-    ``num_envs``, ``autoreset_mode``, ``backend`` (``"auto"``: compiled loops if
+    ``num_envs``, ``autoreset_mode``, ``sampler``, ``backend`` (``"auto"``: compiled loops if
     numba is installed, else numpy; identical results), and everything
     :class:`uam.CentralizedMergeEnv` takes (``n_aircraft``, ``sector``,
     ``traffic``, ``reward``, field overrides), checked the same way. Rendering
@@ -77,9 +90,12 @@ class MergeVectorEnv(CentralizedVectorEnv):
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
         backend: str = "auto",
         render_mode: str | None = None,
+        sampler: str = "batched",
         **kwargs: Any,
     ):
         check_vector_arguments(num_envs, autoreset_mode, render_mode)
+        check(sampler in SAMPLERS, "sampler", f"one of {list(SAMPLERS)}", sampler)
+        self.sampler = sampler
         observation = kwargs.pop("observation", "paper")
         check(
             isinstance(observation, str) and observation in OBSERVATIONS,
@@ -100,11 +116,25 @@ class MergeVectorEnv(CentralizedVectorEnv):
         n = self.n_aircraft = self.traffic.n_aircraft
         sim = BatchSim(self.sector, n, int(num_envs), backend=backend)
         self._bind(sim, CentralizedStep(sim, self.reward_params, observation), num_envs, autoreset_mode)
+        self._rng: np.random.Generator | None = None  # the batched sampler's generator
+        self._batch = None  # its drawn scenarios not flown yet: (ScenarioBatch, next index)
+        self._block = max(int(num_envs), 64)
 
     # -- episodes ----------------------------------------------------------
 
     def _load(self, rows: np.ndarray, scenarios: list[Scenario] | None) -> None:
         drawn = scenarios is None
+        if drawn and self.sampler == "batched":
+            k = rows.size
+            if self._batch is None or len(self._batch[0]) - self._batch[1] < k:
+                if self._rng is None:
+                    self._rng, _ = np_random()
+                self._batch = (sample_batch(self._rng, max(self._block, k), self.traffic, self.sector), 0)
+            batch, i = self._batch
+            self.sim.load_batch(rows, batch, np.arange(i, i + k))
+            self._batch = (batch, i + k)
+            self.step_fn.clear(rows)
+            return
         if drawn:
             scenarios = []
             for r in rows.tolist():
@@ -115,6 +145,18 @@ class MergeVectorEnv(CentralizedVectorEnv):
         self.step_fn.clear(rows)
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
+        if self.sampler == "batched":
+            check(
+                seed is None or (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool)),
+                "seed",
+                "None or an int (sampler='batched' draws every sub-env's episodes from one generator; "
+                "seeds per sub-env need sampler='per-env')",
+                seed,
+            )
+            if seed is not None:
+                self._rng, _ = np_random(int(seed))
+                self._batch = None
+            seed = None
         rows, scenarios = reset_rows(self._rngs, seed, options)
         for sc in scenarios or ():
             check(

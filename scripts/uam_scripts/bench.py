@@ -79,7 +79,14 @@ def main(argv=None) -> None:
             if b <= 256:
                 s = bench_vector("uam/Merge-v0", b, max(2, n // 4), "sync")
                 rows.append((f"make_vec B = {b}: uam/Merge-v0 sync", f"{s:,.0f} env-steps/s ({s / c:.3f}x CartPole)"))
-            if b == 256:  # the real-dynamics paths beside the paper's, same run
+            if b == 256:  # the per-env sampler (the trainers') and the real-dynamics paths, same run
+                u, ac = bench_vector_aircraft("uam/Merge-v0", b, n * 2, "vector_entry_point", sampler="per-env")
+                rows.append(
+                    (
+                        f"make_vec B = {b}: uam/Merge-v0 vector_entry_point, sampler='per-env'",
+                        f"{u:,.0f} env-steps/s ({u / c:.3f}x CartPole), {ac:,.0f} aircraft-steps/s",
+                    )
+                )
                 for label, kw in dynamics_paths():
                     u, ac = bench_vector_aircraft("uam/Merge-v0", b, n * 2, "vector_entry_point", **kw)
                     rows.append(

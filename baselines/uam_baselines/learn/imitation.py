@@ -430,8 +430,11 @@ def train_imitation(
     stream = cfg.env == "stream"
     expert = make_expert(cfg.expert, expert_obs, STREAM if stream else MERGE, SectorParams(accel=cfg.accel))
     env_kwargs = cfg.env_kwargs
-    vec_cls = MergeStreamVectorEnv if stream else MergeVectorEnv
-    venv = vec_cls(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+    if stream:
+        venv = MergeStreamVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+    else:  # episodes per sub-env, as when the shipped policies were trained
+        kw = {**cfg.env_arguments(), "observation": expert_obs}
+        venv = MergeVectorEnv(num_envs=cfg.n_envs, sampler="per-env", **kw)
     dim = observation_size(cfg.observation, cfg.n_aircraft)
     n_act = venv.single_action_space.n
     data = _Dataset(cfg.max_samples, dim, n_act)

@@ -27,11 +27,12 @@ class MergeSB3VecEnv(VecEnv):
     """``num_envs`` episodes of ``uam/Merge-v0`` on the batched core, as an SB3 VecEnv.
 
     Keywords are :class:`uam.vector.MergeVectorEnv`'s (``n_aircraft``,
-    ``traffic``, field overrides, ``backend``...).
+    ``traffic``, field overrides, ``backend``...). Its episodes are drawn per sub-env
+    (``sampler="per-env"``): SB3's per-env seeds, and the recipes give the shipped policies.
     """
 
     def __init__(self, num_envs: int, **env_kwargs: Any):
-        self.venv = MergeVectorEnv(num_envs=num_envs, **env_kwargs)
+        self.venv = MergeVectorEnv(num_envs=num_envs, **{"sampler": "per-env", **env_kwargs})
         super().__init__(num_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._actions: np.ndarray | None = None
 
