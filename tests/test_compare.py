@@ -49,6 +49,7 @@ def test_same_seed_same_table_across_workers(tmp_path):
     assert a["summaries"] != c["summaries"]
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray at a time: two side by side starve each other
 def test_ray_backend_matches_local(tmp_path):
     pytest.importorskip("ray")
     ctls = ["mvp", "ppo"]

@@ -151,6 +151,7 @@ def test_local_seeds_are_single_runs_with_a_summary(local_run, tmp_path):
     }
 
 
+@pytest.mark.xdist_group("ray")  # one local Ray at a time: two side by side starve each other
 def test_ray_backend_same_files_and_numbers(local_run, tmp_path, monkeypatch, capsys):
     pytest.importorskip("ray")
     monkeypatch.delenv("RAY_ADDRESS", raising=False)  # a Ray started here (2 CPUs), not a cluster
