@@ -207,6 +207,16 @@ def test_uam_capacity_tiny_sweep(tmp_path):
     assert "| FCFS |" in r.stdout and "Capacity" in r.stdout
 
 
+def test_uam_capacity_pairs_against_the_first_flown_without_fcfs(tmp_path):
+    """A sweep of rules other than FCFS (a user's own selection) needs no --reference."""
+    out = tmp_path / "cap"
+    args = ["--controllers", "mvp", "none", "--demands", "60", "--hours", "1", "--horizon", "200"]
+    r = cli("capacity", *args, "--slots", "10", "--geometries", "figure2", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    with open(out / "paired.csv") as f:
+        assert {row["reference"] for row in csv.DictReader(f)} == {"mvp"}
+
+
 @pytest.mark.parametrize(
     "flags, needle",
     [

@@ -100,7 +100,11 @@ def main(argv=None) -> None:
         metavar="PRESET",
         help=f"a mixed airspace, one of {', '.join(VEHICLE_PRESETS)} (uam.vehicles); omitted: the paper's one vehicle",
     )
-    p.add_argument("--reference", default="fcfs", help="controller the delays are paired against")
+    p.add_argument(
+        "--reference",
+        default=None,
+        help="controller the delays are paired against (default: fcfs if flown, else the first flown)",
+    )
     p.add_argument(
         "--quick",
         action="store_true",
@@ -130,6 +134,8 @@ def main(argv=None) -> None:
     if len(set(demands)) != len(demands):
         p.error(f"--demands must be distinct; got {demands}")
     labels = preload_policies(p, a.policy, a.label)
+    if a.reference is None:
+        a.reference = "fcfs" if "fcfs" in ctls else ctls[0]
     if a.reference not in ctls:
         p.error(f"--reference must be one of the flown controllers {ctls}; got {a.reference!r}")
 
