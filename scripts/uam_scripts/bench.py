@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from uam_baselines.flags import Parser, positive_int
 from uam_baselines.report.bench import (
+    bench_bluesky,
     bench_centralized,
     bench_core,
     bench_no_controller,
@@ -42,6 +43,12 @@ def main(argv=None) -> None:
         help="also PPO training steps/s of the paper recipe, the fast recipe and the fast recipe on CartPole-v1",
     )
     p.add_argument("--stream", action="store_true", help="also 100 simulated hours of FCFS in the stream")
+    p.add_argument(
+        "--bluesky",
+        action="store_true",
+        help="also FCFS on 500 episodes (100 with --quick) in the core and in BlueSky with 1 and 2 processes "
+        "(the bluesky extra)",
+    )
     p.add_argument("--quick", action="store_true", help="fewer steps")
     a = p.parse_args(argv)
     f = 0.2 if a.quick else 1.0
@@ -95,6 +102,20 @@ def main(argv=None) -> None:
                             f"{u:,.0f} env-steps/s ({u / c:.3f}x CartPole), {ac:,.0f} aircraft-steps/s",
                         )
                     )
+    if a.bluesky:
+        try:
+            import bluesky  # noqa: F401
+        except ImportError:
+            p.error("--bluesky needs the bluesky extra: pip install 'uam-merge[bluesky]'")
+        res = bench_bluesky(100 if a.quick else 500)
+        core = res[0]["rate"]
+        for r in res:
+            rows.append(
+                (
+                    f"FCFS, {r['episode_seconds']:,.0f} episode-seconds in {r['sim']}, {r['workers']} worker(s)",
+                    f"{r['seconds']:,.1f} s, {r['rate']:,.0f} episode-seconds/s ({r['rate'] / core:.4f}x the core)",
+                )
+            )
     if a.recipes:
         r = bench_ppo_recipes(a.ppo_steps * 2)
         base = next(iter(r.values()))

@@ -25,7 +25,7 @@ from uam.scenario import sample_scenarios, traffic_preset
 from uam.vehicles import with_vehicles
 from uam_baselines.controllers.rules import NoAction
 from uam_baselines.evaluation.evaluate import evaluate
-from uam_baselines.evaluation.runner import run_pool
+from uam_baselines.evaluation.runner import Condition, run_conditions, run_pool
 from uam_baselines.report.capacity import CapacityPoint, run_point_task
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "bench_vector_aircraft",
     "bench_ppo_recipes",
     "bench_stream",
+    "bench_bluesky",
 ]
 
 
@@ -229,3 +230,21 @@ def bench_stream(hours: int = 100, demand: float = 900.0, slots: int = 10, worke
     wall = time.perf_counter() - t
     m = stream_metrics(recs, SectorParams())
     return {"seconds": wall, "sector_hours": m["hours"], "flight_hours": m["flight_hours"], "aircraft": m["aircraft"]}
+
+
+def bench_bluesky(episodes: int = 500, workers: tuple[int, ...] = (1, 2), controller: str = "fcfs") -> list[dict]:
+    """Wall time of ``episodes`` training-distribution episodes (seed 2023) flown by
+    ``controller`` through ``uam-compare``'s own path (:func:`run_conditions`): in the core
+    with one worker, then in BlueSky (the ``bluesky`` extra) with each number of ``workers``
+    (one BlueSky process each, its start-up included). Rows: sim, workers, seconds,
+    episode-seconds flown (the sum of the episodes' lengths) and episode-seconds per second."""
+    rows = []
+    runs = [("core", 1)] + [("bluesky", w) for w in workers]
+    for sim, w in runs:
+        cond = Condition(seed=2023, episodes=episodes, sim=sim)
+        t = time.perf_counter()
+        (recs,) = run_conditions([controller], [cond], workers=w, progress=False)
+        wall = time.perf_counter() - t
+        flown = float(sum(r["length"] for r in recs))
+        rows.append({"sim": sim, "workers": w, "seconds": wall, "episode_seconds": flown, "rate": flown / wall})
+    return rows
