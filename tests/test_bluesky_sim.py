@@ -67,6 +67,18 @@ def test_no_bluesky_says_how_to_install(monkeypatch, capsys, tmp_path, sims):
         evaluate(make_controller("fcfs"), [scenario()], sim="bluesky")
 
 
+def test_bench_without_bluesky_says_how_to_install_before_any_benchmark(monkeypatch, capsys):
+    from uam_scripts import bench
+
+    monkeypatch.setattr(bench, "available", lambda: False)
+    monkeypatch.setattr(bench, "bench_core", lambda *a: pytest.fail("a benchmark ran before the check"))
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--bluesky", "--quick"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "pip install 'uam-merge[bluesky]'" in err
+
+
 def test_config_refuses_bad_values():
     with pytest.raises(ValueError, match="BlueSkyConfig.spacing"):
         BlueSkyConfig(spacing=100.0)

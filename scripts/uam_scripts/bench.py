@@ -10,6 +10,7 @@ uam-bench --stream   # plus 100 one-hour streams of FCFS at 900 aircraft/h on tw
 from __future__ import annotations
 
 from uam_baselines.flags import Parser, positive_int
+from uam_baselines.integrations.bluesky_sim import available
 from uam_baselines.report.bench import (
     bench_bluesky,
     bench_centralized,
@@ -51,6 +52,8 @@ def main(argv=None) -> None:
     )
     p.add_argument("--quick", action="store_true", help="fewer steps")
     a = p.parse_args(argv)
+    if a.bluesky and not available():
+        p.error("--bluesky needs the bluesky extra: pip install 'uam-merge[bluesky]'")
     f = 0.2 if a.quick else 1.0
     rows = [("core (MergeSim), random commands", f"{bench_core(int(100_000 * f)):,.0f} steps/s")]
     rows.append(("uam/Merge-v0 (centralized), random actions", f"{bench_centralized(int(100_000 * f)):,.0f} steps/s"))
@@ -103,10 +106,6 @@ def main(argv=None) -> None:
                         )
                     )
     if a.bluesky:
-        try:
-            import bluesky  # noqa: F401
-        except ImportError:
-            p.error("--bluesky needs the bluesky extra: pip install 'uam-merge[bluesky]'")
         res = bench_bluesky(100 if a.quick else 500)
         core = res[0]["rate"]
         for r in res:
