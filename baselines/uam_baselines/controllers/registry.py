@@ -96,6 +96,18 @@ CONTROLLERS = {
     "tbs-defer": Entry(
         "TBS (deferred commands)", "rule", None, "TimeBased", "cleared+type", (("defer", True), ("min_gap", 100.0))
     ),
+    # tbs-defer with twice the headway at the merge: what BlueSky's bank-limited turns need (its
+    # aircraft swing wide of a 90-degree turn and lose separation just past the merge); chosen on
+    # 300 BlueSky episodes of seed 7 at 1 m/s^2 (headway 2, 3, 4 s x margin 40, 100, 160 m;
+    # docs/bluesky.md)
+    "tbs-spaced": Entry(
+        "TBS (deferred, 4 s headway)",
+        "rule",
+        None,
+        "TimeBased",
+        "cleared+type",
+        (("defer", True), ("min_gap", 100.0), ("headway", 4.0)),
+    ),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),
@@ -104,6 +116,7 @@ CONTROLLERS = {
     "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
     "tbs-dagger": Entry("DAgger of TBS (1 m/s^2)", "policy", "tbs_dagger"),
     "tbs-defer-dagger": Entry("DAgger of TBS-defer (1 m/s^2, randomized)", "policy", "tbs_defer_dagger"),
+    "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
 }
