@@ -232,3 +232,16 @@ def test_a_signal_inside_bluesky_is_held_not_lost():
     finally:
         signal.signal(signal.SIGINT, before)
     assert reached
+
+
+def test_tbs_spaced_flies_the_episodes_the_schedules_lose_in_bluesky():
+    """At 1 m/s^2, episodes of seed 2023 that TBS and tbs-defer both lose in BlueSky (a follower
+    from a 90-degree turn just past the merge; docs/bluesky.md): tbs-spaced's 4 s headway flies them."""
+    pytest.importorskip("bluesky")
+    sector = SectorParams(accel=1.0)
+    scen = [sample_scenario(np.random.default_rng([2023, k]), TrafficParams()) for k in (81, 93, 101, 126, 136)]
+    kw = {"accel": 1.0}
+    lost = [not r["success"] for r in evaluate(make_controller("tbs-defer", sector=sector), scen, kw, sim="bluesky")]
+    assert sum(lost) >= 3
+    won = [r["success"] for r in evaluate(make_controller("tbs-spaced", sector=sector), scen, kw, sim="bluesky")]
+    assert all(won)

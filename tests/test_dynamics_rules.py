@@ -127,6 +127,24 @@ def test_the_learned_controller_for_real_dynamics_loads_from_its_card_and_flies_
     assert s >= 0.7  # 81.9 % on 1000; tbs-dagger 3.4 %
 
 
+def test_the_stream_counterpart_loads_from_its_card_and_flies_continuous_operations_at_1_m_s2():
+    """stream-tbs-defer (the DAgger of tbs-defer in the stream at 1 m/s^2) flies a
+    stream at 700/h (20 minutes), tbs-defer's capacity, beside tbs-defer on the same stream."""
+    from uam.metrics import stream_metrics
+    from uam_baselines.report.capacity import CapacityPoint, run_point
+
+    ctl = make_controller("stream-tbs-defer", env="uam/MergeStream-v0")
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    got = {}
+    for name in ("stream-tbs-defer", "tbs-defer"):
+        recs = run_point(CapacityPoint(name, "figure2", 10, 700.0, 11, 1, 1200.0, 1.0))
+        got[name] = stream_metrics(recs, uam.SectorParams(accel=1.0))
+    learned, rule = got["stream-tbs-defer"], got["tbs-defer"]
+    assert learned["aircraft"] == rule["aircraft"] >= 200  # the same stream
+    assert learned["losses"] == 0 == rule["losses"]  # 0 in 3 hours at 700/h on the card's sweep
+    assert learned["mean_delay"] < 0 and abs(learned["mean_delay"] - rule["mean_delay"]) < 2.0
+
+
 def _state(speed, cleared, accel):
     n = len(speed)
     one = np.ones((1, n))
