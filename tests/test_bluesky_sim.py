@@ -53,6 +53,14 @@ def test_bad_sim_exits_2_naming_the_flag(capsys, tmp_path, sims):
     assert not (tmp_path / "o").exists()
 
 
+def test_sim_without_a_value_names_the_flag_and_its_values(capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        compare_script.main(["--sim", "--controllers", "fcfs", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--sim" in err and "'core'" in err and "'bluesky'" in err
+
+
 @pytest.mark.parametrize("sims", [["bluesky"], ["core", "bluesky"]])
 def test_no_bluesky_says_how_to_install(monkeypatch, capsys, tmp_path, sims):
     monkeypatch.setattr(compare_script, "available", lambda: False)

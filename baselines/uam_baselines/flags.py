@@ -62,6 +62,13 @@ class Parser(argparse.ArgumentParser):
         super().__init__(description=description, **kw)
 
     def error(self, message: str):  # type: ignore[override]
+        # "argument --sim: expected one argument": say what the flag takes when it has choices
+        m = re.match(r"argument (\S+): expected (?:at least )?one argument", message)
+        if m:
+            for action in self._actions:
+                if m.group(1) in action.option_strings and action.choices is not None:
+                    message += f" (choose from {', '.join(repr(str(c)) for c in action.choices)})"
+                    break
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
