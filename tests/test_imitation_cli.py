@@ -232,3 +232,34 @@ def test_init_from_mismatch_exits_2_naming_the_flag(dagger, tmp_path, capsys, mo
     assert e.value.code == 2, err[-2000:]
     assert len(lines) == 1 and "--init-from" in lines[0], err
     assert not (tmp_path / "r").exists(), "created files before failing"
+
+
+@pytest.mark.parametrize("accel", [None, 1.0])
+def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, tmp_path, monkeypatch, accel):
+    """python -m uam_scripts.ship into a stand-in pretrained folder: the model, the curve and the
+    card, whose evaluation is the one flown under the card's acceleration (None: instant)."""
+    import shutil
+
+    from uam.metrics import summarize
+    from uam_baselines.policies.cards import read_card, write_card
+    from uam_scripts import ship
+
+    run = tmp_path / "run"
+    shutil.copytree(dagger, run)
+    card = read_card(run / "card.json")
+    if accel is not None:
+        card["env_kwargs"] = {**card["env_kwargs"], "accel": accel}
+        write_card(run / "card.json", card)
+    monkeypatch.setattr(ship, "PRETRAINED", tmp_path / "pretrained")
+    (tmp_path / "pretrained").mkdir()
+    ship.main(["--run", str(run), "--name", "mine", "--episodes", "40", "--workers", "1"])
+    for f in ("mine.zip", "mine.json", "mine.evaluations.csv"):
+        assert (tmp_path / "pretrained" / f).exists(), f
+    shipped = read_card(tmp_path / "pretrained" / "mine.json")
+    ev = shipped["evaluation"]
+    assert shipped["shipped_model"] == "best_model" and ev["episodes"] == 40 and ev["accel"] == accel
+    # the same episodes flown here, under the card's dynamics, give the card's figures
+    ctl = make_controller(str(tmp_path / "pretrained" / "mine.zip"))
+    kw = {"accel": accel} if accel is not None else {}
+    want = summarize(evaluate(ctl, uam.sample_scenarios(2023, 40), env_kwargs={**ctl.env_kwargs, **kw}))
+    assert ev["success_rate"] == want["success_rate"] and ev["mean_length"] == want["mean_length"]
