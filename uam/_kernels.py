@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "step", "observe", "reward"]
+__all__ = ["AVAILABLE", "step", "observe", "reward", "load", "start"]
 
 WAITING, ACTIVE, LEFT, COLLIDED = 0, 1, 2, 3
 
@@ -265,6 +265,44 @@ def fold(actions, deltas, slot, delta, valid, inactive, bo, f):
             delta[b] = 0
             valid[b] = True
             inactive[b] = False
+
+
+@_jit
+def load(rows, angle, ux, uy, arrival, speeds, blocked, start_progress, f, bo, status, n_commands, route_angle, time,
+         next_arrival, arrival_pad, ri, rb):  # fmt: skip
+    """``BatchSim._load_rows``'s assignments for rows ``rows`` (each input ``(len(rows), N)``): the
+    episodes' fields, then the rows cleared to t = 0 with nobody in the sector (``_clear``)."""
+    n = status.shape[1]
+    for k in range(rows.size):
+        b = rows[k]
+        for i in range(n):
+            route_angle[b, i] = angle[k, i]
+            f[F_ANGLE_NORM, b, i] = angle[k, i] / 180.0 - 1.0
+            f[F_UX, b, i] = ux[k, i]
+            f[F_UY, b, i] = uy[k, i]
+            f[F_ARRIVAL, b, i] = arrival[k, i]
+            arrival_pad[b, i] = arrival[k, i]
+            f[F_ENTRY_SPEED, b, i] = speeds[k, i]
+            bo[B_BLOCKED, b, i] = blocked[k, i]
+            f[F_START, b, i] = start_progress[k, i]
+            status[b, i] = WAITING
+            bo[B_ACTIVE, b, i] = False
+            f[F_PROGRESS, b, i] = 0.0
+            f[F_SPEED, b, i] = 0.0
+            f[F_CLEARED, b, i] = 0.0
+            f[F_ENTERED, b, i] = math.nan
+            f[F_EXITED, b, i] = math.nan
+            n_commands[b, i] = 0
+            bo[B_LEFT, b, i] = False
+            bo[B_ARRIVED, b, i] = False
+            bo[B_COLLIDED, b, i] = False
+        time[b] = 0.0
+        ri[I_STEPS, b] = 0
+        ri[I_N_ARRIVED, b] = 0
+        rb[R_TERMINATED, b] = False
+        rb[R_SUCCESS, b] = False
+        rb[R_COLLISION, b] = False
+        next_arrival[b] = arrival_pad[b, 0]
 
 
 @_jit

@@ -311,18 +311,29 @@ class BatchSim:
         vehicle-type arrays (``None``: the sector's own vehicle)."""
         n = self.n
         theta = np.deg2rad(angle)
-        self.route_angle[rows] = angle
-        self.angle_norm[rows] = angle / 180.0 - 1.0  # the paper's [0, 360] -> [-1, 1]
-        self.ux[rows] = np.cos(theta)
-        self.uy[rows] = np.sin(theta)
-        self.arrival_times[rows] = arrival
-        self._arrival_pad[rows, :n] = self.arrival_times[rows]
-        self.entry_speeds[rows] = speeds
-        self.blocked[rows] = blocked
-        self.start_progress[rows] = start
-        self._load_types(rows, types)
-        self._clear(rows)
-        self.next_arrival[rows] = self._arrival_pad[rows, 0]
+        if self.backend == "numba":  # the same assignments, compiled (uam._kernels.load)
+            shape = (rows.size, n)
+            K.load(rows, np.ascontiguousarray(angle, dtype=float), np.cos(theta), np.sin(theta),
+                   np.broadcast_to(np.asarray(arrival, dtype=float), shape),
+                   np.broadcast_to(np.asarray(speeds, dtype=float), shape),
+                   np.broadcast_to(np.asarray(blocked, dtype=bool), shape),
+                   np.broadcast_to(np.asarray(start, dtype=float), shape),
+                   self.floats, self.flags, self.status, self.n_commands, self.route_angle, self.time,
+                   self.next_arrival, self._arrival_pad, self.counts, self.ends)  # fmt: skip
+            self._load_types(rows, types)
+        else:
+            self.route_angle[rows] = angle
+            self.angle_norm[rows] = angle / 180.0 - 1.0  # the paper's [0, 360] -> [-1, 1]
+            self.ux[rows] = np.cos(theta)
+            self.uy[rows] = np.sin(theta)
+            self.arrival_times[rows] = arrival
+            self._arrival_pad[rows, :n] = self.arrival_times[rows]
+            self.entry_speeds[rows] = speeds
+            self.blocked[rows] = blocked
+            self.start_progress[rows] = start
+            self._load_types(rows, types)
+            self._clear(rows)
+            self.next_arrival[rows] = self._arrival_pad[rows, 0]
         if self.backend == "numba":
             K.start(rows, self.floats, self.flags, self.status, self.time, self.next_arrival, self._arrival_pad,
                     self.counts, self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
