@@ -170,3 +170,21 @@ def test_sb3_trainers_keep_the_per_env_streams():
     from uam_baselines.learn.vec import MergeSB3VecEnv
 
     assert MergeSB3VecEnv(2).venv.sampler == "per-env"
+
+
+def test_batched_vector_env_pickles_and_copies_mid_run():
+    import copy
+    import pickle
+
+    envs = gymnasium.make_vec("uam/Merge-v0", num_envs=4)
+    envs.reset(seed=1)
+    envs.action_space.seed(1)
+    for _ in range(200):
+        envs.step(envs.action_space.sample())
+    twins = [pickle.loads(pickle.dumps(envs)), copy.deepcopy(envs)]
+    a = np.zeros(4, dtype=np.int64)
+    for _ in range(150):  # across autoresets: the copies draw the same next episodes
+        want = envs.step(a)[0]
+        for t in twins:
+            np.testing.assert_array_equal(t.step(a)[0], want)
+    assert [t.sim.scenarios[0] for t in twins] == [envs.sim.scenarios[0]] * 2
