@@ -263,3 +263,25 @@ def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, t
     kw = {"accel": accel} if accel is not None else {}
     want = summarize(evaluate(ctl, uam.sample_scenarios(2023, 40), env_kwargs={**ctl.env_kwargs, **kw}))
     assert ev["success_rate"] == want["success_rate"] and ev["mean_length"] == want["mean_length"]
+
+
+def test_a_caught_signal_stops_the_fit_at_once():
+    """Ctrl-C during a round's fit stops after the current minibatch (a stream round's fit and
+    evaluation took minutes, and the signal waited for both)."""
+    from types import SimpleNamespace
+
+    import torch
+    from sb3_contrib import MaskablePPO
+
+    from uam_baselines.learn import imitation
+
+    env = uam.CentralizedMergeEnv(n_aircraft=3)
+    policy = MaskablePPO("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, seed=0).policy
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    data = imitation._Dataset(1000, 9, 7)
+    rng = np.random.default_rng(0)
+    data.add(rng.uniform(-1, 1, (256, 9)).astype(np.float32), np.ones((256, 7), bool), rng.integers(7, size=256),
+             np.ones(256, np.float32))  # fmt: skip
+    cfg = imitation.ImitationConfig(n_aircraft=3, batch_size=32, n_epochs=4, max_updates=20)
+    assert imitation._fit(policy, opt, data, cfg, rng, SimpleNamespace(signum=None)) == 20
+    assert imitation._fit(policy, opt, data, cfg, rng, SimpleNamespace(signum=2)) == 0

@@ -348,15 +348,20 @@ def _card(cfg: ImitationConfig, dim: int, n_act: int, expert_obs: str) -> dict[s
     }
 
 
-def _fit(policy, opt, data: _Dataset, cfg: ImitationConfig, rng: np.random.Generator) -> None:
-    """Fit the actor to the aggregated data set by weighted, masked cross-entropy."""
+def _fit(policy, opt, data: _Dataset, cfg: ImitationConfig, rng: np.random.Generator, stop=None) -> int:
+    """Fit the actor to the aggregated data set by weighted, masked cross-entropy; returns the
+    minibatches done (fewer once ``stop`` has caught a signal: a Ctrl-C stops after this update)."""
     import torch
 
     policy.set_training_mode(True)
     n_batches = max(1, cfg.n_epochs * data.size // cfg.batch_size)
     if cfg.max_updates:
         n_batches = min(n_batches, cfg.max_updates)
+    done = 0
     for _ in range(n_batches):
+        if stop is not None and stop.signum is not None:
+            break
+        done += 1
         j = rng.integers(data.size, size=cfg.batch_size)
         dist = policy.get_distribution(torch.as_tensor(data.obs[j]), action_masks=data.mask[j])
         w = torch.as_tensor(data.w[j])
@@ -365,6 +370,7 @@ def _fit(policy, opt, data: _Dataset, cfg: ImitationConfig, rng: np.random.Gener
         loss.backward()
         opt.step()
     policy.set_training_mode(False)
+    return done
 
 
 def _loss_weights(o: np.ndarray, expert_obs: str, cfg: ImitationConfig) -> np.ndarray:
@@ -496,7 +502,9 @@ def train_imitation(
                     bar.update(cfg.n_envs)
             if stop.signum is not None:
                 break
-            _fit(policy, opt, data, cfg, rng)
+            _fit(policy, opt, data, cfg, rng, stop)
+            if stop.signum is not None:  # the round's evaluation (minutes in the stream) is skipped
+                break
             done_rounds = k + 1
             te = time.time()
             s = _evaluation(SB3Centralized(model, True, env_kwargs=env_kwargs), scen, cfg)
