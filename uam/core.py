@@ -285,8 +285,7 @@ class BatchSim:
               f"{batch.routes.shape[1]} aircraft")  # fmt: skip
         arrays = None
         if batch.vehicles is not None:
-            s = self.sector
-            per_type = np.array([[t.v_min, t.v_max, t.step_change(s), t.separation(s)] for t in batch.types])
+            per_type = np.array([self._type_values(t) for t in batch.types])
             arrays = tuple(per_type[batch.vehicles[index], q] for q in range(4))
         blocked = False if batch.blocked is None else batch.blocked[index]
         self._load_rows(rows, batch.routes[index], batch.arrival_times[index], batch.entry_speeds[index],
@@ -297,13 +296,15 @@ class BatchSim:
     def _type_arrays(self, types: list[list]) -> tuple[np.ndarray, ...]:
         """(v_low, v_high, dv_max, sep_radius), each (rows, N), of each row's vehicle types
         (None: the sector's own vehicle)."""
-        s, own = self.sector, self._own_type
-
-        def values(t):
-            return own if t is None else (t.v_min, t.v_max, t.step_change(s), t.separation(s))
-
-        per = np.array([[values(t) for t in row] for row in types])
+        per = np.array([[self._type_values(t) for t in row] for row in types])
         return tuple(per[:, :, q] for q in range(4))
+
+    def _type_values(self, t) -> tuple[float, float, float, float]:
+        """(v_low, v_high, dv_max, sep_radius) of vehicle type ``t`` in this sector (None: its own)."""
+        if t is None:
+            return self._own_type
+        s = self.sector
+        return (t.v_min, t.v_max, t.step_change(s), t.separation(s))
 
     def _load_rows(self, rows, angle, arrival, speeds, blocked, start, types) -> None:
         """Rows ``rows`` start the episodes given as arrays (:meth:`load` and :meth:`load_batch`):
