@@ -19,6 +19,8 @@ SHORT = [
     "4096",
     "--n-steps",
     "512",
+    "--batch-size",  # a short run's few large minibatches: what these tests check is not the recipe
+    "512",
     "--eval-freq",
     "2048",
     "--eval-episodes",

@@ -9,11 +9,14 @@ the number of workers.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from multiprocessing import forkserver
 
 import numpy as np
 
@@ -239,16 +242,45 @@ def run_pool(tasks, collect: Callable[[int, list], None], workers: int, fn: Call
     # forkserver: workers start from a clean process, never a fork of one whose
     # torch/OpenMP thread pools are already running (a fork of those can hang)
     ctx = multiprocessing.get_context("forkserver")
-    pool = ctx.Pool(processes=min(workers, len(tasks)), initializer=_init_pool_worker)
+    # the server imports the evaluator (numpy, numba's kernels) once and the workers of this and
+    # later pools fork from it instead of importing it anew; torch stays out of it (a policy's
+    # worker imports it: forking workers from a server holding torch lost Ctrl-C races, a worker
+    # outliving its parent). The list is read when the server starts (a process's first pool).
+    ctx.set_forkserver_preload([__name__, fn.__module__])
+    pool = None
     try:
+        with _interrupts_deferred():
+            pool = ctx.Pool(processes=min(workers, len(tasks)), initializer=_init_pool_worker)
         for i, recs in pool.imap_unordered(_indexed_task, [(i, t, fn) for i, t in enumerate(tasks)]):
             collect(i, recs)
     except BaseException:
-        pool.terminate()
-        pool.join()
+        if pool is not None:
+            pool.terminate()
+            pool.join()
         raise
     pool.close()
     pool.join()
+
+
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """SIGINT held back while a pool starts and delivered when it has (a Ctrl-C in those seconds
+    stops the pool that has started): a worker still starting when its parent has gone prints a
+    traceback. The forkserver (started here the first time) inherits SIGINT ignored, since it
+    imports its preload before it installs its own handlers. Main thread only (elsewhere, as is)."""
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        handler = signal.signal(signal.SIGINT, signal.SIG_IGN)  # blocked: a Ctrl-C now stays pending
+        try:
+            forkserver.ensure_running()
+        finally:
+            signal.signal(signal.SIGINT, handler)
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _run_ray(tasks, collect: Callable[[int, list], None], workers: int, address: str | None) -> None:

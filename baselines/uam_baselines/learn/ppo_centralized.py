@@ -26,7 +26,8 @@ RECIPES: dict[str, dict] = {
         vec_env="batched",
         n_envs=64,
         n_steps=128,
-        batch_size=1024,
+        batch_size=4096,
+        learning_rate=1e-3,
         n_epochs=10,
         total_timesteps=2_000_000,
         eval_freq=65_536,
@@ -36,8 +37,10 @@ RECIPES: dict[str, dict] = {
     ),
 }
 """Named recipes (``--recipe``): ``paper`` = Table 1 (the defaults); ``fast`` = many parallel
-episodes on the batched core with a large minibatch, the paper's other settings unchanged,
-ending at the first evaluation (1000 held-out scenarios) at >= 99 % success."""
+episodes on the batched core, two minibatches of 4096 per rollout at a learning rate of 1e-3
+(chosen over 1024-8192 and 3e-4-2e-3 on seeds 0-6; docs/performance.md), the paper's other
+settings unchanged, ending at the first evaluation (1000 held-out scenarios) at >= 99 % success
+that 1000 other held-out scenarios confirm."""
 
 
 @dataclass

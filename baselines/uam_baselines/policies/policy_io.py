@@ -368,6 +368,18 @@ def spaces_for(spec: PolicySpec):
     return env.observation_space(agent), env.action_space(agent)
 
 
+class _NoOptimizer:
+    """The optimizer of a policy built to fly: none. SB3 builds one in every policy's ``_build``,
+    and a ``torch.optim`` optimizer's first construction imports ``torch._dynamo`` (~2 s of a
+    command that only flies the policy); weights are loaded, never trained, here."""
+
+    def __init__(self, params, lr=None, **kwargs):
+        self.param_groups: list = []
+
+    def state_dict(self) -> dict:
+        return {"state": {}, "param_groups": []}
+
+
 def build_policy(spec: PolicySpec, observation_space=None, action_space=None):
     """A fresh SB3 policy of the architecture ``spec`` describes (CPU, evaluation mode).
 
@@ -395,6 +407,7 @@ def build_policy(spec: PolicySpec, observation_space=None, action_space=None):
         from stable_baselines3.common.policies import ActorCriticPolicy as cls
 
         kw["use_sde"] = False
+    kw["optimizer_class"] = _NoOptimizer  # a flown policy is never stepped (resuming builds SB3's own model)
     with torch.random.fork_rng(devices=[]):
         policy = cls(observation_space, action_space, lambda _: 0.0, **kw)
     policy = policy.to("cpu")
