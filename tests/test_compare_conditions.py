@@ -13,7 +13,7 @@ def _compare(tmp_path, name, *args):
     out = tmp_path / name
     r = subprocess.run(
         [sys.executable, "-m", "uam_scripts.compare", "--controllers", "none", "fcfs", "--episodes", "60"]
-        + ["--out", str(out), "--no-progress", *args],
+        + ["--workers", "1", "--out", str(out), "--no-progress", *args],  # one process: the flags are tested here
         capture_output=True,
         text=True,
         timeout=300,

@@ -173,6 +173,8 @@ def test_fine_tune_from_the_imitation_policy(dagger, tmp_path):
         "64",
         "--batch-size",
         "64",
+        "--lr",  # the paper's rate (the fast recipe's 1e-3 is for its minibatches of 4096)
+        "3e-4",
         "--eval-freq",
         "1024",
         "--eval-episodes",

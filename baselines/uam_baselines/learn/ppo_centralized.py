@@ -13,8 +13,6 @@ from uam.vehicles import VEHICLE_PRESETS, with_vehicles
 from uam_baselines.controllers.learned import SB3Centralized
 from uam_baselines.flags import accel_value, config_field, json_object
 from uam_baselines.learn.config import CONFIRM_SEED, EVAL_SEED, TARGET, PPOConfig
-from uam_baselines.learn.training import run_training
-from uam_baselines.learn.vec import MergeSB3VecEnv
 from uam_baselines.policies.cards import policy_card_entry, policy_files
 from uam_baselines.policies.policy_io import extractor_class, policy_spec, read_tensors
 
@@ -159,6 +157,8 @@ def make_vec_env(cfg: CentralizedConfig):
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
+    from uam_baselines.learn.vec import MergeSB3VecEnv  # SB3 (the train extra): a recipe is checked without it
+
     if cfg.vec_env == "batched":
         vec = VecMonitor(MergeSB3VecEnv(cfg.n_envs, **cfg.env_arguments()))
         vec.seed(cfg.seed)
@@ -192,6 +192,8 @@ def train_centralized(
 ) -> dict:
     """Train (see :func:`uam_baselines.learn.training.run_training` for the files written, resuming
     and interruption); returns the card (``status`` ``"done"`` or ``"interrupted"``)."""
+    from uam_baselines.learn.training import run_training  # SB3 (the train extra), imported when training starts
+
     vec = make_vec_env(cfg)
     init = cfg.initial_policy()
     net_arch, activation, extra = {"pi": list(cfg.net_arch), "vf": list(cfg.net_arch)}, "tanh", {}

@@ -26,6 +26,7 @@ from uam.vehicles import with_vehicles
 from uam_baselines.controllers.rules import NoAction
 from uam_baselines.evaluation.evaluate import evaluate
 from uam_baselines.evaluation.runner import Condition, run_conditions, run_pool
+from uam_baselines.learn.ppo_centralized import RECIPES, CentralizedConfig, make_vec_env
 from uam_baselines.report.capacity import CapacityPoint, run_point_task
 
 __all__ = [
@@ -187,8 +188,6 @@ def bench_ppo_recipes(steps: int = 65_536, seed: int = 0) -> dict[str, float]:
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
-
-    from uam_baselines.learn.ppo_centralized import RECIPES, CentralizedConfig, make_vec_env
 
     torch.set_num_threads(1)
     fast = RECIPES["fast"]
