@@ -59,8 +59,6 @@ from uam_baselines.learn.runs import (
     finish_run,
     save_atomic,
 )
-from uam_baselines.learn.training import set_torch_threads
-from uam_baselines.policies import slots
 from uam_baselines.policies.cards import policy_card_entry, read_card, write_card
 from uam_baselines.policies.policy_io import read_tensors
 
@@ -279,6 +277,8 @@ def _new_model(cfg: ImitationConfig):
     from sb3_contrib import MaskablePPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from uam_baselines.policies import slots  # torch: imported when a network is built, not to check flags
+
     if cfg.env == "stream":
         spaces = DummyVecEnv([lambda: MergeStreamEnv(**cfg.env_arguments())])
     else:
@@ -413,6 +413,8 @@ def train_imitation(
     the same ``evaluations.csv`` columns (plus :data:`IMITATION_COLUMNS`' own), best model,
     checkpoints, Ctrl-C and card."""
     import torch
+
+    from uam_baselines.learn.training import set_torch_threads  # SB3 (the train extra)
 
     set_torch_threads(1)
     out = Path(out_dir)
