@@ -93,7 +93,11 @@ def test_two_env_runners_export_a_policy_that_flies(tmp_path, capsys, local_ray)
     assert ctl.kind == "decentralized" and ctl.env_kwargs == {"k_intruders": 9} and ctl.name == "run@final"
     recs = evaluate(ctl, sample_scenarios(2023, 6))
     s = summarize(recs)
-    assert len(recs) == 6 and 0.0 <= s["success_rate"] <= 1.0 and np.isfinite(s["mean_crossing_time"])
+    assert len(recs) == 6 and 0.0 <= s["success_rate"] <= 1.0
+    # a crossing time when an episode was won (2000 steps of two env runners, not seeded to the
+    # step, may win none of six: CI saw it once)
+    assert np.isfinite(s["mean_crossing_time"]) == (s["success_rate"] > 0)
+    assert all(np.isfinite(r["return"]) for r in recs)
 
     # the exported weights are the trained module's: the final file's greedy actions are its actions
     import torch
