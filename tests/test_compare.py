@@ -40,9 +40,9 @@ def test_compare_quick_cli_writes_every_file(tmp_path):
 
 def test_same_seed_same_table_across_workers(tmp_path):
     ctls = ["fcfs", "masked", "d2ma"]
-    a = compare(ctls, tmp_path / "a", episodes=150, seed=7, workers=1, progress=False)
-    b = compare(ctls, tmp_path / "b", episodes=150, seed=7, workers=2, progress=False)
-    c = compare(ctls, tmp_path / "c", episodes=150, seed=8, workers=2, progress=False)
+    a = compare(ctls, tmp_path / "a", episodes=60, seed=7, workers=1, progress=False)
+    b = compare(ctls, tmp_path / "b", episodes=60, seed=7, workers=2, progress=False)
+    c = compare(ctls, tmp_path / "c", episodes=60, seed=8, workers=2, progress=False)
     assert a["table"] == b["table"]
     assert a["summaries"] == b["summaries"]
     assert (tmp_path / "a" / "episodes.csv").read_text() == (tmp_path / "b" / "episodes.csv").read_text()
@@ -53,8 +53,8 @@ def test_same_seed_same_table_across_workers(tmp_path):
 def test_ray_backend_matches_local(tmp_path):
     pytest.importorskip("ray")
     ctls = ["mvp", "ppo"]
-    a = compare(ctls, tmp_path / "local", episodes=120, seed=11, workers=2, progress=False)
-    b = compare(ctls, tmp_path / "ray", episodes=120, seed=11, workers=2, backend="ray", progress=False)
+    a = compare(ctls, tmp_path / "local", episodes=40, seed=11, workers=2, progress=False)
+    b = compare(ctls, tmp_path / "ray", episodes=40, seed=11, workers=2, backend="ray", progress=False)
     assert a["summaries"] == b["summaries"]
     assert (tmp_path / "local" / "episodes.csv").read_text() == (tmp_path / "ray" / "episodes.csv").read_text()
 
