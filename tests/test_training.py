@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -56,10 +57,16 @@ def _evals(out):
         return [{k: v for k, v in row.items() if k not in ("wall_time", "train_time")} for row in csv.DictReader(f)]
 
 
-@pytest.mark.parametrize("masked", [False, True], ids=["ppo", "masked"])
-def test_centralized_cli_writes_loadable_model(tmp_path, masked):
-    out = tmp_path / "run"
-    run("uam_scripts.train_centralized", "--out", str(out), *SHORT, *(["--masked"] if masked else []))
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    """One short PPO run (seed 3) that the files, seed and resume tests below share: each of them
+    trained its own first 4096 steps, 3.5 s of start-up apiece."""
+    out = tmp_path_factory.mktemp("ppo") / "run"
+    run("uam_scripts.train_centralized", "--out", str(out), *SHORT, "--seed", "3")
+    return out
+
+
+def _check_run_files(out: Path, masked: bool) -> None:
     for f in ("final_model.zip", "best_model.zip", "card.json", "evaluations.csv", "progress.csv"):
         assert (out / f).exists(), f
     assert list(out.glob("events.out.tfevents.*")), "no TensorBoard log"
@@ -75,10 +82,19 @@ def test_centralized_cli_writes_loadable_model(tmp_path, masked):
     assert [int(r["timesteps"]) for r in rows] == [2048, 4096]
 
 
-def test_centralized_same_seed_same_result(tmp_path):
-    a, b = tmp_path / "a", tmp_path / "b"
-    for out in (a, b):
-        run("uam_scripts.train_centralized", "--out", str(out), *SHORT, "--seed", "3")
+def test_centralized_cli_writes_loadable_model(ppo_run):
+    _check_run_files(ppo_run, masked=False)
+
+
+def test_masked_cli_writes_loadable_model(tmp_path):
+    out = tmp_path / "run"
+    run("uam_scripts.train_centralized", "--out", str(out), *SHORT, "--masked")
+    _check_run_files(out, masked=True)
+
+
+def test_centralized_same_seed_same_result(ppo_run, tmp_path):
+    a, b = ppo_run, tmp_path / "b"
+    run("uam_scripts.train_centralized", "--out", str(b), *SHORT, "--seed", "3")
     assert _evals(a) == _evals(b)
     pa = load_centralized(a / "final_model.zip").model.policy.state_dict()
     pb = load_centralized(b / "final_model.zip").model.policy.state_dict()
@@ -86,14 +102,14 @@ def test_centralized_same_seed_same_result(tmp_path):
         assert np.array_equal(pa[k].numpy(), pb[k].numpy()), k
 
 
-def test_centralized_resume_continues_step_count(tmp_path):
+def test_centralized_resume_continues_step_count(ppo_run, tmp_path):
     out = tmp_path / "run"
-    run("uam_scripts.train_centralized", "--out", str(out), *SHORT)
+    shutil.copytree(ppo_run, out)  # the shared run stays as it was for the other tests
     assert (out / "checkpoints" / "ckpt_4096_steps.zip").exists()
     args = [a if a != "4096" else "8192" for a in SHORT]
-    run("uam_scripts.train_centralized", "--out", str(out), *args, "--resume")
+    run("uam_scripts.train_centralized", "--out", str(out), *args, "--seed", "3", "--resume")
     card = json.loads((out / "card.json").read_text())
-    assert card["timesteps"] == 8192 and card["resumed_from"].endswith("ckpt_4096_steps.zip")
+    assert card["timesteps"] == 8192 and card["resumed_from"] == str(out / "checkpoints" / "ckpt_4096_steps.zip")
     assert [int(r["timesteps"]) for r in _evals(out)] == [2048, 4096, 6144, 8192]
 
 
@@ -106,22 +122,24 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
     assert r.returncode == 2 and "no checkpoint under" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.fixture(scope="module")
+def d2ma_run(tmp_path_factory):
+    """One short D2MA run that the files test and the resume test share."""
+    out = tmp_path_factory.mktemp("d2ma") / "run"
+    run("uam_scripts.train_decentralized", "--out", str(out), "--variant", "d2ma", "--steps", "4096", *DEC_SHORT)
+    return out
+
+
 @pytest.mark.parametrize(
     "variant, extra", [("d2ma", []), ("d2mav-a", []), ("d2ma", ["--team-reward"])], ids=["d2ma", "d2mav-a", "d2ma-team"]
 )
-def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
-    out = tmp_path / "run"
-    run(
-        "uam_scripts.train_decentralized",
-        *extra,
-        "--out",
-        str(out),
-        "--variant",
-        variant,
-        "--steps",
-        "4096",
-        *DEC_SHORT,
-    )
+def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra, request):
+    if variant == "d2ma" and not extra:
+        out = request.getfixturevalue("d2ma_run")  # the run the resume test continues
+    else:
+        out = tmp_path / "run"
+        args = ["--out", str(out), "--variant", variant, "--steps", "4096", *DEC_SHORT]
+        run("uam_scripts.train_decentralized", *extra, *args)
     card = json.loads((out / "card.json").read_text())
     assert card["status"] == "done" and card["variant"] == variant
     assert card["team_reward"] == bool(extra)
@@ -130,9 +148,9 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra):
     assert len(evaluate(ctl, uam.sample_scenarios(5, 4))) == 4
 
 
-def test_decentralized_resume(tmp_path):
+def test_decentralized_resume(d2ma_run, tmp_path):
     out = tmp_path / "run"
-    run("uam_scripts.train_decentralized", "--out", str(out), "--steps", "4096", *DEC_SHORT)
+    shutil.copytree(d2ma_run, out)  # the shared run stays as it was
     run("uam_scripts.train_decentralized", "--out", str(out), "--steps", "8192", "--resume", *DEC_SHORT)
     card = json.loads((out / "card.json").read_text())
     assert card["timesteps"] >= 8192 and card["resumed_from"]
