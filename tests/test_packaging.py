@@ -91,7 +91,8 @@ def test_wheel_in_fresh_venv_runs_compare_quick(wheel, tmp_path):
     for line in where.stdout.split():
         assert line.startswith(str(site)), where.stdout  # from the wheel, not the checkout
     r = subprocess.run(
-        [str(scripts / "uam-compare"), "--quick", "--no-progress", "--controllers", "fcfs", "ppo", "d2mav-a"],
+        [str(scripts / "uam-compare"), "--quick", "--no-progress", "--controllers", "fcfs", "ppo", "d2mav-a"]
+        + ["--workers", "1"],  # one process compiles the installed copy's kernels, not each worker
         capture_output=True,
         text=True,
         cwd=work,

@@ -82,6 +82,7 @@ def _check_run_files(out: Path, masked: bool) -> None:
     assert [int(r["timesteps"]) for r in rows] == [2048, 4096]
 
 
+@pytest.mark.xdist_group("ppo_run")  # one worker builds the shared run
 def test_centralized_cli_writes_loadable_model(ppo_run):
     _check_run_files(ppo_run, masked=False)
 
@@ -92,6 +93,7 @@ def test_masked_cli_writes_loadable_model(tmp_path):
     _check_run_files(out, masked=True)
 
 
+@pytest.mark.xdist_group("ppo_run")  # one worker builds the shared run
 def test_centralized_same_seed_same_result(ppo_run, tmp_path):
     a, b = ppo_run, tmp_path / "b"
     run("uam_scripts.train_centralized", "--out", str(b), *SHORT, "--seed", "3")
@@ -102,6 +104,7 @@ def test_centralized_same_seed_same_result(ppo_run, tmp_path):
         assert np.array_equal(pa[k].numpy(), pb[k].numpy()), k
 
 
+@pytest.mark.xdist_group("ppo_run")  # one worker builds the shared run
 def test_centralized_resume_continues_step_count(ppo_run, tmp_path):
     out = tmp_path / "run"
     shutil.copytree(ppo_run, out)  # the shared run stays as it was for the other tests
@@ -130,6 +133,7 @@ def d2ma_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.xdist_group("d2ma_run")  # one worker builds the shared run
 @pytest.mark.parametrize(
     "variant, extra", [("d2ma", []), ("d2mav-a", []), ("d2ma", ["--team-reward"])], ids=["d2ma", "d2mav-a", "d2ma-team"]
 )
@@ -148,6 +152,7 @@ def test_decentralized_cli_writes_loadable_model(tmp_path, variant, extra, reque
     assert len(evaluate(ctl, uam.sample_scenarios(5, 4))) == 4
 
 
+@pytest.mark.xdist_group("d2ma_run")  # one worker builds the shared run
 def test_decentralized_resume(d2ma_run, tmp_path):
     out = tmp_path / "run"
     shutil.copytree(d2ma_run, out)  # the shared run stays as it was
