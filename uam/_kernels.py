@@ -42,6 +42,11 @@ N_FLOATS = 18
 B_BLOCKED, B_ACTIVE, B_ON_ENTRY, B_ARRIVED, B_LEFT, B_COLLIDED = 0, 1, 2, 3, 4, 5
 R_TERMINATED, R_SUCCESS, R_COLLISION = 0, 1, 2
 I_STEPS, I_N_ARRIVED, I_N_ACTIVE, I_N_PAIRS = 0, 1, 2, 3
+# the fly-by turn (SectorParams.turn_bank): turn floats (3, B, N): heading (unit vector) and the
+# distance before the merge at which the turn starts; and (B, N) bool: steering for the exit point
+T_HX, T_HY, T_DIST = 0, 1, 2
+# BatchSim._prm: v_step, v_min, v_max, dt, L, L2, inner_boundary, dv; g tan(bank) (0: no turn model), substeps
+P_GTAN, P_SUBSTEPS = 8, 9
 
 
 @_jit
@@ -112,7 +117,7 @@ def _pairs_row(b, f, bo, status, pair_i, pair_j, pair_d, pair_live):
             continue
         if not (bo[B_ACTIVE, b, a] or bo[B_ACTIVE, b, c] or bo[B_LEFT, b, a] or bo[B_LEFT, b, c]):
             continue
-        d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
+        d = np.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])  # libm's, as numpy's
         pair_d[b, p] = d
         if d <= 0.5 * (f[F_SEP, b, a] + f[F_SEP, b, c]) and pair_live[b, p]:
             bo[B_COLLIDED, b, a] = True
@@ -154,10 +159,106 @@ def _move(b, i, f, dt):
 
 
 @_jit
+def _fly(b, i, f, tf, tb, prm):
+    """Aircraft ``i`` of row ``b`` flies one step with fly-by turns (``SectorParams.turn_bank``),
+    in ``prm[P_SUBSTEPS]`` substeps of ``h``. Each substep, as BlueSky's autopilot and kinematics
+    do: it passes the merge waypoint (and steers for the exit point from then on) once within its
+    turn distance of the merge or past it; its speed moves toward the cleared speed by at most
+    ``F_DV h / dt``; its heading turns toward the point it steers for (none once past the exit
+    point: it flies on) by at most ``g tan(bank) h /
+    v`` (v the substep's end speed), or takes that direction if it is nearer; it then flies the
+    substep's mean speed times ``h`` along the heading. Its progress is its position projected
+    onto the routes (on the entry route while its distance along the entry direction exceeds
+    its distance along the exit route). Lengths are ``sqrt(x * x + y * y)``, not ``hypot``:
+    Python's ``math.hypot`` is not the C library's, and the source must give the same bits
+    compiled and run as Python."""
+    dt, L, L2, gtan = prm[3], prm[4], prm[5], prm[P_GTAN]
+    n_sub = int(prm[P_SUBSTEPS])
+    h = dt / n_sub
+    dv = f[F_DV, b, i]
+    dvh = dv if dv == math.inf else dv / n_sub
+    ux, uy = f[F_UX, b, i], f[F_UY, b, i]
+    x, y = f[F_X, b, i], f[F_Y, b, i]
+    hx, hy = tf[T_HX, b, i], tf[T_HY, b, i]
+    c = f[F_CLEARED, b, i]
+    v = f[F_SPEED, b, i]
+    ex = L2 - L
+    turned = tb[b, i]
+    for _ in range(n_sub):
+        if not turned and (math.sqrt(x * x + y * y) < tf[T_DIST, b, i] or x * ux + y * uy <= 0.0):
+            turned = True
+        tx = ex - x if turned else -x
+        ty = -y
+        dn = math.sqrt(tx * tx + ty * ty)
+        if dn > 0.0 and not (turned and tx <= 0.0):
+            tx /= dn
+            ty /= dn
+        else:  # at or past the exit point (the last waypoint): on along its heading
+            tx, ty = hx, hy
+        v0 = v
+        if dvh != math.inf:
+            v = v0 + min(max(c - v0, -dvh), dvh)
+        turn = math.atan2(hx * ty - hy * tx, hx * tx + hy * ty)
+        most = gtan * h / v
+        if abs(turn) <= most:
+            hx, hy = tx, ty
+        else:
+            a = most if turn > 0.0 else -most
+            ca, sa = math.cos(a), math.sin(a)
+            hx, hy = hx * ca - hy * sa, hx * sa + hy * ca
+        d = 0.5 * (v0 + v) * h
+        x += d * hx
+        y += d * hy
+    f[F_SPEED, b, i] = v
+    f[F_X, b, i], f[F_Y, b, i] = x, y
+    tf[T_HX, b, i], tf[T_HY, b, i] = hx, hy
+    tb[b, i] = turned
+    along = x * ux + y * uy
+    f[F_PROGRESS, b, i] = L - along if along > x else L + x
+
+
+@_jit
+def _turn_positions_row(b, f, bo, status, tf, tb, prm):
+    """With fly-by turns: every aircraft's signed distance to the merge from its progress; the
+    aircraft that arrived this step placed on their path, heading along it, their turn distance
+    ``r tan(dpsi / 2)`` sized at their speed now (``r = v^2 / (g tan(bank))``, dpsi the turn onto
+    the exit route; BlueSky sizes a turn when its waypoint becomes active); aircraft still
+    waiting at their entry point. The others are where :func:`_fly` left them."""
+    L, gtan = prm[4], prm[P_GTAN]
+    for i in range(bo.shape[2]):
+        before = L - f[F_PROGRESS, b, i]
+        f[F_BEFORE, b, i] = before
+        entry = before > 0.0
+        bo[B_ON_ENTRY, b, i] = entry
+        if not (bo[B_ARRIVED, b, i] or status[b, i] == WAITING):
+            continue
+        ux, uy = f[F_UX, b, i], f[F_UY, b, i]
+        if entry:
+            f[F_X, b, i] = before * ux
+            f[F_Y, b, i] = before * uy
+        else:
+            f[F_X, b, i] = -before
+            f[F_Y, b, i] = 0.0
+        if not bo[B_ARRIVED, b, i]:
+            continue
+        if entry:
+            tf[T_HX, b, i], tf[T_HY, b, i] = -ux, -uy
+            v = f[F_SPEED, b, i]
+            tf[T_DIST, b, i] = v * v / gtan * abs(uy) / (1.0 - ux)
+            tb[b, i] = False
+        else:
+            tf[T_HX, b, i], tf[T_HY, b, i] = 1.0, 0.0
+            tf[T_DIST, b, i] = 0.0
+            tb[b, i] = True
+
+
+@_jit
 def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, arrival_pad, ri, rb,
-         pair_i, pair_j, pair_d, pair_live, prm):  # fmt: skip
-    """One step of every row with ``go[b]`` (see ``BatchSim.step``)."""
+         pair_i, pair_j, pair_d, pair_live, prm, tf, tb):  # fmt: skip
+    """One step of every row with ``go[b]`` (see ``BatchSim.step``); with fly-by turns
+    (``prm[P_GTAN] > 0``) the aircraft fly :func:`_fly` and ``tf``/``tb`` hold their turns."""
     v_step, dt, L, L2 = prm[0], prm[3], prm[4], prm[5]
+    turns = prm[P_GTAN] > 0.0
     nb, n = status.shape
     for b in range(nb):
         if not go[b]:
@@ -175,7 +276,10 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
         for i in range(n):
             bo[B_LEFT, b, i] = False
             if bo[B_ACTIVE, b, i]:
-                _move(b, i, f, dt)
+                if turns:
+                    _fly(b, i, f, tf, tb, prm)
+                else:
+                    _move(b, i, f, dt)
                 if f[F_PROGRESS, b, i] >= L2:
                     status[b, i] = LEFT
                     bo[B_ACTIVE, b, i] = False
@@ -183,7 +287,10 @@ def step(f, bo, status, n_commands, deltas, has_deltas, go, time, next_arrival, 
                     f[F_EXITED, b, i] = t
                     changed = True
         changed |= _arrive_row(b, t, f, bo, status, next_arrival, arrival_pad, ri)
-        _positions_row(b, f, bo, L)
+        if turns:
+            _turn_positions_row(b, f, bo, status, tf, tb, prm)
+        else:
+            _positions_row(b, f, bo, L)
         if changed:
             _live_row(b, bo, pair_i, pair_j, pair_live, ri)
         hit = _pairs_row(b, f, bo, status, pair_i, pair_j, pair_d, pair_live)
@@ -306,13 +413,16 @@ def load(rows, angle, ux, uy, arrival, speeds, blocked, start_progress, f, bo, s
 
 
 @_jit
-def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair_j, pair_d, pair_live, prm):
+def start(rows, f, bo, status, time, next_arrival, arrival_pad, ri, pair_i, pair_j, pair_d, pair_live, prm, tf, tb):
     """After ``BatchSim.load`` reset rows ``rows``: arrivals at t = 0, positions, pairs and
     losses of separation (marked in ``collided``), as ``load``'s numpy phases do."""
     L = prm[4]
     for b in rows:
         _arrive_row(b, time[b], f, bo, status, next_arrival, arrival_pad, ri)
-        _positions_row(b, f, bo, L)
+        if prm[P_GTAN] > 0.0:
+            _turn_positions_row(b, f, bo, status, tf, tb, prm)
+        else:
+            _positions_row(b, f, bo, L)
         _live_row(b, bo, pair_i, pair_j, pair_live, ri)
         _pairs_row(b, f, bo, status, pair_i, pair_j, pair_d, pair_live)
 
@@ -412,7 +522,7 @@ def _stream_pairs_row(b, f, bo, pair_i, pair_j, pair_d, pair_live, owner, qi, qc
     new = 0
     for p in range(pair_i.size):
         a, c = pair_i[p], pair_j[p]
-        d = math.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])
+        d = np.hypot(f[F_X, b, a] - f[F_X, b, c], f[F_Y, b, a] - f[F_Y, b, c])  # libm's, as numpy's
         pair_d[b, p] = d
         close = d <= 0.5 * (f[F_SEP, b, a] + f[F_SEP, b, c]) and pair_live[b, p]
         if close:

@@ -66,6 +66,9 @@ WAITING, ACTIVE, LEFT, COLLIDED = 0, 1, 2, 3
 REWARD_TERMS = ("episode", "separation", "speed", "action")
 """The named terms of the paper's reward (Eq. 26), in the order of :func:`team_reward_terms`' columns."""
 
+G = 9.80665
+"""Standard gravity [m/s^2] (BlueSky's ``g0``), for the bank-limited turn."""
+
 _EMPTY = np.empty(0, dtype=np.int64)
 _NO_DELTAS = np.zeros((1, 1), dtype=np.int64)
 
@@ -177,9 +180,20 @@ class BatchSim:
         self._dt = float(s.dt)
         # the speed change one step allows (inf: the paper's instant change)
         self._dv = math.inf if s.accel is None else float(s.accel) * self._dt
+        # fly-by turns (SectorParams.turn_bank): one implementation, uam._kernels._fly, compiled
+        # with numba and run as Python without it (whatever the backend)
+        self._turns = s.turn_bank is not None
+        gtan = G * math.tan(math.radians(s.turn_bank)) if self._turns else 0.0
         self._prm = np.array(
-            [s.v_step, s.v_min, s.v_max, s.dt, self._L, self._L2, s.inner_boundary, self._dv], dtype=float
-        )
+            [s.v_step, s.v_min, s.v_max, s.dt, self._L, self._L2, s.inner_boundary, self._dv, gtan,
+             s.turn_substeps], dtype=float,
+        )  # fmt: skip
+        shape = (b, n) if self._turns else (1, 1)
+        self.turn_state = np.zeros((3,) + shape)
+        """With fly-by turns, ``(3, B, N)``: each aircraft's heading (unit vector x, y) and the
+        distance before the merge at which its turn starts [m]."""
+        self.turned = np.zeros(shape, dtype=bool)
+        """With fly-by turns, ``(B, N)``: the aircraft steers for the exit point (its turn has begun)."""
         self.pair_i, self.pair_j = np.triu_indices(n, 1)
         # packed storage, public for the compiled kernels (uam._kernels: one array per dtype, so a
         # kernel takes few arguments): floats (18, B, N), flags (6, B, N), counts (4, B), ends (3, B);
@@ -335,9 +349,10 @@ class BatchSim:
             self._load_types(rows, types)
             self._clear(rows)
             self.next_arrival[rows] = self._arrival_pad[rows, 0]
-        if self.backend == "numba":
+        if self.backend == "numba" or self._turns:
             K.start(rows, self.floats, self.flags, self.status, self.time, self.next_arrival, self._arrival_pad,
-                    self.counts, self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
+                    self.counts, self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm,
+                    self.turn_state, self.turned)  # fmt: skip
         else:
             go = np.zeros(self.batch_size, dtype=bool)
             go[rows] = True
@@ -409,10 +424,11 @@ class BatchSim:
         the route's (an aircraft turning off the route is judged where it is). Leave, arrive,
         collision and success are this step's own rules."""
         go = ~self.terminated if rows is None else rows & ~self.terminated
-        if self.backend == "numba" and motion is None:
+        if (self.backend == "numba" or self._turns) and motion is None:
             K.step(self.floats, self.flags, self.status, self.n_commands, _NO_DELTAS if deltas is None else deltas,
                    deltas is not None, go, self.time, self.next_arrival, self._arrival_pad, self.counts, self.ends,
-                   self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm)  # fmt: skip
+                   self.pair_i, self.pair_j, self.pair_d, self.pair_live, self._prm, self.turn_state,
+                   self.turned)  # fmt: skip
             return
         g = go[:, None]
         act = self.active & g

@@ -128,6 +128,15 @@ class SectorParams:
             within the step of the command. Otherwise a command changes the
             *cleared* speed by ``v_step`` and the speed moves toward it by at most
             ``accel dt`` a step (``uam.core``, "One step").
+        turn_bank: how aircraft turn onto the exit route [deg of bank]. ``None`` (the paper)
+            turns on the spot at the merge point. Otherwise the turn is BlueSky's fly-by turn
+            (docs/dynamics.md, "Turns"): it starts ``r tan(dpsi / 2)`` before the merge, ``r =
+            v^2 / (g tan(turn_bank))`` sized at the speed the aircraft enters with, and the
+            aircraft turns at the bank-limited rate ``g tan(turn_bank) / v`` of its speed
+            toward the exit point, integrated in steps of ``turn_dt``; its progress is its
+            position projected onto the routes. BlueSky's default bank is 25 deg.
+        turn_dt: integration step of the fly-by turn [s] (``turn_bank`` set); must divide
+            ``dt``. BlueSky's default 0.05 s.
     """
 
     route_length: float = 1800.0
@@ -140,10 +149,17 @@ class SectorParams:
     angle_grid_step: float = 15.0
     min_entry_angle: float = 90.0
     accel: float | None = None
+    turn_bank: float | None = None
+    turn_dt: float = 0.05
 
     def __post_init__(self) -> None:
         _normalize_numbers(self)
         n = "SectorParams"
+        if self.turn_bank is not None:
+            msg = "None (turns on the spot, the paper) or a bank angle in (0, 90) deg"
+            b = as_float(self.turn_bank, f"{n}.turn_bank", msg)
+            check(0 < b < 90, f"{n}.turn_bank", msg, self.turn_bank)
+            object.__setattr__(self, "turn_bank", b)
         if self.accel is not None:
             a = as_float(self.accel, f"{n}.accel", "None (instant speed changes) or a finite number > 0 m/s^2")
             check(a > 0, f"{n}.accel", "None (instant speed changes) or a finite number > 0 m/s^2", self.accel)
@@ -167,6 +183,8 @@ class SectorParams:
             self.outer_boundary,
         )
         check(self.dt > 0, f"{n}.dt", "> 0 s", self.dt)
+        check(self.turn_dt > 0 and abs(self.dt / self.turn_dt - round(self.dt / self.turn_dt)) < 1e-9,
+              f"{n}.turn_dt", f"> 0 s and a divisor of dt = {self.dt} s", self.turn_dt)  # fmt: skip
         check(
             0 < self.angle_grid_step <= 90,
             f"{n}.angle_grid_step",
@@ -192,6 +210,11 @@ class SectorParams:
         lo, hi, step = self.min_entry_angle, 360.0 - self.min_entry_angle, self.angle_grid_step
         k = int(math.floor((hi - lo) / step + 1e-9))
         return tuple(lo + i * step for i in range(k + 1))
+
+    @property
+    def turn_substeps(self) -> int:
+        """Integration steps of a fly-by turn in one ``dt`` (``turn_bank`` set)."""
+        return round(self.dt / self.turn_dt)
 
     @property
     def crossing_distance(self) -> float:

@@ -185,6 +185,9 @@ class StreamSim(BatchSim):
         self.stream = stream or StreamParams()
         self.traffic = traffic or TrafficParams()
         check_stream_traffic(self.traffic, sector)
+        check(sector.turn_bank is None, "SectorParams.turn_bank",
+              "None in continuous operations (fly-by turns fly in episodes: uam.core.BatchSim)",
+              sector.turn_bank)  # fmt: skip
         super().__init__(sector, self.stream.slots, batch_size, backend)
         b, s = self.batch_size, self.n
         self._grid = {a: g for g, a in enumerate(sector.entry_angles)}

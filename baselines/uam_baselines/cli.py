@@ -22,7 +22,15 @@ from uam.params import SectorParams, TrafficParams
 from uam.scenario import TRAFFIC_PRESETS, traffic_preset
 from uam.vehicles import VEHICLE_PRESETS
 from uam_baselines.controllers.registry import make_controller, policy_label
-from uam_baselines.flags import Parser, accel_value, add_config_args, config_from_args, field_default, non_negative_int
+from uam_baselines.flags import (
+    Parser,
+    accel_value,
+    add_config_args,
+    config_from_args,
+    field_default,
+    non_negative_int,
+    turn_bank_value,
+)
 from uam_baselines.learn.seeds import plan
 
 __all__ = [
@@ -194,6 +202,14 @@ def add_condition_args(p: argparse.ArgumentParser) -> None:
         "(uam.vehicles: 'bluesky' is the paper's eVTOL, BlueSky's EC35 and C550, as measured in BlueSky); "
         "omitted: the paper's one vehicle",
     )
+    p.add_argument(
+        "--turn-bank",
+        type=turn_bank_value,
+        default=None,
+        metavar="DEG",
+        help="aircraft turn onto the exit route as BlueSky flies it: a fly-by turn at DEG degrees of bank "
+        "(SectorParams.turn_bank; BlueSky's default is 25); omitted: the paper's turn on the spot at the merge",
+    )
     g = p.add_argument_group("perturbations (the paper's experiments)")
     g.add_argument(
         "--blocked",
@@ -230,6 +246,9 @@ def condition_from_args(
     if getattr(a, "vehicles", None) is not None:
         kw["vehicles"] = a.vehicles
         label += f", vehicles {a.vehicles}"
+    if getattr(a, "turn_bank", None) is not None:
+        kw["turn_bank"] = a.turn_bank
+        label += f", fly-by turns at {a.turn_bank:g} deg bank"
     if a.blocked:
         kw["blocked"] = "random"
         label += ", one aircraft blocked"
@@ -262,6 +281,10 @@ def condition_flags(a: argparse.Namespace) -> list[str]:
         out += ["--blocked-share", f"{a.blocked_share:g}"]
     if getattr(a, "accel", None) is not None:
         out += ["--accel", f"{a.accel:g}"]
+    if getattr(a, "vehicles", None) is not None:
+        out += ["--vehicles", a.vehicles]
+    if getattr(a, "turn_bank", None) is not None:
+        out += ["--turn-bank", f"{a.turn_bank:g}"]
     if getattr(a, "blocked", False):
         out += ["--blocked"]
     if getattr(a, "entry_speed", None) is not None:

@@ -31,6 +31,8 @@ __all__ = [
     "non_negative_int",
     "positive_int",
     "json_object",
+    "accel_value",
+    "turn_bank_value",
 ]
 
 
@@ -119,6 +121,22 @@ def accel_value(s: str) -> float | None:
 
 
 accel_value.__name__ = "accel"
+
+TURN_BANK_HELP = "a bank angle in (0, 90) deg"
+
+
+def turn_bank_value(s: str) -> float:
+    """A ``--turn-bank`` value: a bank angle in (0, 90) deg (``SectorParams.turn_bank``)."""
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {TURN_BANK_HELP}; got {s!r}") from None
+    if not 0 < v < 90:
+        raise argparse.ArgumentTypeError(f"must be {TURN_BANK_HELP}; got {s!r}")
+    return v
+
+
+turn_bank_value.__name__ = "turn bank"
 
 
 def flag_name(f) -> str:

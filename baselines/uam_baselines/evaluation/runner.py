@@ -65,6 +65,8 @@ class Condition:
             dynamics are made for it.
         vehicles: a vehicle-type preset (:data:`uam.vehicles.VEHICLE_PRESETS`) drawn over
             ``traffic`` (:func:`uam.vehicles.with_vehicles`); None: the paper's one vehicle.
+        turn_bank: the sector's ``SectorParams.turn_bank`` [deg]: aircraft fly BlueSky's
+            bank-limited fly-by turn onto the exit route (None: the paper's turn on the spot).
         sim: the simulator that flies the episodes (:data:`uam_baselines.evaluation.evaluate.SIMS`):
             ``"core"`` (``uam.core``) or ``"bluesky"`` (BlueSky: docs/bluesky.md).
     """
@@ -78,11 +80,12 @@ class Condition:
     accel: float | None = None
     vehicles: str | None = None
     sim: str = "core"
+    turn_bank: float | None = None
 
     def __post_init__(self) -> None:
         check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         check(self.blocked in (None, "random"), "blocked", "None or 'random'", self.blocked)
-        SectorParams(accel=self.accel)  # a bad accel is refused here, naming SectorParams.accel
+        _ = self.sector  # a bad accel or turn_bank is refused here, naming the SectorParams field
         check(self.vehicles is None or self.vehicles in VEHICLE_PRESETS, "vehicles",
               f"None or one of {list(VEHICLE_PRESETS)}", self.vehicles)  # fmt: skip
         check(self.sim in SIMS, "sim", f"one of {list(SIMS)}", self.sim)
@@ -95,14 +98,17 @@ class Condition:
     @property
     def sector(self) -> SectorParams:
         """The sector flown."""
-        return SectorParams(accel=self.accel)
+        return SectorParams(accel=self.accel, turn_bank=self.turn_bank)
 
     @property
     def env_kwargs(self) -> dict:
         """What every controller's env gets besides its own options: the condition's dynamics (a
         policy trained under another acceleration flies this one, the paper's instant change
         included)."""
-        return {"accel": self.accel}
+        kw: dict = {"accel": self.accel}
+        if self.turn_bank is not None:
+            kw["turn_bank"] = self.turn_bank
+        return kw
 
 
 def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> list[Scenario]:

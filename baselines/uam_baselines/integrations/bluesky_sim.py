@@ -218,7 +218,8 @@ class BlueSkyWorld:
             bs.stack.stack(f"DT {cfg.dt!r}")
             s.step()  # the stack runs in a step; DT takes effect once traffic makes BlueSky run
         self.sector = sector
-        self.sim = sim = BatchSim(sector, n_aircraft, batch_size, backend="numpy")
+        # BlueSky flies the turns (its own, BlueSkyConfig.bank_deg): the core's fly-by model is not used
+        self.sim = sim = BatchSim(replace(sector, turn_bank=None), n_aircraft, batch_size, backend="numpy")
         self.alt = cfg.altitude_ft * FT
         b = np.arange(batch_size)
         cols = max(1, math.ceil(math.sqrt(batch_size)))
