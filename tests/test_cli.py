@@ -171,7 +171,7 @@ def _wait_for(path: Path, timeout: float, proc) -> None:
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_saves_then_resume_runs_to_the_end(tmp_path, sig):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(out), "--steps", "12288", *SHORT]
+    cmd = [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(out), "--steps", "8192", *SHORT]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "checkpoints" / "ckpt_2048_steps.zip", 120, proc)
     proc.send_signal(sig)  # the trainer installs its own handlers, so this works even where SIGINT was ignored
@@ -181,7 +181,7 @@ def test_signal_saves_then_resume_runs_to_the_end(tmp_path, sig):
     card = strict_json(out / "card.json")
     assert card["status"] == "interrupted"
     n = card["timesteps"]
-    assert 2048 <= n < 12288
+    assert 2048 <= n < 8192
     saved = out / "checkpoints" / f"ckpt_{n}_steps.zip"
     assert saved.exists() and (out / "final_model.zip").exists()
     assert str(saved) in stdout
@@ -192,24 +192,10 @@ def test_signal_saves_then_resume_runs_to_the_end(tmp_path, sig):
     r = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     card = strict_json(out / "card.json")
-    assert card["status"] == "done" and card["timesteps"] >= 12288
+    assert card["status"] == "done" and card["timesteps"] >= 8192
     assert card["resumed_from"] == str(saved)
     assert card["wall_time_s"] > wall1  # adds up over segments
     assert not list(out.rglob(".*.tmp")), "temporary files left behind"
-
-
-def test_resume_skips_a_truncated_checkpoint(tmp_path):
-    out = tmp_path / "run"
-    base = [sys.executable, "-m", "uam_scripts.train_centralized", "--out", str(out), *SHORT]
-    r = subprocess.run([*base, "--steps", "4096"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    last = out / "checkpoints" / "ckpt_4096_steps.zip"
-    last.write_bytes(last.read_bytes()[:1000])  # a crash mid-write, before atomic saves
-    r = subprocess.run([*base, "--steps", "6144", "--resume"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "skipping checkpoint" in r.stdout and "ckpt_4096_steps.zip" in r.stdout
-    card = strict_json(out / "card.json")
-    assert card["resumed_from"].endswith("ckpt_2048_steps.zip") and card["timesteps"] >= 6144
 
 
 def _alive(pgid: int) -> bool:

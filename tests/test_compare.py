@@ -53,7 +53,7 @@ def test_same_seed_same_table_across_workers(tmp_path):
 def test_ray_backend_matches_local(tmp_path):
     pytest.importorskip("ray")
     ctls = ["mvp", "ppo"]
-    a = compare(ctls, tmp_path / "local", episodes=40, seed=11, workers=2, progress=False)
+    a = compare(ctls, tmp_path / "local", episodes=40, seed=11, workers=1, progress=False)  # workers: tested apart
     b = compare(ctls, tmp_path / "ray", episodes=40, seed=11, workers=2, backend="ray", progress=False)
     assert a["summaries"] == b["summaries"]
     assert (tmp_path / "local" / "episodes.csv").read_text() == (tmp_path / "ray" / "episodes.csv").read_text()

@@ -125,6 +125,19 @@ def test_resume_without_checkpoint_fails_clearly(tmp_path):
     assert r.returncode == 2 and "no checkpoint under" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.xdist_group("ppo_run")  # one worker builds the shared run
+def test_resume_skips_a_truncated_checkpoint(ppo_run, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(ppo_run, out)
+    last = out / "checkpoints" / "ckpt_4096_steps.zip"
+    last.write_bytes(last.read_bytes()[:1000])  # a crash mid-write, before atomic saves
+    args = [a if a != "4096" else "6144" for a in SHORT]
+    r = run("uam_scripts.train_centralized", "--out", str(out), *args, "--seed", "3", "--resume")
+    assert "skipping checkpoint" in r.stdout and "ckpt_4096_steps.zip" in r.stdout
+    card = json.loads((out / "card.json").read_text())
+    assert card["resumed_from"].endswith("ckpt_2048_steps.zip") and card["timesteps"] >= 6144
+
+
 @pytest.fixture(scope="module")
 def d2ma_run(tmp_path_factory):
     """One short D2MA run that the files test and the resume test share."""
