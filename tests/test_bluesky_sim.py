@@ -253,3 +253,34 @@ def test_tbs_spaced_flies_the_episodes_the_schedules_lose_in_bluesky():
     assert sum(lost) >= 3
     won = [r["success"] for r in evaluate(make_controller("tbs-spaced", sector=sector), scen, kw, sim="bluesky")]
     assert all(won)
+
+
+def test_cross_check_figures_hold_and_the_core_turn_closes_the_merge():
+    """The cross-check on the same commands at 1 m/s^2 (docs/bluesky.md): on the straight entry
+    the positions agree within 2 m and the speeds within 0.2 m/s (the target); around and past
+    the merge the paper's on-the-spot turn is tens of metres off BlueSky's fly-by turn, and the
+    core's ``turn_bank=25`` brings it within 10 m, no episode lost in one and not the other."""
+    pytest.importorskip("bluesky")
+    from dataclasses import replace
+
+    from uam_baselines.integrations.bluesky_sim import core_commands, cross_check, flown_accel
+
+    sector = SectorParams(accel=1.0)
+    matched = replace(sector, accel=flown_accel(sector))
+    fcfs = make_controller("fcfs-cleared", sector=matched)
+    scen = [scenario(k) for k in (0, 1)]
+    cmds = [core_commands(fcfs, sc, matched) for sc in scen]
+    paper = [cross_check(sc, c, sector) for sc, c in zip(scen, cmds)]
+    turned = [cross_check(sc, c, replace(sector, turn_bank=25.0)) for sc, c in zip(scen, cmds)]
+
+    def worst(checks, segment, what):
+        return max(np.abs(np.asarray(c[segment][what])).max() for c in checks)
+
+    for checks in (paper, turned):
+        assert worst(checks, "entry", "position") < 2.0
+        assert worst(checks, "entry", "speed") < 0.2
+    assert worst(paper, "merge", "position") > 50.0
+    assert worst(turned, "merge", "position") < 10.0 and worst(turned, "exit", "position") < 10.0
+    # no loss of separation in one and not the other (one may still fly the step after the other's
+    # last aircraft left: the leave rule reads the progress each simulator flew)
+    assert all((c["core_end"] == "collision") == (c["bluesky_end"] == "collision") for c in turned)
