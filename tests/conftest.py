@@ -42,3 +42,32 @@ def _compile_kernels() -> None:
 def pytest_sessionstart(session) -> None:
     if not hasattr(session.config, "workerinput"):  # the controlling process, not an xdist worker
         _compile_kernels()
+
+
+# The slowest tests first, so that neither xdist worker is left with a long one at the end while
+# the other idles (pytest collects files alphabetically, and test_training's shared runs came last):
+# the tests that share a built fixture (an xdist group, run by one worker) and the files whose
+# tests start trainers or worker pools. Order only: every test still runs.
+SLOW_FIRST = (
+    "test_training.py",
+    "test_stream_policy.py",
+    "test_imitation_cli.py",
+    "test_seeds.py",
+    "test_compare.py",
+    "test_cli.py",
+    "test_dynamics_rules.py",
+    "test_learning.py",
+    "test_packaging.py",
+    "test_compare_conditions.py",
+)
+
+
+def _order(item) -> tuple[int, int]:
+    grouped = item.get_closest_marker("xdist_group") is not None
+    name = item.path.name
+    rank = SLOW_FIRST.index(name) if name in SLOW_FIRST else len(SLOW_FIRST)
+    return (0 if grouped else 1, rank)
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    items.sort(key=_order)  # stable: the order within a file is kept
