@@ -1,24 +1,29 @@
 """uam-compare runs the paper's three experiments for any controller: --blocked, --entry-speed/--entry-aircraft."""
 
 import json
-import subprocess
-import sys
 
 import pytest
+from inprocess import run_main
 
 pytest.importorskip("stable_baselines3")
 
 
 def _compare(tmp_path, name, *args):
     out = tmp_path / name
-    r = subprocess.run(
-        [sys.executable, "-m", "uam_scripts.compare", "--controllers", "none", "fcfs", "--episodes", "60"]
-        + ["--workers", "1", "--out", str(out), "--no-progress", *args],  # one process: the flags are tested here
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    return r, out
+    args = [
+        "--controllers",
+        "none",
+        "fcfs",
+        "--episodes",
+        "60",
+        "--workers",
+        "1",
+        "--out",
+        str(out),
+        "--no-progress",
+        *args,
+    ]
+    return run_main("compare", *args), out  # in this process, one worker: the flags are tested here
 
 
 def test_blocked_and_entry_speed_conditions(tmp_path):

@@ -5,24 +5,18 @@ with one line naming the flag before anything is flown."""
 import json
 import os
 import shutil
-import subprocess
-import sys
 
 import pytest
+from inprocess import run_main
 from PIL import Image
 
 from uam_baselines.controllers.registry import PRETRAINED
 from uam_baselines.learn.ppo_centralized import CentralizedConfig, train_centralized
 
 
-def demo(*args, warnings_as_errors=False, timeout=300):
-    w = ["-W", "error::RuntimeWarning"] if warnings_as_errors else []
-    return subprocess.run(
-        [sys.executable, *w, "-m", "uam_scripts.demo", *map(str, args)],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+def demo(*args, warnings_as_errors=False, timeout=None):
+    """uam-demo in this process (tests/inprocess.py); ``timeout`` is not used."""
+    return run_main("demo", *args, errors=(RuntimeWarning,) if warnings_as_errors else ())
 
 
 @pytest.fixture(scope="module")

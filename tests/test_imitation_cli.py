@@ -3,12 +3,11 @@
 import csv
 import importlib
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 
 pytest.importorskip("sb3_contrib")
 
@@ -47,10 +46,9 @@ TINY = [
 COMPLIANCE_DELAY = '{"observation": "compliance", "objective": "delay"}'
 
 
-def cli(module, *args, timeout=180):
-    return subprocess.run(
-        [sys.executable, "-m", f"uam_scripts.{module}", *args], capture_output=True, text=True, timeout=timeout
-    )
+def cli(module, *args, timeout=None):
+    """The command in this process (tests/inprocess.py); ``timeout`` is not used."""
+    return run_main(module, *args)
 
 
 def strict_json(path: Path) -> dict:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 
 from uam.params import SectorParams, StreamParams, TrafficParams
 from uam.render import scene
@@ -322,13 +323,8 @@ def test_markup_in_a_name_is_shown_as_text(opened, tmp_path, pages):
 
 
 def demo(*args, cwd=None):
-    return subprocess.run(
-        [sys.executable, "-m", "uam_scripts.demo", *map(str, args)],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=cwd,
-    )
+    """uam-demo in this process (tests/inprocess.py)."""
+    return run_main("demo", *args, cwd=cwd)
 
 
 def page_data(path: Path) -> dict:

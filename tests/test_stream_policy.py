@@ -2,11 +2,10 @@
 
 import csv
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from inprocess import run_main
 
 pytest.importorskip("sb3_contrib")
 torch = pytest.importorskip("torch")
@@ -28,10 +27,9 @@ from uam_baselines.policies.slots import SlotEquivariant, SlotPolicy  # noqa: E4
 from uam_baselines.report.capacity import capacity_of  # noqa: E402
 
 
-def cli(module, *args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", f"uam_scripts.{module}", *args], capture_output=True, text=True, timeout=timeout
-    )
+def cli(module, *args, timeout=None):
+    """The command in this process (tests/inprocess.py); ``timeout`` is not used."""
+    return run_main(module, *args)
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 
 import uam
 from uam.metrics import summarize
@@ -47,7 +48,8 @@ DEC_SHORT = [
 
 
 def run(module, *args):
-    r = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, text=True, timeout=300)
+    """The command in this process (tests/inprocess.py), which must succeed."""
+    r = run_main(module.removeprefix("uam_scripts."), *args)
     assert r.returncode == 0, r.stderr[-3000:]
     return r
 
