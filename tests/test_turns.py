@@ -227,3 +227,26 @@ def test_the_flag_is_checked_and_reaches_the_condition():
         assert out.returncode == 2
         assert "--turn-bank" in out.stderr and "(0, 90)" in out.stderr
         assert "Traceback" not in out.stderr
+
+
+def test_a_policy_trained_with_the_turn_flies_compare_and_is_refused_by_capacity(tmp_path):
+    """A user's run trained with ``--env-kwargs '{"turn_bank": 25}'``: uam-compare flies it with
+    the turn; uam-capacity (continuous operations, which do not fly the turn) exits 2 naming
+    --policy before any stream is flown, not with a worker's traceback."""
+    from inprocess import run_main
+
+    run = tmp_path / "run"
+    r = run_main("train_centralized", "--out", str(run), "--env-kwargs", '{"turn_bank": 25}', "--steps", "512",
+                 "--n-steps", "256", "--batch-size", "256", "--eval-freq", "512", "--eval-episodes", "2",
+                 "--no-progress")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    policy = str(run / "final_model.zip")
+    r = run_main("compare", "--policy", policy, "--controllers", "fcfs", "--episodes", "4", "--workers", "1",
+                 "--turn-bank", "25", "--out", str(tmp_path / "c"), "--no-progress")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = run_main("capacity", "--controllers", "fcfs", "--policy", policy, "--demands", "300", "--hours", "1",
+                 "--slots", "10", "--out", str(tmp_path / "cap"), "--no-progress")  # fmt: skip
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--policy" in lines[0] and "turn_bank" in lines[0], r.stderr
+    assert not (tmp_path / "cap").exists()

@@ -17,9 +17,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uam.stream_env import MergeStreamEnv
 from uam.vehicles import VEHICLE_PRESETS
 from uam_baselines.cli import check_out_dir, preload_policies
-from uam_baselines.controllers.registry import CONTROLLERS
+from uam_baselines.controllers.registry import CONTROLLERS, make_controller
 from uam_baselines.evaluation.runner import default_workers
 from uam_baselines.flags import Parser, accel_value, non_negative_int, positive_int
 from uam_baselines.report.capacity import (
@@ -134,6 +135,11 @@ def main(argv=None) -> None:
     if len(set(demands)) != len(demands):
         p.error(f"--demands must be distinct; got {demands}")
     labels = preload_policies(p, a.policy, a.label)
+    for path in a.policy:  # the stream takes the options the policy was trained with: refused here, not in a worker
+        try:
+            MergeStreamEnv(**getattr(make_controller(path), "env_kwargs", {}))
+        except ValueError as e:
+            p.error(f"--policy {path}: its env options do not fly in continuous operations: {e}")
     if a.reference is None:
         a.reference = "fcfs" if "fcfs" in ctls else ctls[0]
     if a.reference not in ctls:
