@@ -250,3 +250,16 @@ def test_a_policy_trained_with_the_turn_flies_compare_and_is_refused_by_capacity
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "--policy" in lines[0] and "turn_bank" in lines[0], r.stderr
     assert not (tmp_path / "cap").exists()
+
+
+def test_a_replay_command_carries_the_dynamics_flags():
+    """uam-compare's replay command line (condition_flags) names --accel, --vehicles and --turn-bank,
+    so a failure from a table flies again under the same dynamics."""
+    import argparse
+
+    from uam_baselines.cli import condition_flags
+
+    a = argparse.Namespace(preset="training", inter_arrival_mean=None, n_routes=None, accel=1.0,
+                           vehicles="bluesky", turn_bank=25.0, blocked=False, entry_speed=None)  # fmt: skip
+    flags = condition_flags(a)
+    assert flags == ["--accel", "1", "--vehicles", "bluesky", "--turn-bank", "25"]

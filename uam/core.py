@@ -13,7 +13,9 @@ never a Python loop over episodes. One step, in this order (docs/design.md):
 2. move: every active aircraft advances ``v dt`` along its path (the part past
    the merge point carries onto the exit route). With ``accel`` set, the speed
    first moves toward the cleared speed by at most ``accel dt`` and the aircraft
-   advances ``(v_start + v_end) / 2 dt`` (exact for constant acceleration);
+   advances ``(v_start + v_end) / 2 dt`` (exact for constant acceleration). With
+   ``SectorParams.turn_bank`` set it flies BlueSky's fly-by turn instead of turning on the
+   spot, its progress the position projected onto the routes (``uam._kernels._fly``);
 3. leave: an aircraft ``route_length`` past the merge leaves the sector;
 4. arrive: aircraft whose arrival time has come appear;
 5. collision: any pair of active aircraft at ``<= inner_boundary`` ends the episode;
