@@ -146,9 +146,14 @@ def test_bad_imitation_flags_exit_2_naming_the_flag(tmp_path, capsys, monkeypatc
 
 @pytest.mark.parametrize("observation", ["paper", "compliance"])
 def test_every_listed_expert_can_be_built(observation):
-    from uam_baselines.learn.imitation import EXPERTS
+    from uam_baselines.learn.imitation import DECENTRALIZED_EXPERTS, EXPERTS
 
     for name in EXPERTS:
+        if name in DECENTRALIZED_EXPERTS:  # reads the ParallelEnv's observation, nothing else
+            assert make_expert(name, "paper").kind == "decentralized"
+            with pytest.raises(ValueError, match="observation"):
+                make_expert(name, "compliance")
+            continue
         assert make_expert(name, observation).observation == observation
 
 

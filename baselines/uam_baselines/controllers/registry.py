@@ -108,6 +108,8 @@ CONTROLLERS = {
         "cleared+type",
         (("defer", True), ("min_gap", 100.0), ("headway", 4.0)),
     ),
+    # FCFS flown by every aircraft for itself on the ParallelEnv's observation (decentralized)
+    "fcfs-local": Entry("FCFS (each aircraft, local view)", "rule", None, "LocalFCFS"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
     "masked": Entry("Masked PPO", "policy", "ppo_masked"),
     "fast": Entry("Masked PPO (fast recipe)", "policy", "ppo_fast"),

@@ -52,7 +52,7 @@ from uam.core import changes_speed
 from uam.params import SectorParams, check
 from uam.step import observation_blocks
 
-__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "TimeBased", "RULES", "ORDERS"]
+__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "TimeBased", "LocalFCFS", "RULES", "ORDERS"]
 
 ORDERS = ("slot", "merge")
 """How a rule orders the slots: ``"slot"`` (slot = arrival order, the paper's episodes)
@@ -872,4 +872,130 @@ class TimeBased(_Rule):
         return _command(st, target, urgency=urgency, defer_dt=self.sector.dt if self.defer else None)
 
 
-RULES = {"NoAction": NoAction, "FCFS": FCFS, "MVP": MVP, "FCFSBlockage": FCFSBlockage, "TimeBased": TimeBased}
+class LocalFCFS(FCFS):
+    """FCFS flown by every aircraft for itself: a decentralized rule on the ParallelEnv's observation.
+
+    Each aircraft reads only its own observation in :class:`uam.MergeParallelEnv` (ownship and
+    its ``k_intruders`` closest relevant intruders: along-track gap and speed) and commands itself
+    every step (``kind = "decentralized"``, actions 0 slow / 1 hold / 2 speed up): it rebuilds
+    the aircraft it sees as slots, orders them by position along the path (furthest past the
+    merge first, then nearest to it: :data:`ORDERS`' ``"merge"``; it cannot know the arrival
+    order), and flies toward :meth:`FCFS.targets`' speed for its own slot (the grid speed that
+    reaches its merge slot ``headway`` behind the aircraft ahead of it; past the merge ``v_max``
+    unless closing on its leader). An aircraft ahead that it does not see (an aircraft on the
+    exit route beyond the outer boundary while it is beyond it too, or one beyond the
+    ``k_intruders`` closest) does not take a slot. It reads the actual speed (the observation
+    has no cleared speed), so it is a rule for the paper's instant speed changes; with K = N - 1
+    (the default, 9, fits the paper's 10 aircraft) every aircraft on an entry route sees every
+    other one on the entry routes.
+    """
+
+    kind = "decentralized"
+    name = "FCFS (each aircraft, local view)"
+
+    def __init__(
+        self,
+        sector: SectorParams | None = None,
+        headway: float = 2.5,
+        min_gap: float = 200.0,
+        observation: str = "paper",
+        order: str = "merge",
+        k_intruders: int = 9,
+    ):
+        super().__init__(sector, headway, min_gap, "paper", order)
+        check(observation == "paper", "LocalFCFS.observation", "'paper' (it reads the ParallelEnv's)", observation)
+        ok = isinstance(k_intruders, (int, np.integer)) and not isinstance(k_intruders, bool) and k_intruders >= 1
+        check(ok, "LocalFCFS.k_intruders", "an integer >= 1", k_intruders)
+        self.k = int(k_intruders)
+        self.env_kwargs = {"k_intruders": self.k}
+
+    def local_state(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """The rule's decoded state ``(M, K + 1)`` of local observations ``(M, 4 + 5K)``: the K
+        intruder blocks as slots 0..K-1 (``active`` where present) and the ownship as slot K."""
+        s, k = self.sector, self.k
+        o = np.asarray(obs, dtype=float)
+        check(o.ndim == 2 and o.shape[1] == 4 + 5 * k, "obs", f"shape (M, {4 + 5 * k}) (K = {k})", o.shape)
+        L = s.route_length
+        m = o.shape[0]
+        own_exit = np.abs(o[:, 0] + 1.0) < 1e-6  # route angle 0: the exit route
+        p_own = np.where(own_exit, L + o[:, 3] * L, L - (o[:, 2] + 1.0) / 2.0 * L)
+        blocks = o[:, 4:].reshape(m, k, 5)
+        present = blocks[..., 0] > 0.5
+        progress = np.concatenate([p_own[:, None] + blocks[..., 2] * L, p_own[:, None]], axis=1)
+        vn = np.concatenate([blocks[..., 3], o[:, 1:2]], axis=1)
+        speed = self._on_grid((vn + 1.0) / 2.0 * (s.v_max - s.v_min) + s.v_min)
+        active = np.concatenate([present, np.ones((m, 1), dtype=bool)], axis=1)
+        on_exit = progress >= L
+        shape = active.shape
+        return {
+            "active": active,
+            "on_exit": on_exit,
+            "distance": np.abs(L - progress),
+            "progress": progress,
+            "speed": speed,
+            "cleared": speed,
+            "v_low": np.full(shape, s.v_min),
+            "v_high": np.full(shape, s.v_max),
+            "accel": np.full(shape, np.inf if s.accel is None else float(s.accel)),
+            "sep": np.full(shape, s.inner_boundary),
+        }
+
+    def ahead(self, obs: np.ndarray, st: dict[str, np.ndarray]) -> np.ndarray:
+        """``(M, K)``: the intruders ahead of the ownship in merge order, an order every aircraft
+        can agree on from what it sees: more progress along the path; on equal progress (within
+        1 mm: two aircraft that arrived on the same step) the faster one; on equal progress and
+        speed, a rule of the two route angles. The ownship knows its own angle ``psi`` and, from
+        the distance between the two at equal distance ``r`` from the merge (``2 r sin(dpsi /
+        2)``), the difference ``dpsi``, but not its sign. It goes first when ``floor((psi -
+        psi_0) / dpsi)`` is even (``psi_0`` the sector's smallest entry angle): along the routes
+        ``psi_0 + j dpsi`` that parity alternates, so of two routes ``dpsi`` apart exactly one
+        goes first, whichever side the other is on."""
+        s, k = self.sector, self.k
+        p, v, act = st["progress"], st["speed"], st["active"][:, :k]
+        dp = p[:, :k] - p[:, k:]
+        dv = v[:, :k] - v[:, k:]
+        tie_p = np.abs(dp) <= 1e-3
+        tie = tie_p & (np.abs(dv) <= 1e-6) & ~st["on_exit"][:, k:]
+        first = np.zeros_like(tie)
+        if tie.any():
+            o = np.asarray(obs, dtype=float)
+            step = s.angle_grid_step
+            j_own = np.round(((o[:, 0] + 1.0) * 180.0 - s.min_entry_angle) / step)  # own route on the grid
+            r = np.maximum(st["distance"][:, k], 1e-9)
+            d = o[:, 4:].reshape(o.shape[0], k, 5)[..., 1] * s.outer_boundary
+            dpsi = np.rad2deg(2.0 * np.arcsin(np.clip(d / (2.0 * r[:, None]), 0.0, 1.0)))
+            dj = np.maximum(np.round(dpsi / step), 1.0)  # the difference in grid steps
+            first = (np.floor(j_own[:, None] / dj) % 2) == 1  # the intruder goes first when ours is odd
+        return act & ((dp > 1e-3) | (tie_p & (dv > 1e-6)) | (tie & first))
+
+    def own_target(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(target, speed)``, each ``(M,)``: the speed each aircraft flies toward, and its own."""
+        st = self.local_state(obs)
+        st["active"][:, : self.k] = self.ahead(obs, st)  # only those ahead take a slot before it
+        key = np.where(st["active"], np.where(st["on_exit"], -st["distance"], st["distance"]), np.inf)
+        perm = np.argsort(key, axis=1, kind="stable")  # the ownship last among equals: it is slot K
+        srt = {name: np.take_along_axis(v, perm, axis=1) for name, v in st.items()}
+        target = self.targets(srt)
+        own = np.argmax(perm == self.k, axis=1)[:, None]
+        return np.take_along_axis(target, own, axis=1)[:, 0], st["speed"][:, -1]
+
+    def act(self, obs: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
+        """Actions ``(M,)`` in {0, 1, 2} for local observations ``(M, 4 + 5K)`` (or one ``(4 + 5K,)``)."""
+        obs = np.atleast_2d(np.asarray(obs))
+        if obs.shape[0] == 0:
+            return np.zeros(0, dtype=np.int64)
+        target, v = self.own_target(obs)
+        return np.where(target > v + 1e-6, 2, np.where(target < v - 1e-6, 0, 1)).astype(np.int64)
+
+    def act_one(self, obs: np.ndarray) -> int:
+        return int(self.act(np.reshape(obs, (1, -1)))[0])
+
+
+RULES = {
+    "NoAction": NoAction,
+    "FCFS": FCFS,
+    "MVP": MVP,
+    "FCFSBlockage": FCFSBlockage,
+    "TimeBased": TimeBased,
+    "LocalFCFS": LocalFCFS,
+}

@@ -33,10 +33,13 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium
 import numpy as np
 
 from uam.centralized import OBSERVATIONS, CentralizedMergeEnv, observation_size
+from uam.local import observation_size as local_observation_size
 from uam.metrics import stream_metrics, summarize
+from uam.parallel import MergeParallelEnv
 from uam.params import OBJECTIVES, SectorParams, StreamParams, TrafficParams, check
 from uam.scenario import sample_scenarios
 from uam.step import observation_blocks
@@ -44,7 +47,7 @@ from uam.stream import sample_streams
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv, stream_arguments
 from uam.vector import MergeVectorEnv
 from uam.vehicles import VEHICLE_PRESETS, with_vehicles
-from uam_baselines.controllers.learned import SB3Centralized
+from uam_baselines.controllers.learned import SB3Centralized, SB3Decentralized
 from uam_baselines.controllers.registry import MERGE, STREAM, make_rule
 from uam_baselines.evaluation.evaluate import evaluate
 from uam_baselines.evaluation.stream_centralized import fly_streams
@@ -64,13 +67,16 @@ from uam_baselines.policies.policy_io import read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
-EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf", "tbs-defer")
+EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf", "tbs-defer", "fcfs-local")
 """The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
+DECENTRALIZED_EXPERTS = ("fcfs-local",)
+"""The rules that command each aircraft from its own view: the experts of ``env="parallel"``."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
 STREAM_COLUMNS = ["los_per_flight_hour", "mean_delay", "throughput_per_hour"]
 """The extra columns of a stream run's ``evaluations.csv`` (:func:`uam.metrics.stream_metrics`)."""
 ENCODERS = ("attention", "mlp", "equivariant")
+ENVS = ("merge", "stream", "parallel")
 
 
 @dataclass
@@ -123,8 +129,12 @@ class ImitationConfig:
     env: str = config_field(
         "merge",
         "'merge': the paper's episodes (uam/Merge-v0); 'stream': continuous operations (uam/MergeStream-v0) "
-        "with --slots slots and a demand drawn per episode in [--demand-min, --demand-max]",
-        choices=("merge", "stream"),
+        "with --slots slots and a demand drawn per episode in [--demand-min, --demand-max]; 'parallel': the "
+        "paper's episodes in the ParallelEnv (uam.MergeParallelEnv), a decentralized policy shared by every "
+        "aircraft on its own view of all N - 1 intruders (--encoder attention: D2MAV-A's network), taught by a "
+        "decentralized rule (--expert fcfs-local); a round flies --n-envs whole episodes and --steps counts "
+        "aircraft decisions",
+        choices=ENVS,
     )
     slots: int = config_field(10, "observation slots S in the stream (the policy's N)")
     demand_min: float = config_field(60.0, "lowest demand of a training stream [aircraft per hour]")
@@ -183,7 +193,20 @@ class ImitationConfig:
         )
         check(self.activation in ("tanh", "relu"), f"{n}.activation", "'tanh' or 'relu'", self.activation)
         check(self.encoder in ENCODERS, f"{n}.encoder", f"one of {list(ENCODERS)}", self.encoder)
-        check(self.env in ("merge", "stream"), f"{n}.env", "'merge' or 'stream'", self.env)
+        check(self.env in ENVS, f"{n}.env", f"one of {list(ENVS)}", self.env)
+        parallel = self.env == "parallel"
+        if parallel or self.expert in DECENTRALIZED_EXPERTS:
+            check(
+                parallel == (self.expert in DECENTRALIZED_EXPERTS),
+                f"{n}.expert",
+                f"one of {list(DECENTRALIZED_EXPERTS)} with env 'parallel' (a decentralized rule), else a centralized "
+                f"rule ({[e for e in EXPERTS if e not in DECENTRALIZED_EXPERTS]})",
+                f"{self.expert!r} with env {self.env!r}",
+            )
+            check(self.encoder != "equivariant", f"{n}.encoder", "'attention' or 'mlp' with env 'parallel'",
+                  self.encoder)  # fmt: skip
+            check(self.vehicles is None, f"{n}.vehicles", "None with env 'parallel' (one vehicle type)",
+                  self.vehicles)  # fmt: skip
         check(
             0 < self.demand_max < float("inf"),
             f"{n}.demand_max",
@@ -212,12 +235,25 @@ class ImitationConfig:
             return
         if self.traffic.n_aircraft != self.n_aircraft:
             self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
+        if parallel:
+            check(self.n_aircraft >= 2, f"{n}.n_aircraft", ">= 2 with env 'parallel' (an aircraft needs intruders)",
+                  self.n_aircraft)  # fmt: skip
+            MergeParallelEnv(**self.env_arguments()).close()  # the traffic must fit the sector
+            return
         CentralizedMergeEnv(**self.env_arguments()).close()  # the traffic must fit the sector
 
     @property
+    def k(self) -> int:
+        """The intruders a decentralized policy sees (``env="parallel"``): all N - 1."""
+        return self.n_aircraft - 1
+
+    @property
     def env_kwargs(self) -> dict[str, Any]:
-        """The ``uam/Merge-v0`` options the policy flies (written to its card)."""
+        """The options of the env the policy flies (written to its card): ``uam/Merge-v0``'s, or
+        with ``env="parallel"`` the ParallelEnv's."""
         dyn = {} if self.accel is None else {"accel": self.accel}
+        if self.env == "parallel":
+            return {"k_intruders": self.k, **dyn}
         return {"observation": self.observation, "objective": self.objective, **dyn}
 
     def env_arguments(self) -> dict[str, Any]:
@@ -231,6 +267,9 @@ class ImitationConfig:
 
     def policy_entry(self) -> dict[str, Any]:
         """The card's ``"policy"`` entry (what a loader rebuilds the network from)."""
+        if self.env == "parallel":
+            fe = {"class": "IntruderAttention", "embed": self.embed, "heads": self.heads, "layers": self.layers}
+            return policy_card_entry(self.net_arch, fe if self.encoder == "attention" else None, self.activation)
         if self.encoder == "equivariant":
             per = 3 + len(observation_blocks(self.observation))
             fe = {"class": "SlotEquivariant", "per_slot": per, "embed": self.embed, "heads": self.heads}
@@ -243,7 +282,11 @@ class ImitationConfig:
         return policy_card_entry(self.net_arch, None, self.activation)
 
     @property
-    def rounds(self) -> int:
+    def rounds(self) -> int | None:
+        """Rounds of the run (None with ``env="parallel"``: rounds of whole episodes until ``--steps``
+        aircraft decisions)."""
+        if self.env == "parallel":
+            return None
         return max(1, -(-self.total_timesteps // (self.n_envs * self.steps_per_round)))
 
 
@@ -272,6 +315,44 @@ def make_expert(name: str, observation: str, env: str = MERGE, sector: SectorPar
     return make_rule(name, env, observation, sector=sector)
 
 
+class _AgentSpaces(gymnasium.Env):
+    """One aircraft's spaces in :class:`uam.MergeParallelEnv` as a Gymnasium env: what SB3 builds a
+    decentralized policy for (it is never flown; the DAgger rounds fly the ParallelEnv's rules)."""
+
+    def __init__(self, **env_arguments: Any):
+        env = MergeParallelEnv(**env_arguments)
+        agent = env.possible_agents[0]
+        self.observation_space, self.action_space = env.observation_space(agent), env.action_space(agent)
+        env.close()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(self.observation_space.shape, dtype=np.float32), {}
+
+    def step(self, action):
+        return np.zeros(self.observation_space.shape, dtype=np.float32), 0.0, True, False, {}
+
+
+def _new_parallel_model(cfg: ImitationConfig):
+    """SB3 PPO with the shared per-aircraft network (the decentralized trainer's model class, so
+    ``uam-train-decentralized --resume`` can fine-tune it)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from uam_baselines.policies.extractors import IntruderAttention  # torch: only when a network is built
+
+    entry = cfg.policy_entry()
+    act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
+    kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)
+    if entry["features_extractor"]:
+        fe = dict(entry["features_extractor"])
+        fe.pop("class")
+        kw.update(features_extractor_class=IntruderAttention, features_extractor_kwargs=fe)
+    spaces = DummyVecEnv([lambda: _AgentSpaces(**cfg.env_arguments())])
+    return PPO("MlpPolicy", spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
+
+
 def _new_model(cfg: ImitationConfig):
     import torch
     from sb3_contrib import MaskablePPO
@@ -279,6 +360,8 @@ def _new_model(cfg: ImitationConfig):
 
     from uam_baselines.policies import slots  # torch: imported when a network is built, not to check flags
 
+    if cfg.env == "parallel":
+        return _new_parallel_model(cfg)
     if cfg.env == "stream":
         spaces = DummyVecEnv([lambda: MergeStreamEnv(**cfg.env_arguments())])
     else:
@@ -327,6 +410,22 @@ class _Dataset:
 def _card(cfg: ImitationConfig, dim: int, n_act: int, expert_obs: str) -> dict[str, Any]:
     """The run's card before training (the loaders read ``policy`` and ``env_kwargs``)."""
     stream = cfg.env == "stream"
+    if cfg.env == "parallel":
+        return {
+            "kind": "decentralized",
+            "algorithm": "PPO (shared parameters)",
+            "trainer": "imitation (DAgger)",
+            "variant": "d2mav-a" if cfg.encoder == "attention" else "mlp",
+            "n_aircraft": cfg.n_aircraft,
+            "k_intruders": cfg.k,
+            "observation_shape": [dim],
+            "attention": cfg.encoder == "attention",
+            "policy": cfg.policy_entry(),
+            "env_kwargs": cfg.env_kwargs,
+            "expert": cfg.expert,
+            "recipe": asdict(cfg),
+            "status": "training",
+        }
     return {
         "kind": "centralized",
         "algorithm": "MaskablePPO",
@@ -358,12 +457,14 @@ def _fit(policy, opt, data: _Dataset, cfg: ImitationConfig, rng: np.random.Gener
     if cfg.max_updates:
         n_batches = min(n_batches, cfg.max_updates)
     done = 0
+    masked = cfg.env != "parallel"  # a decentralized policy has no masks: every action is allowed
     for _ in range(n_batches):
         if stop is not None and stop.signum is not None:
             break
         done += 1
         j = rng.integers(data.size, size=cfg.batch_size)
-        dist = policy.get_distribution(torch.as_tensor(data.obs[j]), action_masks=data.mask[j])
+        o = torch.as_tensor(data.obs[j])
+        dist = policy.get_distribution(o, action_masks=data.mask[j]) if masked else policy.get_distribution(o)
         w = torch.as_tensor(data.w[j])
         loss = -(w * dist.log_prob(torch.as_tensor(data.act[j]))).sum() / w.sum()
         opt.zero_grad()
@@ -391,12 +492,59 @@ def _greedy(policy, o: np.ndarray, m: np.ndarray) -> np.ndarray:
         return dist.distribution.probs.argmax(dim=1).numpy()
 
 
+class _Stopped(Exception):
+    """A signal caught in the middle of a decentralized round."""
+
+
+class _Mixer:
+    """The controller a decentralized DAgger round flies (``kind = "decentralized"``): for every
+    aircraft asked, the expert's action goes into the data set, and the action flown is the
+    expert's with probability ``share`` (drawn per aircraft and step), else the policy's."""
+
+    kind = "decentralized"
+
+    def __init__(self, policy, expert, data: _Dataset, rng: np.random.Generator, env_kwargs: dict, stop):
+        self.policy, self.expert, self.data, self.rng, self.stop = policy, expert, data, rng, stop
+        self.env_kwargs = dict(env_kwargs)
+        self.share, self.steps, self.agree, self.bar = 1.0, 0, 0, None
+        self._ones = np.ones((0, 3), dtype=bool)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        import torch
+
+        if self.stop.signum is not None:
+            raise _Stopped
+        m = obs.shape[0]
+        a_e = self.expert.act(obs)
+        if self._ones.shape[0] < m:
+            self._ones = np.ones((m, 3), dtype=bool)
+        self.data.add(obs, self._ones[:m], a_e, np.ones(m, dtype=np.float32))
+        a = a_e
+        if self.share < 1:
+            with torch.no_grad():
+                a_l = self.policy.get_distribution(torch.as_tensor(obs)).distribution.probs.argmax(dim=1).numpy()
+            self.agree += int((a_l == a_e).sum())
+            a = np.where(self.rng.random(m) < self.share, a_e, a_l)
+        self.steps += m
+        if self.bar is not None:
+            self.bar.update(m)
+        return a
+
+
+def _round_seed(seed: int, k: int) -> int:
+    """The seed of round ``k``'s training episodes (``env="parallel"``), apart from the held-out ones."""
+    return int(np.random.SeedSequence([seed, k, 29]).generate_state(1)[0])
+
+
 def _evaluation(ctl, scenarios, cfg: ImitationConfig) -> dict:
     """A round's evaluation on the held-out scenarios (or streams): :func:`uam.metrics.summarize`'s
     figures (or :func:`_stream_evaluation`'s)."""
     if cfg.env == "stream":
         return _stream_evaluation(ctl, scenarios, cfg.stream_params(cfg.eval_horizon), cfg.traffic)
-    return summarize(evaluate(ctl, scenarios, cfg.env_kwargs, batch=len(scenarios)))
+    s = summarize(evaluate(ctl, scenarios, cfg.env_kwargs, batch=len(scenarios)))
+    if cfg.env == "parallel":  # the objective's return, as the centralized runs log it (not the local reward's)
+        s["mean_return"] = s[f"mean_return_{cfg.objective}"]
+    return s
 
 
 def train_imitation(
@@ -436,15 +584,22 @@ def train_imitation(
     # it all the same (a privileged expert): the env keeps them, the policy gets the first 3N values
     expert_obs = "compliance" if cfg.expert == "fcfs-blockage" else cfg.observation
     stream = cfg.env == "stream"
-    expert = make_expert(cfg.expert, expert_obs, STREAM if stream else MERGE, SectorParams(accel=cfg.accel))
+    parallel = cfg.env == "parallel"
+    expert = make_expert(cfg.expert, "paper" if parallel else expert_obs, STREAM if stream else MERGE,
+                         SectorParams(accel=cfg.accel))  # fmt: skip
     env_kwargs = cfg.env_kwargs
-    if stream:
-        venv = MergeStreamVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
-    else:  # episodes per sub-env, as when the shipped policies were trained
-        kw = {**cfg.env_arguments(), "observation": expert_obs}
-        venv = MergeVectorEnv(num_envs=cfg.n_envs, sampler="per-env", **kw)
-    dim = observation_size(cfg.observation, cfg.n_aircraft)
-    n_act = venv.single_action_space.n
+    if parallel:  # the rounds fly the ParallelEnv's episodes through the evaluator (uam.local's rules)
+        expert_obs = "local"
+        venv = None
+        dim, n_act = local_observation_size(cfg.k), 3
+    else:
+        if stream:
+            venv = MergeStreamVectorEnv(num_envs=cfg.n_envs, **{**cfg.env_arguments(), "observation": expert_obs})
+        else:  # episodes per sub-env, as when the shipped policies were trained
+            kw = {**cfg.env_arguments(), "observation": expert_obs}
+            venv = MergeVectorEnv(num_envs=cfg.n_envs, sampler="per-env", **kw)
+        dim = observation_size(cfg.observation, cfg.n_aircraft)
+        n_act = venv.single_action_space.n
     data = _Dataset(cfg.max_samples, dim, n_act)
     rng = np.random.default_rng([cfg.seed, 17])
     if stream:
@@ -464,29 +619,53 @@ def train_imitation(
             say("resumed with another traffic distribution: the best model is chosen among the new rounds")
     write_card(out / "card.json", card)
     if say:
-        say(
-            f"imitating {cfg.expert} into {out}/ for {cfg.rounds} rounds of {cfg.n_envs} x {cfg.steps_per_round} "
-            "steps: card.json, evaluations.csv every round, best_model.zip, checkpoints/, final_model.zip; "
-            "Ctrl-C saves and stops"
+        what = (
+            f"rounds of {cfg.n_envs} episodes until {cfg.total_timesteps:,} aircraft decisions"
+            if parallel
+            else f"{cfg.rounds} rounds of {cfg.n_envs} x {cfg.steps_per_round} steps"
         )
+        say(
+            f"imitating {cfg.expert} into {out}/ for {what}: card.json, evaluations.csv every round, "
+            "best_model.zip, checkpoints/, final_model.zip; Ctrl-C saves and stops"
+        )
+    if parallel:
+        steps = int(old.get("timesteps") or 0) if resume else 0
+        total = cfg.total_timesteps
+    else:
+        steps = start_round * cfg.n_envs * cfg.steps_per_round
+        total = cfg.rounds * cfg.n_envs * cfg.steps_per_round
     bar = None
     if progress_bar:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=cfg.rounds * cfg.n_envs * cfg.steps_per_round, unit="step", desc="DAgger")
-        bar.update(start_round * cfg.n_envs * cfg.steps_per_round)
-    obs, _ = venv.reset(seed=[cfg.seed * 100_003 + i for i in range(cfg.n_envs)])
+        bar = tqdm(total=total, unit="step", desc="DAgger")
+        bar.update(steps)
+    if not parallel:
+        obs, _ = venv.reset(seed=[cfg.seed * 100_003 + i for i in range(cfg.n_envs)])
     t0 = time.time()
     eval_s = 0.0
     done_rounds = start_round
-    steps = start_round * cfg.n_envs * cfg.steps_per_round
     stop = SaveAndStop(say)
+    mixer = _Mixer(policy, expert, data, rng, env_kwargs, stop) if parallel else None
+    if mixer is not None:
+        mixer.bar = bar
 
     with stop:
-        for k in range(start_round, cfg.rounds):
+        for k in range(start_round, 1 << 62 if parallel else cfg.rounds):
+            if parallel and steps >= cfg.total_timesteps:
+                break
             share = cfg.expert_share**k
             agree = 0
-            for _ in range(cfg.steps_per_round):
+            if parallel:  # a round of whole episodes of the training traffic, flown through the ParallelEnv's rules
+                mixer.share, mixer.steps, mixer.agree = share, 0, 0
+                try:
+                    evaluate(mixer, sample_scenarios(_round_seed(cfg.seed, k), cfg.n_envs, cfg.traffic),
+                             env_kwargs, batch=cfg.n_envs)  # fmt: skip
+                except _Stopped:
+                    break
+                steps += mixer.steps
+                agree = mixer.agree
+            for _ in range(0 if parallel else cfg.steps_per_round):
                 if stop.signum is not None:
                     break
                 masks = venv.action_masks()
@@ -509,12 +688,14 @@ def train_imitation(
                 break
             done_rounds = k + 1
             te = time.time()
-            s = _evaluation(SB3Centralized(model, True, env_kwargs=env_kwargs), scen, cfg)
+            ctl = SB3Decentralized(model, cfg.k) if parallel else SB3Centralized(model, True, env_kwargs=env_kwargs)
+            s = _evaluation(ctl, scen, cfg)
             eval_s += time.time() - te
             wall = wall_before + time.time() - t0
+            asked = mixer.steps if parallel else cfg.n_envs * cfg.steps_per_round
             row = {
                 **evaluation_row(steps, wall, wall - eval_s, s),
-                "accuracy": agree / (cfg.n_envs * cfg.steps_per_round) if share < 1 else float("nan"),
+                "accuracy": agree / max(asked, 1) if share < 1 else float("nan"),
                 "expert_share": share,
                 "samples": data.size,
                 **{k: s[k] for k in (STREAM_COLUMNS if stream else [])},

@@ -225,10 +225,14 @@ def _features_extractor(card_path, name: str, v) -> dict | None:
         heads = _pos_int(card_path, f"{name}.heads", v.get("heads"), 64)
         if embed % heads:
             raise _bad(card_path, f"{name}.embed", f"a multiple of heads ({heads})", embed)
-        extra = sorted(set(v) - {"class", "embed", "heads"})
+        extra = sorted(set(v) - {"class", "embed", "heads", "layers"})
         if extra:
-            raise _bad(card_path, name, "an object with keys class, embed, heads", v)
-        return {"class": "IntruderAttention", "embed": embed, "heads": heads}
+            raise _bad(card_path, name, "an object with keys class, embed, heads (and layers)", v)
+        layers = v.get("layers", 0)
+        if not (_is_int(layers) and 0 <= layers <= MAX_LAYERS):
+            raise _bad(card_path, f"{name}.layers", f"an integer in 0..{MAX_LAYERS}", layers)
+        out = {"class": "IntruderAttention", "embed": embed, "heads": heads}
+        return {**out, "layers": layers} if layers else out
     if v["class"] == "SlotAttention":
         slots = _pos_int(card_path, f"{name}.slots", v.get("slots"))
         embed = _pos_int(card_path, f"{name}.embed", v.get("embed"), MAX_WIDTH)
