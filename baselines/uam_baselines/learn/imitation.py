@@ -121,7 +121,9 @@ class ImitationConfig:
     )
     embed: int = config_field(64, "slot embedding width (attention)")
     heads: int = config_field(4, "attention heads (attention; divides --embed)")
-    layers: int = config_field(2, "self-attention blocks (attention)")
+    layers: int = config_field(
+        2, "self-attention blocks (attention; >= 1, or >= 0 with --env parallel: 0 is D2MAV-A's single attention)"
+    )
     max_updates: int = config_field(
         400, "at most this many minibatches per round (0: n_epochs passes over the data set)"
     )
@@ -170,7 +172,6 @@ class ImitationConfig:
         "eval_episodes",
         "embed",
         "heads",
-        "layers",
         "slots",
         "eval_streams",
     )
@@ -195,6 +196,9 @@ class ImitationConfig:
         check(self.encoder in ENCODERS, f"{n}.encoder", f"one of {list(ENCODERS)}", self.encoder)
         check(self.env in ENVS, f"{n}.env", f"one of {list(ENVS)}", self.env)
         parallel = self.env == "parallel"
+        low = 0 if parallel else 1
+        ok = isinstance(self.layers, int) and not isinstance(self.layers, bool) and self.layers >= low
+        check(ok, f"{n}.layers", f"an integer >= {low}" + (" with env 'parallel'" if parallel else ""), self.layers)
         if parallel or self.expert in DECENTRALIZED_EXPERTS:
             check(
                 parallel == (self.expert in DECENTRALIZED_EXPERTS),
@@ -268,7 +272,8 @@ class ImitationConfig:
     def policy_entry(self) -> dict[str, Any]:
         """The card's ``"policy"`` entry (what a loader rebuilds the network from)."""
         if self.env == "parallel":
-            fe = {"class": "IntruderAttention", "embed": self.embed, "heads": self.heads, "layers": self.layers}
+            fe = {"class": "IntruderAttention", "embed": self.embed, "heads": self.heads}
+            fe.update({"layers": self.layers} if self.layers else {})  # 0: D2MAV-A's card, key and all
             return policy_card_entry(self.net_arch, fe if self.encoder == "attention" else None, self.activation)
         if self.encoder == "equivariant":
             per = 3 + len(observation_blocks(self.observation))
