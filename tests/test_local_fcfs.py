@@ -139,3 +139,17 @@ def test_a_decentralized_dagger_run_writes_a_policy_every_command_flies(tmp_path
     assert (out / "evaluations.csv").read_text().split("\n")[1].split(",")[2] == (
         (again / "evaluations.csv").read_text().split("\n")[1].split(",")[2]
     )
+
+
+def test_a_card_with_bad_attention_layers_is_refused_naming_the_field():
+    from uam_baselines.policies.policy_io import policy_spec
+
+    card = json.loads((__import__("pathlib").Path(uam.__file__).parent.parent / "baselines" / "uam_baselines"
+                       / "pretrained" / "d2mav_a.json").read_text())  # fmt: skip
+    assert policy_spec(card, "d2mav_a.json").features_extractor == {"class": "IntruderAttention", "embed": 32,
+                                                                      "heads": 2}  # fmt: skip
+    for bad in (-1, 1.5, True, 99):
+        card["policy"] = {"net_arch": {"pi": [64], "vf": [64]}, "activation": "tanh", "ortho_init": True,
+                          "features_extractor": {"class": "IntruderAttention", "embed": 32, "heads": 2, "layers": bad}}  # fmt: skip
+        with pytest.raises(ValueError, match="policy.features_extractor.layers"):
+            policy_spec(card, "x.json")
