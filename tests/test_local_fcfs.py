@@ -149,7 +149,28 @@ def test_a_card_with_bad_attention_layers_is_refused_naming_the_field():
     assert policy_spec(card, "d2mav_a.json").features_extractor == {"class": "IntruderAttention", "embed": 32,
                                                                       "heads": 2}  # fmt: skip
     for bad in (-1, 1.5, True, 99):
+        fe = {"class": "IntruderAttention", "embed": 32, "heads": 2, "layers": bad}
         card["policy"] = {"net_arch": {"pi": [64], "vf": [64]}, "activation": "tanh", "ortho_init": True,
-                          "features_extractor": {"class": "IntruderAttention", "embed": 32, "heads": 2, "layers": bad}}  # fmt: skip
+                          "features_extractor": fe}  # fmt: skip
         with pytest.raises(ValueError, match="policy.features_extractor.layers"):
             policy_spec(card, "x.json")
+
+
+def test_the_mixer_weights_commands_and_ties():
+    from uam_baselines.learn.imitation import _Dataset, _Mixer
+
+    class NoStop:
+        signum = None
+
+    sc = Scenario((165.0, 105.0), (165.0, 105.0, 165.0), (0.0, 0.0, 30.0), (60.0, 60.0, 50.0))
+    env, obs = views(sc)
+    o = np.stack([obs[a] for a in env.agents])  # the two tied arrivals
+    data = _Dataset(100, o.shape[1], 3)
+    mix = _Mixer(None, LocalFCFS(), data, np.random.default_rng(0), {"k_intruders": 9}, NoStop(), 3.0, 10.0)
+    a = mix.act(o)  # share 1: the expert's actions, flown and stored
+    assert (a == LocalFCFS().act(o)).all() and data.size == 2 and mix.steps == 2
+    want = np.where(a != 1, 3.0, 1.0) * 10.0  # both tied; a command weighs 3
+    assert np.array_equal(data.w[:2], want.astype(np.float32))
+    lone = views(Scenario((180.0,), (180.0,), (0.0,), (90.0,)))[1]["aircraft_0"][None]  # holds v_max, alone
+    mix.act(lone)
+    assert data.w[2] == 1.0

@@ -968,6 +968,13 @@ class LocalFCFS(FCFS):
             first = (np.floor(j_own[:, None] / dj) % 2) == 1  # the intruder goes first when ours is odd
         return act & ((dp > 1e-3) | (tie_p & (dv > 1e-6)) | (tie & first))
 
+    def tied(self, obs: np.ndarray) -> np.ndarray:
+        """``(M,)``: the aircraft with an intruder at equal progress (within 1 mm), where :meth:`ahead`
+        settles the order by speed or by the route-parity rule."""
+        st = self.local_state(obs)
+        dp = np.abs(st["progress"][:, : self.k] - st["progress"][:, self.k :])
+        return ((dp <= 1e-3) & st["active"][:, : self.k]).any(axis=1)
+
     def own_target(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(target, speed)``, each ``(M,)``: the speed each aircraft flies toward, and its own."""
         st = self.local_state(obs)

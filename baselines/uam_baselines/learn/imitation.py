@@ -108,6 +108,14 @@ class ImitationConfig:
         "loss weight of the states in which an aircraft has been seen ignoring a command (compliance "
         "observation; they are few and the plan around that aircraft is the hard part), >= 1",
     )
+    command_weight: float = config_field(
+        1.0, "with --env parallel: loss weight of the decisions where the expert commands a speed change, >= 1"
+    )
+    tie_weight: float = config_field(
+        1.0,
+        "with --env parallel: loss weight of the decisions of an aircraft tied in progress with an intruder (two "
+        "that arrived on the same step: the expert's order rule there is the hard part), >= 1",
+    )
     max_samples: int = config_field(4_000_000, "size of the aggregated data set (oldest states dropped first)")
     net_arch: list[int] = config_field([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
     activation: str = config_field("relu", "activation of the hidden layers", choices=("tanh", "relu"))
@@ -186,6 +194,8 @@ class ImitationConfig:
         check(0 <= self.expert_share < 1, f"{n}.expert_share", "in [0, 1)", self.expert_share)
         check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
         check(self.blocked_weight >= 1, f"{n}.blocked_weight", ">= 1", self.blocked_weight)
+        check(self.command_weight >= 1, f"{n}.command_weight", ">= 1", self.command_weight)
+        check(self.tie_weight >= 1, f"{n}.tie_weight", ">= 1", self.tie_weight)
         check(
             len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
             f"{n}.net_arch",
@@ -508,8 +518,10 @@ class _Mixer:
 
     kind = "decentralized"
 
-    def __init__(self, policy, expert, data: _Dataset, rng: np.random.Generator, env_kwargs: dict, stop):
+    def __init__(self, policy, expert, data: _Dataset, rng: np.random.Generator, env_kwargs: dict, stop,
+                 command_weight: float = 1.0, tie_weight: float = 1.0):  # fmt: skip
         self.policy, self.expert, self.data, self.rng, self.stop = policy, expert, data, rng, stop
+        self.command_weight, self.tie_weight = float(command_weight), float(tie_weight)
         self.env_kwargs = dict(env_kwargs)
         self.share, self.steps, self.agree, self.bar = 1.0, 0, 0, None
         self._ones = np.ones((0, 3), dtype=bool)
@@ -523,7 +535,10 @@ class _Mixer:
         a_e = self.expert.act(obs)
         if self._ones.shape[0] < m:
             self._ones = np.ones((m, 3), dtype=bool)
-        self.data.add(obs, self._ones[:m], a_e, np.ones(m, dtype=np.float32))
+        w = np.where(a_e != 1, self.command_weight, 1.0)
+        if self.tie_weight != 1.0:
+            w = w * np.where(self.expert.tied(obs), self.tie_weight, 1.0)
+        self.data.add(obs, self._ones[:m], a_e, w.astype(np.float32))
         a = a_e
         if self.share < 1:
             with torch.no_grad():
@@ -651,7 +666,9 @@ def train_imitation(
     eval_s = 0.0
     done_rounds = start_round
     stop = SaveAndStop(say)
-    mixer = _Mixer(policy, expert, data, rng, env_kwargs, stop) if parallel else None
+    mixer = (
+        _Mixer(policy, expert, data, rng, env_kwargs, stop, cfg.command_weight, cfg.tie_weight) if parallel else None
+    )
     if mixer is not None:
         mixer.bar = bar
 
