@@ -34,21 +34,18 @@ from typing import Any
 
 import numpy as np
 from pettingzoo import ParallelEnv
-from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from uam.local import observation_size
 from uam.parallel import MergeParallelEnv
 from uam.params import LocalRewardParams, check
 from uam.scenario import sample_scenarios
 from uam_baselines.controllers.learned import SB3Decentralized
 from uam_baselines.flags import config_field, like_field
 from uam_baselines.learn.config import CONFIRM_SEED, EVAL_SEED, PPOConfig
-from uam_baselines.learn.training import run_training
 from uam_baselines.policies.cards import policy_card_entry, write_card
-from uam_baselines.policies.extractors import N_INT, N_OWN, IntruderAttention
 
 __all__ = [
     "AircraftPool",
-    "SeedableVecEnv",
     "DecentralizedConfig",
     "ATTENTION",
     "TRAINERS",
@@ -187,54 +184,6 @@ class AircraftPool(ParallelEnv):
         raise NotImplementedError("AircraftPool has no global state; use a sector's state()")
 
 
-class SeedableVecEnv(VecEnvWrapper):
-    """SB3 view of SuperSuit's ``ConcatVecEnv`` that can be seeded.
-
-    ``seed(s)`` (called by SB3 when a model is created with ``seed=s``) makes the
-    next ``reset`` call ``ConcatVecEnv.reset(seed=s)``, which seeds copy ``i``
-    with ``s + i``.
-    """
-
-    def __init__(self, concat_vec_env):
-        self.concat = concat_vec_env
-        super().__init__(concat_vec_env.venv if hasattr(concat_vec_env, "venv") else concat_vec_env)
-        self._seed: int | None = None
-
-    def seed(self, seed: int | None = None):
-        self._seed = seed
-        return [None if seed is None else seed + i for i in range(self.num_envs)]
-
-    def reset(self, seed=None, options=None):
-        if seed is not None:
-            self._seed = seed
-        obs, self.reset_infos = self.venv.reset(seed=self._seed, options=options)
-        self._seed = None
-        return obs
-
-    def step_async(self, actions):
-        self.venv.step_async(actions)
-
-    def step_wait(self):
-        obs, rew, term, trunc, infos = self.venv.step_wait()
-        return obs, rew, np.asarray(term, dtype=bool) | np.asarray(trunc, dtype=bool), infos
-
-    def get_attr(self, attr_name, indices=None):
-        if attr_name == "render_mode":
-            return [None] * self.num_envs
-        raise AttributeError(f"{attr_name} is not available through SuperSuit's ConcatVecEnv")
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False] * self.num_envs
-
-    def close(self):
-        self.venv.close()
-
-    def pools(self) -> list:
-        """The :class:`AircraftPool` of each copy (SuperSuit's ``ConcatVecEnv`` holds one
-        ``MarkovVectorEnv`` per copy, each over its pool): their ``stats`` go into the card."""
-        return [e.par_env for e in self.venv.vec_envs]
-
-
 TRAINERS = ("sb3", "rllib")
 """Who trains a decentralized recipe: SB3 over SuperSuit (:func:`train_decentralized`) or RLlib
 (:func:`uam_baselines.learn.ppo_rllib.train_decentralized_rllib`)."""
@@ -352,7 +301,7 @@ def decentralized_card(cfg: DecentralizedConfig) -> dict:
         "variant": cfg.variant,
         "n_aircraft": cfg.n_aircraft,
         "k_intruders": cfg.k,
-        "observation_shape": [N_OWN + N_INT * cfg.k],
+        "observation_shape": [observation_size(cfg.k)],
         "attention": cfg.attention,
         "command_penalty": cfg.penalty,
         "collision_penalty": cfg.collision_penalty,
@@ -363,8 +312,11 @@ def decentralized_card(cfg: DecentralizedConfig) -> dict:
     }
 
 
-def make_pool_vec_env(cfg: DecentralizedConfig) -> SeedableVecEnv:
+def make_pool_vec_env(cfg: DecentralizedConfig):
+    """SB3's view (:class:`~uam_baselines.learn.seedable.SeedableVecEnv`) of SuperSuit's vectorized pools."""
     import supersuit as ss
+
+    from uam_baselines.learn.seedable import SeedableVecEnv  # SB3: imported when a run starts, not for --help
 
     pool = AircraftPool(n_slots=cfg.n_slots, n_sectors=cfg.n_sectors, **cfg.env_kwargs)
     vec = ss.pettingzoo_env_to_vec_env_v1(pool)
@@ -383,6 +335,9 @@ def train_decentralized(
     """Train (see :func:`uam_baselines.learn.training.run_training` for the files written, resuming
     and interruption); returns the card (``status`` ``"done"`` or ``"interrupted"``)."""
     from stable_baselines3 import PPO
+
+    from uam_baselines.learn.training import run_training  # SB3 and torch: imported when a run starts
+    from uam_baselines.policies.extractors import IntruderAttention
 
     vec = make_pool_vec_env(cfg)
     extra: dict[str, Any] = {}
@@ -415,3 +370,13 @@ def train_decentralized(
     )
     write_card(Path(out_dir) / "card.json", card)
     return card
+
+
+def __getattr__(name: str):
+    # PEP 562: SeedableVecEnv lives in uam_baselines.learn.seedable (it imports SB3, which a command's
+    # --help and flag checks need not wait for); the old import path still works
+    if name == "SeedableVecEnv":
+        from uam_baselines.learn.seedable import SeedableVecEnv
+
+        return SeedableVecEnv
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
