@@ -113,3 +113,42 @@ def test_two_env_runners_export_a_policy_that_flies(tmp_path, capsys, local_ray)
     obs = np.stack([obs_space.sample() for _ in range(16)])
     logits = module.forward_inference({Columns.OBS: torch.as_tensor(obs)})[Columns.ACTION_DIST_INPUTS]
     assert np.array_equal(logits.argmax(-1).numpy(), ctl.act(obs))
+
+
+@needs_rllib
+def test_resume_restores_rllib_state_and_continues_the_record(tmp_path, capsys, local_ray):
+    out = tmp_path / "run"
+    base = ["--out", str(out), "--trainer", "rllib", "--env-runners", "1", "--variant", "d2ma", "--seed", "5",
+            "--eval-freq", "1000", "--checkpoint-freq", "1000", "--n-sectors", "2", *SHORT]  # fmt: skip
+    train_decentralized.main([*base, "--steps", "1500"])
+    first = json.loads((out / "card.json").read_text())
+    assert first["status"] == "done" and (out / "rllib_state").is_dir()
+    assert first["rllib_state"]["timesteps"] == first["timesteps"] >= 1500
+    rows_before = (out / "evaluations.csv").read_text().strip().splitlines()
+    capsys.readouterr()
+
+    train_decentralized.main([*base, "--steps", "3500", "--resume"])
+    card = json.loads((out / "card.json").read_text())
+    assert card["status"] == "done" and card["timesteps"] >= 3500
+    assert card["resumed_from"]["timesteps"] == first["timesteps"]
+    assert card["rllib_state"]["iteration"] > first["rllib_state"]["iteration"]
+    assert card["earlier_recipes"][0]["total_timesteps"] == 1500
+    assert card["wall_time_s"] >= first["wall_time_s"]
+    rows = (out / "evaluations.csv").read_text().strip().splitlines()
+    assert rows[: len(rows_before)] == rows_before and len(rows) > len(rows_before)
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    assert steps == sorted(steps) and steps[-1] == card["timesteps"]  # the counters went on, not from 0
+
+
+def test_resume_without_rllib_state_exits_2_naming_it(tmp_path, capsys):
+    if not HAVE_RLLIB:
+        pytest.skip("needs the rllib extra")
+    import shutil
+
+    from uam_baselines.controllers.registry import PRETRAINED
+
+    (tmp_path / "r" / "checkpoints").mkdir(parents=True)  # a run of the SB3 trainer: checkpoints, no RLlib state
+    shutil.copy(PRETRAINED / "d2ma.zip", tmp_path / "r" / "checkpoints" / "ckpt_1000_steps.zip")
+    shutil.copy(PRETRAINED / "d2ma.json", tmp_path / "r" / "card.json")
+    code, err = run(capsys, "--out", str(tmp_path / "r"), "--trainer", "rllib", "--resume", "--no-progress")
+    assert code == 2 and len(err) == 1 and "--resume" in err[0] and "rllib_state" in err[0], err

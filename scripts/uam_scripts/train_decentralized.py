@@ -10,7 +10,8 @@ uam-train-decentralized --variant d2mav-a --trainer rllib --env-runners 2 --out 
 
 --trainer rllib trains the same recipe with Ray RLlib (on the cluster at RAY_ADDRESS if set, else
 on a Ray started here) and exports it into the same policy format
-(uam_baselines.learn.ppo_rllib); it needs the rllib extra, and does not resume.
+(uam_baselines.learn.ppo_rllib); it needs the rllib extra. Its --resume restores RLlib's own
+state (weights, optimizer, counters: RUN/rllib_state/, saved with every checkpoint).
 
 Ctrl-C (or SIGTERM) saves a checkpoint, final_model.zip and card.json (status
 "interrupted") and exits with status 130 (143); --resume continues the run
@@ -19,9 +20,11 @@ Ctrl-C (or SIGTERM) saves a checkpoint, final_model.zip and card.json (status
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from uam_baselines.cli import training_parser
 from uam_baselines.learn.ppo_decentralized import DecentralizedConfig, train_decentralized
-from uam_baselines.learn.ppo_rllib import INSTALL_HINT, rllib_missing, train_decentralized_rllib
+from uam_baselines.learn.ppo_rllib import INSTALL_HINT, RLLIB_STATE, rllib_missing, train_decentralized_rllib
 from uam_baselines.learn.seeds import train_command
 from uam_baselines.signals import cli_main
 
@@ -34,8 +37,9 @@ RLLIB_KEYS += ("env_steps_per_s", "best_eval_mean_return")  # timesteps: aircraf
 def main(argv=None) -> None:
     p, a, cfg = training_parser(__doc__, DecentralizedConfig, argv)
     if cfg.trainer == "rllib":
-        if a.resume:
-            p.error("--resume: not supported with --trainer rllib (start a new run)")
+        if a.resume and a.seeds is None and not (Path(a.out) / RLLIB_STATE).is_dir():
+            p.error(f"--resume: no RLlib state under {Path(a.out) / RLLIB_STATE} (a --trainer rllib run saves it with "
+                    "every checkpoint; a run of the SB3 trainer resumes without --trainer rllib)")  # fmt: skip
         if a.backend == "ray":
             p.error("--backend ray: not with --trainer rllib, which runs on Ray itself (set RAY_ADDRESS for a cluster)")
         missing = rllib_missing()

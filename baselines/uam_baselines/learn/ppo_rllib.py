@@ -38,6 +38,7 @@ import importlib.util
 import io
 import json
 import os
+import shutil
 import signal
 import time
 import zipfile
@@ -45,6 +46,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from uam.metrics import summarize
+from uam.params import check
 from uam.scenario import sample_scenarios
 from uam_baselines.controllers.learned import SB3Decentralized
 from uam_baselines.evaluation.evaluate import evaluate
@@ -58,7 +60,7 @@ from uam_baselines.learn.runs import (
     finish_run,
     save_atomic,
 )
-from uam_baselines.policies.cards import write_card
+from uam_baselines.policies.cards import read_card, write_card
 from uam_baselines.policies.policy_io import DATA_MEMBER, POLICY_MEMBER, build_policy, policy_spec
 
 __all__ = [
@@ -73,6 +75,11 @@ INSTALL_HINT = (
     "pip install torch==2.13.0, then pip install 'uam-merge[rllib]' (in a venv of its own: RLlib pins gymnasium)"
 )
 """How to get the trainer's dependencies (docs/training.md, "RLlib")."""
+
+
+RLLIB_STATE = "rllib_state"
+"""The run folder's copy of RLlib's whole algorithm state (``Algorithm.save_to_path``: weights,
+optimizer, counters), written beside every checkpoint and at the end; ``--resume`` restores it."""
 
 
 def rllib_missing() -> str | None:
@@ -177,8 +184,6 @@ def train_decentralized_rllib(
 ) -> dict:
     """Train the recipe ``cfg`` with RLlib into ``out_dir`` (module docstring); returns the card
     (``status`` ``"done"`` or ``"interrupted"``). ``progress_bar``: a line per evaluation."""
-    if resume:
-        raise ValueError("resuming is not supported with trainer 'rllib' (a policy file has no optimizer state)")
     missing = rllib_missing()
     if missing is not None:
         raise ImportError(f"the RLlib trainer needs {missing}: {INSTALL_HINT}")
@@ -195,6 +200,13 @@ def train_decentralized_rllib(
 
     torch.set_num_threads(1)
     out = Path(out_dir)
+    state_dir = out / RLLIB_STATE
+    old: dict = {}
+    if resume:  # RLlib's own state (weights, optimizer, counters) is saved beside every checkpoint
+        saved = read_card(out / "card.json") if (out / "card.json").exists() else {}
+        ok = state_dir.is_dir() and isinstance(saved.get("rllib_state"), dict)
+        check(ok, "resume", f"a --trainer rllib run folder with its RLlib state ({state_dir})", str(out))
+        old = saved
     out.mkdir(parents=True, exist_ok=True)
     card = decentralized_card(cfg)
     spec = policy_spec(card, out / "card.json")
@@ -214,7 +226,17 @@ def train_decentralized_rllib(
         recipe=asdict(cfg),
         status="training",
     )
-    write_card(out / "card.json", {**card, "timesteps": 0, "wall_time_s": 0.0})
+    base = old.get("rllib_state", {}) if resume else {}
+    wall_before = float(old.get("wall_time_s") or 0.0)
+    if resume:
+        card["resumed_from"] = {k: base[k] for k in ("timesteps", "iteration")}
+        if old.get("recipe") and json.loads(json.dumps(old["recipe"])) != json.loads(json.dumps(card["recipe"])):
+            card["earlier_recipes"] = [
+                *old.get("earlier_recipes", []),
+                {**old["recipe"], "timesteps": base["timesteps"]},
+            ]
+    else:
+        write_card(out / "card.json", {**card, "timesteps": 0, "wall_time_s": 0.0})
     if say:
         say(
             f"training with RLlib ({cfg.env_runners} env runners) into {out}/ to {cfg.total_timesteps:,} aircraft "
@@ -224,7 +246,8 @@ def train_decentralized_rllib(
     scenarios = sample_scenarios(EVAL_SEED, cfg.eval_episodes, cfg.traffic)
     confirm = sample_scenarios(CONFIRM_SEED, cfg.eval_episodes, cfg.traffic) if cfg.stop_at_success else None
     log = EvaluationLog(out)
-    log.start()
+    # a resumed run keeps its record up to the state it continues from
+    log.start(keep=(lambda r: int(r["timesteps"]) <= int(base["timesteps"])) if resume else None)
     prefix = NET + "."
 
     def export(algo, steps: int, iteration: int) -> PolicyExport:
@@ -244,19 +267,41 @@ def train_decentralized_rllib(
     algo = None
     t0 = time.time()
     eval_s = 0.0
-    steps = env_steps = iteration = 0
-    next_eval, next_ckpt = cfg.eval_freq, cfg.checkpoint_freq
+    steps = int(base.get("timesteps", 0))
+    env_steps = int(base.get("env_steps", 0))
+    iteration = int(base.get("iteration", 0))
+    next_eval = (steps // cfg.eval_freq + 1) * cfg.eval_freq
+    next_ckpt = (steps // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq
     policy = None
+    offset: tuple[int, int] | None = None  # what RLlib's lifetime counters lack after a restore
+
+    def save_state(algo) -> None:
+        """RLlib's whole state (what --resume restores), then the card that names its step."""
+        tmp = out / (RLLIB_STATE + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        algo.save_to_path(str(tmp.resolve()))
+        shutil.rmtree(state_dir, ignore_errors=True)
+        tmp.rename(state_dir)
+        card["rllib_state"] = {"timesteps": steps, "env_steps": env_steps, "iteration": iteration}
+        write_card(
+            out / "card.json", {**card, "timesteps": steps, "wall_time_s": round(wall_before + time.time() - t0, 1)}
+        )
+
     try:
         with SaveAndStop(say, on_first=stop.append):  # a signal while the env runners start stops here too
             algo = rllib_config(cfg, card).build_algo()
+            if resume:
+                algo.restore_from_path(str(state_dir.resolve()))
             t0 = time.time()
             while steps < cfg.total_timesteps and not stop:
                 result = algo.train()
                 iteration += 1
                 # every aircraft flies the shared module: its steps are the aircraft transitions
-                steps = int(result[ENV_RUNNER_RESULTS][NUM_MODULE_STEPS_SAMPLED_LIFETIME][SHARED_POLICY])
-                env_steps = int(result[NUM_ENV_STEPS_SAMPLED_LIFETIME])
+                life = int(result[ENV_RUNNER_RESULTS][NUM_MODULE_STEPS_SAMPLED_LIFETIME][SHARED_POLICY])
+                life_env = int(result[NUM_ENV_STEPS_SAMPLED_LIFETIME])
+                if offset is None:  # restored counters continue past the saved step; fresh ones start at 0
+                    offset = (0, 0) if life > steps else (steps, env_steps)
+                steps, env_steps = offset[0] + life, offset[1] + life_env
                 if steps >= next_eval or steps >= cfg.total_timesteps:
                     next_eval = (steps // cfg.eval_freq + 1) * cfg.eval_freq
                     policy = export(algo, steps, iteration)
@@ -285,14 +330,17 @@ def train_decentralized_rllib(
                     next_ckpt = (steps // cfg.checkpoint_freq + 1) * cfg.checkpoint_freq
                     save_atomic(policy if policy and policy.num_timesteps == steps else export(algo, steps, iteration),
                                 checkpoint_path(out, steps))  # fmt: skip
+                    save_state(algo)
         if policy is None or policy.num_timesteps != steps:
             policy = export(algo, steps, iteration)
+        if algo is not None and iteration > int(base.get("iteration", 0)):
+            save_state(algo)  # the end, or Ctrl-C: what --resume continues from
     finally:
         if algo is not None:
             algo.stop()
         if started:
             ray.shutdown()
-    wall = time.time() - t0
+    wall = wall_before + time.time() - t0
     interrupted = bool(stop)
     finish_run(
         policy,
@@ -308,7 +356,6 @@ def train_decentralized_rllib(
         train_steps_per_s=round(steps / (wall - eval_s), 1) if wall > eval_s else None,
         best_eval_mean_return=float(log.best_return),
         first_step_eval_success_99=log.first_99,
-        resumed_from=None,
         interrupted_by=signal.Signals(stop[0]).name if interrupted else None,
         stopped_at_success=reached,
         stop_confirmations=confirmations,
