@@ -129,6 +129,12 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--steps", "0"], "--steps"),
         (["--net-arch", "0"], "--net-arch"),
         (["--lr", "0"], "--lr"),
+        (["--lr-final", "0"], "--lr-final"),
+        (["--lr-final", "inf"], "--lr-final"),
+        (["--command-weight", "0.5"], "--command-weight"),
+        (["--tie-weight", "0"], "--tie-weight"),
+        (["--env", "parallel"], "--expert"),
+        (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
         (["--preset", "moon"], "--preset"),
     ],
 )

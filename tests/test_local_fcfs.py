@@ -112,7 +112,7 @@ def test_imitation_config_pairs_the_env_and_the_expert():
 
 TINY = ["--env", "parallel", "--expert", "fcfs-local", "--steps", "2500", "--n-envs", "4", "--eval-episodes",
         "10", "--batch-size", "256", "--max-updates", "20", "--net-arch", "32", "--embed", "16", "--heads", "2",
-        "--layers", "1", "--seed", "4", "--no-progress"]  # fmt: skip
+        "--layers", "1", "--seed", "4", "--lr-final", "1e-4", "--no-progress"]  # fmt: skip
 
 
 @pytest.mark.xdist_group("ppo_run")
@@ -125,6 +125,7 @@ def test_a_decentralized_dagger_run_writes_a_policy_every_command_flies(tmp_path
     assert card["kind"] == "decentralized" and card["k_intruders"] == 9 and card["attention"] is True
     assert card["policy"]["features_extractor"] == {"class": "IntruderAttention", "embed": 16, "heads": 2, "layers": 1}
     assert card["status"] == "done" and card["timesteps"] >= 2500
+    assert card["recipe"]["learning_rate_final"] == 1e-4
     with open(out / "evaluations.csv") as f:
         rows = list(csv.DictReader(f))
     assert float(rows[0]["expert_share"]) == 1.0 and len(rows) == card["rounds_done"] >= 2

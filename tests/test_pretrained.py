@@ -31,7 +31,7 @@ def test_centralized_policies_succeed(name):
         assert s["invalid_share"] == 0.0
 
 
-@pytest.mark.parametrize("name", ["d2ma", "d2mav-a"])
+@pytest.mark.parametrize("name", ["d2ma", "d2mav-a", "d2mav-a-dagger"])
 def test_decentralized_policies_fly_through_pettingzoo(name):
     ctl = make_controller(name)
     env = uam.MergeParallelEnv(**ctl.env_kwargs)
@@ -43,6 +43,12 @@ def test_decentralized_policies_fly_through_pettingzoo(name):
         obs, rew, term, trunc, info = env.step({a: int(u) for a, u in zip(names, acts)})
         steps += 1
     assert env.sim.terminated and steps > 50
+
+
+def test_the_taught_decentralized_policy_reaches_its_floor():
+    """Measured: 99.02 % of the 6000 episodes of seed 2023 (its card); here 300 others."""
+    s = summarize(evaluate(make_controller("d2mav-a-dagger"), uam.sample_scenarios(4242, 300)))
+    assert s["success_rate"] >= 0.97 and s["mean_crossing_time"] < 42.5, s
 
 
 def test_loading_into_another_aircraft_count_fails_clearly():
@@ -79,14 +85,17 @@ def _sb3_reference(stem: str):
     algo = MaskablePPO if card["algorithm"] == "MaskablePPO" else PPO
     custom = None
     if card.get("attention"):  # pickled as baselines.decentralized.IntruderAttention, a pre-packaging name
-        arch = card["recipe"]["net_arch"]
+        entry = card.get("policy") or {}
+        arch = entry.get("net_arch") or {"pi": card["recipe"]["net_arch"], "vf": card["recipe"]["net_arch"]}
+        fe = dict(entry.get("features_extractor") or {"embed": 32, "heads": 2})
+        fe.pop("class", None)
         custom = {
             "policy_kwargs": dict(
-                net_arch=dict(pi=arch, vf=arch),
-                activation_fn=torch.nn.Tanh,
+                net_arch=dict(arch),
+                activation_fn=torch.nn.ReLU if entry.get("activation") == "relu" else torch.nn.Tanh,
                 ortho_init=True,
                 features_extractor_class=IntruderAttention,
-                features_extractor_kwargs=dict(embed=32, heads=2),
+                features_extractor_kwargs=fe,
             )
         }
     fe = (card.get("policy") or {}).get("features_extractor")

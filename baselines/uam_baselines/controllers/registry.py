@@ -121,6 +121,7 @@ CONTROLLERS = {
     "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
+    "d2mav-a-dagger": Entry("D2MAV-A network, DAgger of FCFS-local", "policy", "d2mav_a_dagger"),
 }
 RULE_NAMES = tuple(name for name, entry in CONTROLLERS.items() if entry.kind == "rule")
 """The rules of the registry."""
@@ -138,6 +139,7 @@ DEFAULT_COMPARISON = [
     "stream",
     "d2ma",
     "d2mav-a",
+    "d2mav-a-dagger",
 ]
 
 

@@ -103,6 +103,13 @@ class ImitationConfig:
     n_epochs: int = config_field(2, "passes over the aggregated data set per round")
     batch_size: int = config_field(4096, "minibatch size")
     learning_rate: float = config_field(1e-3, "Adam learning rate", flag="--lr")
+    learning_rate_final: float | None = config_field(
+        None,
+        "the learning rate at the end of the run, reached geometrically from --lr over the steps (the later "
+        "rounds fine-tune what the earlier ones learned); omitted: --lr throughout",
+        flag="--lr-final",
+        type=float,
+    )
     blocked_weight: float = config_field(
         4.0,
         "loss weight of the states in which an aircraft has been seen ignoring a command (compliance "
@@ -193,6 +200,8 @@ class ImitationConfig:
         check(self.objective in OBJECTIVES, f"{n}.objective", f"one of {sorted(OBJECTIVES)}", self.objective)
         check(0 <= self.expert_share < 1, f"{n}.expert_share", "in [0, 1)", self.expert_share)
         check(self.learning_rate > 0, f"{n}.learning_rate", "> 0", self.learning_rate)
+        check(self.learning_rate_final is None or 0 < self.learning_rate_final < float("inf"),
+              f"{n}.learning_rate_final", "None or a finite number > 0", self.learning_rate_final)  # fmt: skip
         check(self.blocked_weight >= 1, f"{n}.blocked_weight", ">= 1", self.blocked_weight)
         check(self.command_weight >= 1, f"{n}.command_weight", ">= 1", self.command_weight)
         check(self.tie_weight >= 1, f"{n}.tie_weight", ">= 1", self.tie_weight)
@@ -705,6 +714,10 @@ def train_imitation(
                     bar.update(cfg.n_envs)
             if stop.signum is not None:
                 break
+            if cfg.learning_rate_final is not None:  # geometric from --lr to --lr-final over the steps
+                frac = min(1.0, steps / cfg.total_timesteps)
+                for g in opt.param_groups:
+                    g["lr"] = cfg.learning_rate * (cfg.learning_rate_final / cfg.learning_rate) ** frac
             _fit(policy, opt, data, cfg, rng, stop)
             if stop.signum is not None:  # the round's evaluation (minutes in the stream) is skipped
                 break
