@@ -46,7 +46,7 @@ def test_decentralized_policies_fly_through_pettingzoo(name):
 
 
 def test_the_taught_decentralized_policy_reaches_its_floor():
-    """Measured: 99.02 % of the 6000 episodes of seed 2023 (its card); here 300 others."""
+    """Measured: 99.35 % of the 6000 episodes of seed 2023 (its card); here 300 others."""
     s = summarize(evaluate(make_controller("d2mav-a-dagger"), uam.sample_scenarios(4242, 300)))
     assert s["success_rate"] >= 0.97 and s["mean_crossing_time"] < 42.5, s
 
