@@ -135,11 +135,12 @@ def test_a_decentralized_dagger_run_writes_a_policy_every_command_flies(tmp_path
     recs = evaluate(ctl, uam.sample_scenarios(5, 6))
     assert len(recs) == 6
     # the same run again: the same weights (seeded rounds, network and minibatches)
+    from uam_baselines.policies.policy_io import read_tensors
+
     again = tmp_path / "again"
     assert run_main("train_imitation", "--out", str(again), *TINY).returncode == 0
-    assert (out / "evaluations.csv").read_text().split("\n")[1].split(",")[2] == (
-        (again / "evaluations.csv").read_text().split("\n")[1].split(",")[2]
-    )
+    w1, w2 = read_tensors(out / "final_model.zip"), read_tensors(again / "final_model.zip")
+    assert w1.keys() == w2.keys() and all((w1[k] == w2[k]).all() for k in w1)
 
 
 def test_a_card_with_bad_attention_layers_is_refused_naming_the_field():
