@@ -357,39 +357,20 @@ class _AgentSpaces(gymnasium.Env):
         return np.zeros(self.observation_space.shape, dtype=np.float32), 0.0, True, False, {}
 
 
-def _new_parallel_model(cfg: ImitationConfig):
-    """SB3 PPO with the shared per-aircraft network (the decentralized trainer's model class, so
-    ``uam-train-decentralized --resume`` can fine-tune it)."""
+def _new_model(cfg: ImitationConfig):
+    """The policy to fit: sb3-contrib ``MaskablePPO`` for the centralized envs; for ``env="parallel"``
+    SB3 ``PPO`` with the shared per-aircraft network (the decentralized trainer's model class, so
+    ``uam-train-decentralized --resume`` can fine-tune it). The network is the card's entry."""
     import torch
+    from sb3_contrib import MaskablePPO
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from uam_baselines.policies.extractors import IntruderAttention  # torch: only when a network is built
-
-    entry = cfg.policy_entry()
-    act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
-    kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)
-    if entry["features_extractor"]:
-        fe = dict(entry["features_extractor"])
-        fe.pop("class")
-        kw.update(features_extractor_class=IntruderAttention, features_extractor_kwargs=fe)
-    spaces = DummyVecEnv([lambda: _AgentSpaces(**cfg.env_arguments())])
-    return PPO("MlpPolicy", spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
-
-
-def _new_model(cfg: ImitationConfig):
-    import torch
-    from sb3_contrib import MaskablePPO
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
     from uam_baselines.policies import slots  # torch: imported when a network is built, not to check flags
+    from uam_baselines.policies.policy_io import extractor_class
 
-    if cfg.env == "parallel":
-        return _new_parallel_model(cfg)
-    if cfg.env == "stream":
-        spaces = DummyVecEnv([lambda: MergeStreamEnv(**cfg.env_arguments())])
-    else:
-        spaces = DummyVecEnv([lambda: CentralizedMergeEnv(**cfg.env_arguments())])
+    envs = {"stream": MergeStreamEnv, "parallel": _AgentSpaces}
+    spaces = DummyVecEnv([lambda: envs.get(cfg.env, CentralizedMergeEnv)(**cfg.env_arguments())])
     entry = cfg.policy_entry()
     act = torch.nn.ReLU if cfg.activation == "relu" else torch.nn.Tanh
     kw: dict[str, Any] = dict(net_arch=dict(entry["net_arch"]), activation_fn=act, ortho_init=True)
@@ -397,11 +378,11 @@ def _new_model(cfg: ImitationConfig):
     if entry["features_extractor"]:
         fe = dict(entry["features_extractor"])
         name = fe.pop("class")
-        kw.update(features_extractor_class=getattr(slots, name), features_extractor_kwargs=fe)
+        kw.update(features_extractor_class=extractor_class(name), features_extractor_kwargs=fe)
         if name == "SlotEquivariant":
             policy_class = slots.SlotPolicy
-    model = MaskablePPO(policy_class, spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
-    return model
+    algo = PPO if cfg.env == "parallel" else MaskablePPO
+    return algo(policy_class, spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
 
 
 class _Dataset:
@@ -507,12 +488,13 @@ def _loss_weights(o: np.ndarray, expert_obs: str, cfg: ImitationConfig) -> np.nd
     return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
 
 
-def _greedy(policy, o: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """The policy's most probable actions under the masks."""
+def _greedy(policy, o: np.ndarray, m: np.ndarray | None) -> np.ndarray:
+    """The policy's most probable actions under the masks (``None``: a policy without masks)."""
     import torch
 
     with torch.no_grad():
-        dist = policy.get_distribution(torch.as_tensor(o), action_masks=m)
+        t = torch.as_tensor(o)
+        dist = policy.get_distribution(t) if m is None else policy.get_distribution(t, action_masks=m)
         return dist.distribution.probs.argmax(dim=1).numpy()
 
 
@@ -536,8 +518,6 @@ class _Mixer:
         self._ones = np.ones((0, 3), dtype=bool)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        import torch
-
         if self.stop.signum is not None:
             raise _Stopped
         m = obs.shape[0]
@@ -550,8 +530,7 @@ class _Mixer:
         self.data.add(obs, self._ones[:m], a_e, w.astype(np.float32))
         a = a_e
         if self.share < 1:
-            with torch.no_grad():
-                a_l = self.policy.get_distribution(torch.as_tensor(obs)).distribution.probs.argmax(dim=1).numpy()
+            a_l = _greedy(self.policy, obs, None)
             self.agree += int((a_l == a_e).sum())
             a = np.where(self.rng.random(m) < self.share, a_e, a_l)
         self.steps += m
