@@ -176,3 +176,15 @@ def test_the_mixer_weights_commands_and_ties():
     lone = views(Scenario((180.0,), (180.0,), (0.0,), (90.0,)))[1]["aircraft_0"][None]  # holds v_max, alone
     mix.act(lone)
     assert data.w[2] == 1.0
+
+
+def test_a_decentralized_policy_file_flies_uam_capacity(tmp_path):
+    """uam-capacity --policy with a decentralized policy's .zip: its env options are tried on the
+    stream's ParallelEnv, not on uam/MergeStream-v0 (which refused k_intruders, exit 2)."""
+    from uam_baselines.controllers.registry import PRETRAINED
+
+    r = run_main("capacity", "--controllers", "fcfs-local", "--policy", str(PRETRAINED / "d2ma.zip"), "--demands",
+                 "300", "--hours", "1", "--horizon", "600", "--workers", "1", "--out", str(tmp_path / "cap"),
+                 "--no-progress")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "d2ma" in (tmp_path / "cap" / "capacity.md").read_text()

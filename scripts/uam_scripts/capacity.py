@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from uam.parallel import MergeParallelEnv
 from uam.stream_env import MergeStreamEnv
 from uam.vehicles import VEHICLE_PRESETS
 from uam_baselines.cli import check_out_dir, preload_policies
@@ -136,8 +137,11 @@ def main(argv=None) -> None:
         p.error(f"--demands must be distinct; got {demands}")
     labels = preload_policies(p, a.policy, a.label)
     for path in a.policy:  # the stream takes the options the policy was trained with: refused here, not in a worker
-        try:
-            MergeStreamEnv(**getattr(make_controller(path), "env_kwargs", {}))
+        ctl = make_controller(path)
+        kw = dict(getattr(ctl, "env_kwargs", {}))
+        try:  # a decentralized policy flies the stream's ParallelEnv, a centralized one uam/MergeStream-v0
+            env = MergeParallelEnv(stream=True, **kw) if ctl.kind == "decentralized" else MergeStreamEnv(**kw)
+            env.close()
         except ValueError as e:
             p.error(f"--policy {path}: its env options do not fly in continuous operations: {e}")
     if a.reference is None:
