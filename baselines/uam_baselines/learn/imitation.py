@@ -63,7 +63,7 @@ from uam_baselines.learn.runs import (
     save_atomic,
 )
 from uam_baselines.policies.cards import policy_card_entry, read_card, write_card
-from uam_baselines.policies.policy_io import read_tensors
+from uam_baselines.policies.policy_io import extractor_class, read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
@@ -367,7 +367,6 @@ def _new_model(cfg: ImitationConfig):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from uam_baselines.policies import slots  # torch: imported when a network is built, not to check flags
-    from uam_baselines.policies.policy_io import extractor_class
 
     envs = {"stream": MergeStreamEnv, "parallel": _AgentSpaces}
     spaces = DummyVecEnv([lambda: envs.get(cfg.env, CentralizedMergeEnv)(**cfg.env_arguments())])
