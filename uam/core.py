@@ -309,6 +309,88 @@ class BatchSim:
         for r, i in zip(rows.tolist(), index.tolist()):
             self.scenarios[r] = _Lazy(batch, i)
 
+    def load_state(
+        self,
+        rows: Sequence[int],
+        active: np.ndarray,
+        angle: np.ndarray,
+        progress: np.ndarray,
+        speed: np.ndarray,
+        cleared: np.ndarray | None = None,
+        v_low: np.ndarray | None = None,
+        v_high: np.ndarray | None = None,
+        accel: np.ndarray | None = None,
+        sep_radius: np.ndarray | None = None,
+    ) -> None:
+        """Start rows ``rows`` from aircraft already in the sector, as a controller sees them:
+        a controller's model of the sector's future (look-ahead,
+        :class:`uam_baselines.controllers.lookahead.Lookahead`).
+
+        Arrays ``(R, N)``, one row per entry of ``rows``: ``active`` (the slots in the sector),
+        ``angle`` (route angle [deg]; any value past the merge), ``progress`` (metres flown from
+        the entry point: ``route_length`` is the merge), ``speed`` and ``cleared`` [m/s] (default:
+        the speed), and each slot's vehicle type, ``v_low``/``v_high`` [m/s], ``accel`` [m/s^2]
+        (inf: instant) and ``sep_radius`` [m] (default: the sector's own vehicle). Slots not
+        ``active`` are absent and nobody waits to enter, so a row ends once its aircraft have
+        left (``success``) or two lose separation. Time starts at 0; nobody is blocked."""
+        check(not self._turns, "BatchSim.load_state", "a sector without fly-by turns (turn_bank None)",
+              self.sector.turn_bank)  # fmt: skip
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
+        shape = (rows.size, self.n)
+        act = np.asarray(active, dtype=bool)
+        check(act.shape == shape, "BatchSim.load_state active", f"an array of shape {shape}", act.shape)
+        s = self.sector
+        own_a = math.inf if s.accel is None else float(s.accel)
+
+        def arr(x, default):
+            v = np.broadcast_to(np.asarray(default if x is None else x, dtype=float), shape)
+            check(bool(np.isfinite(v).all()), "BatchSim.load_state", "finite positions, speeds and envelopes",
+                  "inf or NaN")  # fmt: skip
+            return v
+
+        self.route_angle[rows] = arr(angle, 0.0)
+        theta = np.deg2rad(self.route_angle[rows])
+        v = arr(speed, 0.0)
+        a = np.broadcast_to(np.asarray(own_a if accel is None else accel, dtype=float), shape)
+        self.angle_norm[rows] = self.route_angle[rows] / 180.0 - 1.0
+        self.ux[rows], self.uy[rows] = np.cos(theta), np.sin(theta)
+        self.arrival_times[rows] = 0.0
+        self._arrival_pad[rows] = np.inf
+        self.next_arrival[rows] = np.inf
+        self.entry_speeds[rows] = v
+        self.blocked[rows] = False
+        self.start_progress[rows] = 0.0
+        self.status[rows] = np.where(act, ACTIVE, LEFT)
+        self.active[rows] = act
+        self.progress[rows] = arr(progress, 0.0)
+        self.speed[rows] = v
+        self.cleared[rows] = v if cleared is None else arr(cleared, 0.0)
+        self.entered_at[rows] = 0.0
+        self.exited_at[rows] = np.nan
+        self.n_commands[rows] = 0
+        self.v_low[rows] = arr(v_low, s.v_min)
+        self.v_high[rows] = arr(v_high, s.v_max)
+        self.dv_max[rows] = np.where(np.isfinite(a), a * self._dt, np.inf)
+        self.sep_radius[rows] = arr(sep_radius, s.inner_boundary)
+        sep = self.sep_radius[rows]
+        self.pair_sep[rows] = 0.5 * (sep[:, self.pair_i] + sep[:, self.pair_j])
+        self._mixed = True  # each aircraft's own envelope and acceleration from here on
+        self.time[rows] = 0.0
+        self.steps[rows] = 0
+        self._n_arrived[rows] = self.n
+        self.terminated[rows] = False
+        self.success[rows] = False
+        self.collision[rows] = False
+        for e in (self.arrived, self.left, self.collided):
+            e[rows] = False
+        for r in rows.tolist():
+            self.scenarios[r] = None
+        go = np.zeros(self.batch_size, dtype=bool)
+        go[rows] = True
+        self._positions()
+        self._live()
+        self._separation(go)
+
     def _type_arrays(self, types: list[list]) -> tuple[np.ndarray, ...]:
         """(v_low, v_high, dv_max, sep_radius), each (rows, N), of each row's vehicle types
         (None: the sector's own vehicle)."""

@@ -26,6 +26,7 @@ from uam.params import SectorParams, check
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv
 from uam.vector import MergeVectorEnv
 from uam_baselines.controllers.learned import load_centralized, load_decentralized
+from uam_baselines.controllers.lookahead import Lookahead
 from uam_baselines.controllers.rules import RULES
 from uam_baselines.policies.cards import policy_files
 
@@ -65,7 +66,7 @@ class Entry(NamedTuple):
     stem: str | None
     """File stem under ``pretrained/`` for a policy."""
     rule: str | None = None
-    """The class name of a rule (a key of :data:`uam_baselines.controllers.rules.RULES`)."""
+    """The class name of a rule (a key of :data:`uam_baselines.controllers.rules.RULES`, or ``"Lookahead"``)."""
     observation: str = "paper"
     """The observation a rule reads (``"cleared"``: it knows the speeds it cleared)."""
     options: tuple[tuple[str, object], ...] = ()
@@ -108,6 +109,18 @@ CONTROLLERS = {
         "cleared+type",
         (("defer", True), ("min_gap", 100.0), ("headway", 4.0)),
     ),
+    # each step, the rule of a portfolio whose look-ahead (the aircraft in the sector flown on the
+    # core until they have left) keeps every pair separated and gets them out soonest
+    # (uam_baselines.controllers.lookahead; the portfolio chosen on 300 episodes of seed 7 with the
+    # bluesky preset at 1 m/s^2; docs/vehicles.md)
+    "tbs-lookahead": Entry(
+        "Look-ahead (TBS portfolio)",
+        "rule",
+        None,
+        "Lookahead",
+        "cleared+type",
+        (("portfolio", ("tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared")),),
+    ),
     # FCFS flown by every aircraft for itself on the ParallelEnv's observation (decentralized)
     "fcfs-local": Entry("FCFS (each aircraft, local view)", "rule", None, "LocalFCFS"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
@@ -123,6 +136,8 @@ CONTROLLERS = {
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
     "d2mav-a-dagger": Entry("D2MAV-A network, DAgger of FCFS-local", "policy", "d2mav_a_dagger"),
 }
+_RULE_CLASSES = {**RULES, "Lookahead": Lookahead}
+"""The classes a registry rule names: :data:`~uam_baselines.controllers.rules.RULES` and the look-ahead."""
 RULE_NAMES = tuple(name for name, entry in CONTROLLERS.items() if entry.kind == "rule")
 """The rules of the registry."""
 DEFAULT_COMPARISON = [
@@ -168,7 +183,13 @@ def make_rule(name: str, env: Any = MERGE, observation: str | None = None, secto
     stream = env_id(env) == STREAM
     entry = CONTROLLERS[name]
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
-    rule = RULES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **dict(entry.options))
+    options = dict(entry.options)
+    if "portfolio" in options:  # a look-ahead over other controllers of the registry, made alike
+        options["policies"] = [
+            make_rule(p, env, obs, sector) if p in RULE_NAMES else make_controller(p, env, sector)
+            for p in options.pop("portfolio")
+        ]
+    rule = _RULE_CLASSES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **options)
     rule.name = entry.display  # a tuned variant is named as in the tables (tbs-defer: "TBS (deferred commands)")
     return rule
 

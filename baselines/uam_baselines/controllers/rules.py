@@ -52,7 +52,7 @@ from uam.core import changes_speed
 from uam.params import SectorParams, check
 from uam.step import observation_blocks
 
-__all__ = ["NoAction", "FCFS", "MVP", "FCFSBlockage", "TimeBased", "LocalFCFS", "RULES", "ORDERS"]
+__all__ = ["Rule", "NoAction", "FCFS", "MVP", "FCFSBlockage", "TimeBased", "LocalFCFS", "RULES", "ORDERS"]
 
 ORDERS = ("slot", "merge")
 """How a rule orders the slots: ``"slot"`` (slot = arrival order, the paper's episodes)
@@ -228,6 +228,10 @@ class _Rule:
 
     def _act(self, st: dict[str, np.ndarray]) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+Rule = _Rule
+"""The base of the centralized rules (``decode``, ``act``; a rule implements ``_act``)."""
 
 
 class NoAction(_Rule):

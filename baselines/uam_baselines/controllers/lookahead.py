@@ -1,0 +1,258 @@
+"""Look-ahead over a portfolio of rules: each step, the rule whose predicted future is clear.
+
+:class:`Lookahead` is a model-predictive controller built on the rules of
+:mod:`uam_baselines.controllers.rules`, the way a controller with a trajectory predictor
+works: it knows the aircraft now in the sector (what its observation says: positions,
+speeds, the speeds it cleared, each aircraft's vehicle type) and the dynamics (the core's:
+:meth:`uam.core.BatchSim.load_state` starts a model of the sector from that state), and
+it does not know who will enter next.
+
+Each step, for each episode:
+
+1. every rule of the portfolio is flown on the model from the current state, with the
+   aircraft now in the sector only, until they have all left (or ``horizon`` seconds);
+2. of the rules whose flight keeps every pair separated, the one whose aircraft leave
+   soonest (the least sum of exit times) gives the step's command; the first rule wins a
+   tie;
+3. if every rule loses separation: each command the step allows (:func:`uam.core.changes_speed`),
+   then the first rule, is flown the same way, and the clear one whose aircraft leave
+   soonest is commanded; if none is clear, the command that puts the first loss of
+   separation latest.
+
+A flight found clear is remembered, state by state (positions to 0.1 m, speeds, cleared
+speeds, types): while the sector is where the model said it would be and its rule is
+followed, nothing is flown again; a new aircraft, or a command off the plan, changes the
+state and the look-ahead runs again. The portfolio's controllers (rules, or policies
+loaded from files) must decide from the observation alone (no memory:
+:class:`~uam_baselines.controllers.rules.FCFSBlockage` is refused), each reading the start
+of the look-ahead's observation (``"paper"`` and ``"cleared"`` are the start of
+``"cleared+type"``); the model assumes every aircraft follows its commands.
+
+With one learned policy as the whole portfolio, the look-ahead is a shield: the policy
+decides, and a command of the look-ahead's own replaces its command only when the policy's
+predicted future loses separation (``counts["all_rules_lose"]`` says how often it looked).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uam.core import BatchSim, changes_speed
+from uam.params import SectorParams, check
+from uam.step import CommandMemory, action_masks, fold_actions, observation_blocks, observation_size
+from uam_baselines.controllers.rules import FCFSBlockage, Rule
+
+__all__ = ["Lookahead", "policy_observation"]
+
+
+def policy_observation(controller) -> str:
+    """The centralized observation a controller reads: a rule's ``observation``, a policy's
+    ``env_kwargs["observation"]`` (``"paper"`` when it has none)."""
+    obs = getattr(controller, "observation", None)
+    if isinstance(obs, str):
+        return obs
+    return dict(getattr(controller, "env_kwargs", {}) or {}).get("observation", "paper")
+
+
+class Lookahead(Rule):
+    """Per step, the command of the portfolio rule whose look-ahead keeps every pair
+    separated and gets the aircraft out soonest (module doc).
+
+    Args:
+        sector: the sector flown (its dynamics are the model's).
+        observation: the observation read (every rule of ``policies`` reads it too).
+        order: checked as every rule's (:data:`~uam_baselines.controllers.rules.ORDERS`); the
+            look-ahead keeps the observation's slots, each controller of the portfolio orders
+            them its own way.
+        policies: the portfolio, centralized controllers without memory (module doc); the
+            first wins a tie.
+        horizon: how far ahead the model flies [s] (the aircraft in the sector have usually
+            all left before).
+        deviations: when every rule loses separation, try each single command first.
+    """
+
+    name = "Look-ahead"
+
+    def __init__(
+        self,
+        sector: SectorParams | None = None,
+        observation: str = "cleared+type",
+        order: str = "slot",
+        policies=(),
+        horizon: float = 150.0,
+        deviations: bool = True,
+    ):
+        super().__init__(sector, observation, order)
+        policies = list(policies)
+        check(len(policies) >= 1, "Lookahead.policies", "one or more controllers", policies)
+        mine = observation_blocks(observation)
+        self._sizes = []
+        for p in policies:
+            label = getattr(p, "name", type(p).__name__)
+            check(
+                getattr(p, "kind", None) == "centralized" and callable(getattr(p, "act", None))
+                and not isinstance(p, FCFSBlockage),
+                "Lookahead.policies",
+                "centralized controllers that decide from the observation alone (not FCFS-blockage: it remembers)",
+                label,
+            )  # fmt: skip
+            theirs = policy_observation(p)
+            check(
+                mine[: len(observation_blocks(theirs))] == observation_blocks(theirs),
+                "Lookahead.policies",
+                f"controllers whose observation is the start of the look-ahead's {observation!r} "
+                f"({' + '.join(('paper',) + mine)})",
+                f"{label} reads {theirs!r}",
+            )
+            self._sizes.append(observation_size(theirs, 1))  # values per slot of its observation
+        check(
+            self.sector.turn_bank is None,
+            "Lookahead.sector.turn_bank",
+            "None (the model flies the routes' corners)",
+            self.sector.turn_bank,
+        )
+        check(
+            isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon >= self.sector.dt,
+            "Lookahead.horizon",
+            f"a number of seconds >= dt = {self.sector.dt}",
+            horizon,
+        )
+        self.policies = policies
+        self.steps = int(math.ceil(horizon / self.sector.dt))
+        self.deviations = bool(deviations)
+        self.plans: dict[bytes, int] = {}
+        """States found clear, each with the index of the rule whose flight from it is clear."""
+        self.counts = {"decisions": 0, "looked_ahead": 0, "all_rules_lose": 0, "saved_by_a_command": 0}
+        """What the look-ahead did: decisions, states flown ahead, states where every rule lost
+        separation, and of those the ones a single command kept clear."""
+        self.chosen = np.zeros(len(policies), dtype=np.int64)
+        """How often each rule's flight was chosen when looked ahead."""
+
+    # -- the model ---------------------------------------------------------
+    @staticmethod
+    def _keys(active, progress, speed, cleared, angle, sep) -> list[bytes]:
+        m = np.stack([progress, speed, cleared, angle, sep], axis=-1) * active[..., None]
+        m = np.round(m, 1) + 0.0  # + 0.0: -0.0 and 0.0 are the same state
+        return [m[r].tobytes() for r in range(m.shape[0])]
+
+    def _fly(self, st: dict[str, np.ndarray], rows: np.ndarray, rule: np.ndarray, first: np.ndarray | None = None):
+        """Fly rule ``rule[k]`` from state ``st[rows[k]]`` on the model (the first action
+        ``first[k]`` if given). Returns, per flight, the step of its first loss of separation
+        (inf: none), the sum of its aircraft's exit times [s] and the states it passed."""
+        r = rows.size
+        sim = BatchSim(self.sector, st["active"].shape[1], r)
+        a = st["accel"][rows]
+        sim.load_state(
+            np.arange(r),
+            st["active"][rows],
+            np.where(st["on_exit"][rows], 0.0, st["angle"][rows]),
+            st["progress"][rows],
+            st["speed"][rows],
+            st["cleared"][rows],
+            st["v_low"][rows],
+            st["v_high"][rows],
+            a,
+            st["sep"][rows],
+        )
+        deltas = np.zeros((r, sim.n), dtype=np.int64)
+        memory = CommandMemory(r, sim.n)  # no command noted: the observation's own blocks only
+        lost = np.full(r, np.inf)
+        passed: list[list[bytes]] = [[] for _ in range(r)]
+        groups = [(p, np.flatnonzero(rule == p)) for p in np.unique(rule)]
+        n = sim.n
+        act = np.zeros(r, dtype=np.int64)
+        angle = np.where(st["on_exit"][rows], 0.0, st["angle"][rows])
+        sep = st["sep"][rows]
+        for h in range(self.steps):
+            if h == 0 and first is not None:
+                act[:] = first
+            else:
+                obs = memory.observe(sim, self.observation)
+                masks = action_masks(sim, self.sector)
+                for p, g in groups:
+                    act[g] = np.asarray(self.policies[p].act(obs[g, : self._sizes[p] * n], masks[g])).reshape(-1)
+            fold_actions(sim, act, deltas)
+            sim.step(deltas)
+            lost[sim.collision & ~np.isfinite(lost)] = h + 1
+            live = np.flatnonzero(~sim.terminated)
+            if live.size:
+                keys = self._keys(
+                    sim.active[live], sim.progress[live], sim.speed[live], sim.cleared[live], angle[live], sep[live]
+                )
+                for k, key in zip(live.tolist(), keys):
+                    passed[k].append(key)
+            else:
+                break
+        out = np.where(np.isnan(sim.exited_at), self.steps * self.sector.dt + 100.0, sim.exited_at)
+        return lost, np.where(st["active"][rows], out, 0.0).sum(axis=1), passed
+
+    # -- the decision ------------------------------------------------------
+    def act(self, obs: np.ndarray, masks: np.ndarray | None = None) -> np.ndarray:
+        """Actions ``(B,)`` for observations ``(B, D)`` of the look-ahead's ``observation``
+        (``masks``: the valid actions, passed to the portfolio's policies; default from the
+        observation). Each controller of the portfolio orders the slots its own way; the
+        look-ahead's model keeps the observation's slots."""
+        obs = np.atleast_2d(np.asarray(obs))
+        st = self.decode(obs)
+        b, n = st["active"].shape
+        if masks is None:
+            s = self.sector
+            masks = np.ones((b, 2 * n + 1), dtype=bool)
+            masks[:, 1::2] = changes_speed(st["active"], st["cleared"], -1, s, st["v_low"], st["v_high"])
+            masks[:, 2::2] = changes_speed(st["active"], st["cleared"], 1, s, st["v_low"], st["v_high"])
+        masks = np.atleast_2d(np.asarray(masks, dtype=bool))
+        n_rules = len(self.policies)
+        if len(self.plans) > 2_000_000:  # forget old plans rather than grow without bound
+            self.plans = {}
+        acts = np.stack(
+            [np.asarray(p.act(obs[:, : k * n], masks)).reshape(-1) for p, k in zip(self.policies, self._sizes)]
+        ).astype(np.int64)  # (rules, B)
+        angle = np.where(st["on_exit"], 0.0, st["angle"])
+        keys = self._keys(st["active"], st["progress"], st["speed"], st["cleared"], angle, st["sep"])
+        known = np.array([self.plans.get(k, -1) for k in keys], dtype=np.int64)
+        out = acts[np.maximum(known, 0), np.arange(b)]
+        self.counts["decisions"] += b
+        todo = np.flatnonzero(known < 0)
+        if todo.size == 0:
+            return out
+        self.counts["looked_ahead"] += todo.size
+        lost, cost, passed = self._fly(st, np.repeat(todo, n_rules), np.tile(np.arange(n_rules), todo.size))
+        lost, cost = lost.reshape(todo.size, n_rules), cost.reshape(todo.size, n_rules)
+        stuck = []
+        for j, row in enumerate(todo.tolist()):
+            clear = np.flatnonzero(~np.isfinite(lost[j]))
+            if clear.size:
+                p = int(clear[np.argmin(cost[j, clear])])
+                self.chosen[p] += 1
+                out[row] = acts[p, row]
+                self.plans.update(dict.fromkeys(passed[j * n_rules + p], p))
+            else:
+                stuck.append((row, lost[j].max(), int(np.argmax(lost[j]))))
+        if not stuck:
+            return out
+        self.counts["all_rules_lose"] += len(stuck)
+        if not self.deviations:
+            for row, _, p in stuck:
+                out[row] = acts[p, row]
+            return out
+        # every command the step allows, then the first rule
+        cands = [(row, np.flatnonzero(masks[row])) for row, _, _ in stuck]
+        rows = np.concatenate([np.full(c.size, row) for row, c in cands])
+        first = np.concatenate([c for _, c in cands])
+        lost2, cost2, passed2 = self._fly(st, rows, np.zeros(rows.size, dtype=np.int64), first)
+        for row, worst, p in stuck:
+            k = np.flatnonzero(rows == row)
+            clear = k[~np.isfinite(lost2[k])]
+            if clear.size:
+                q = int(clear[np.argmin(cost2[clear])])
+                self.counts["saved_by_a_command"] += 1
+                out[row] = first[q]
+                self.plans.update(dict.fromkeys(passed2[q][1:], 0))  # after the command: the first rule
+            elif lost2[k].max() > worst:
+                late = k[lost2[k] == lost2[k].max()]
+                out[row] = first[late[np.argmin(cost2[late])]]
+            else:
+                out[row] = acts[p, row]
+        return out

@@ -1,0 +1,126 @@
+"""The look-ahead controller (uam_baselines.controllers.lookahead) and the core's model of a
+sector started from what a controller sees (BatchSim.load_state)."""
+
+import numpy as np
+import pytest
+
+from uam import _kernels as K
+from uam.core import BatchSim
+from uam.params import SectorParams, TrafficParams
+from uam.scenario import sample_scenarios, traffic_preset
+from uam.vehicles import with_vehicles
+from uam_baselines.controllers.lookahead import Lookahead
+from uam_baselines.controllers.registry import CONTROLLERS, make_controller, make_rule
+from uam_baselines.controllers.rules import FCFS, FCFSBlockage, TimeBased
+from uam_baselines.evaluation.evaluate import evaluate
+from uam_baselines.evaluation.runner import Condition, scenarios_for
+
+
+def _state_of(sim, rows):
+    """What load_state takes, read from a running sim's rows."""
+    return dict(
+        active=sim.active[rows],
+        angle=sim.route_angle[rows],
+        progress=sim.progress[rows],
+        speed=sim.speed[rows],
+        cleared=sim.cleared[rows],
+        v_low=sim.v_low[rows],
+        v_high=sim.v_high[rows],
+        accel=sim.dv_max[rows] / sim.sector.dt,
+        sep_radius=sim.sep_radius[rows],
+    )
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_model_started_from_the_state_flies_as_the_sector_does(backend):
+    """Mixed types under accel: once every aircraft has entered, a model loaded from the state
+    flies the same commands to the same positions, speeds, exits and losses of separation."""
+    if backend == "numba" and not K.AVAILABLE:
+        pytest.skip("numba is not installed")
+    sector = SectorParams(accel=1.0)
+    traffic = with_vehicles(TrafficParams(n_aircraft=5, inter_arrival_mean=5.0, n_routes_choices=(4, 5, 6)), "bluesky",
+                            sector)  # fmt: skip
+    sc = sample_scenarios(3, 64, traffic, sector)
+    real = BatchSim(sector, 5, 64, backend=backend)
+    real.load(range(64), sc)
+    rng = np.random.default_rng(0)
+    while not np.all((real._n_arrived == 5) | real.terminated):
+        real.step()
+    rows = np.flatnonzero(~real.terminated)
+    assert rows.size >= 10
+    model = BatchSim(sector, 5, rows.size, backend=backend)
+    model.load_state(np.arange(rows.size), **_state_of(real, rows))
+    assert np.array_equal(model.pair_d, real.pair_d[rows])
+    t0 = real.time[rows].copy()
+    for _ in range(200):
+        d = rng.choice([-1, 0, 1], p=[0.03, 0.94, 0.03], size=(64, 5))
+        real.step(d)
+        model.step(d[rows])
+        for name in ("progress", "speed", "cleared", "x", "y"):
+            assert np.array_equal(getattr(model, name), getattr(real, name)[rows]), name
+        assert np.array_equal(model.status, real.status[rows])
+        assert np.array_equal(model.terminated, real.terminated[rows])
+        assert np.array_equal(model.collision, real.collision[rows])
+    assert real.terminated[rows].all() and real.collision[rows].any() and np.isfinite(real.exited_at[rows]).any()
+    assert np.allclose(model.exited_at, real.exited_at[rows] - t0[:, None], equal_nan=True)
+
+
+def test_load_state_refuses_what_it_cannot_model():
+    sim = BatchSim(SectorParams(), 4, 2)
+    ok = dict(active=np.ones((2, 4), bool), angle=np.full((2, 4), 90.0), progress=np.zeros((2, 4)),
+              speed=np.full((2, 4), 50.0))  # fmt: skip
+    with pytest.raises(ValueError, match="active"):
+        sim.load_state([0, 1], **{**ok, "active": np.ones((2, 3), bool)})
+    with pytest.raises(ValueError, match="finite"):
+        sim.load_state([0, 1], **{**ok, "speed": np.full((2, 4), np.nan)})
+    with pytest.raises(ValueError, match="turn_bank"):
+        BatchSim(SectorParams(turn_bank=25.0), 4, 2).load_state([0, 1], **ok)
+
+
+def test_bad_portfolios_and_horizons_name_the_field():
+    s = SectorParams(accel=1.0)
+    tbs = TimeBased(s, observation="cleared+type")
+    with pytest.raises(ValueError, match="Lookahead.policies"):
+        Lookahead(s, policies=[])
+    with pytest.raises(ValueError, match="Lookahead.policies.*remembers"):
+        Lookahead(s, policies=[FCFSBlockage(s, observation="cleared+type")])
+    with pytest.raises(ValueError, match="Lookahead.policies.*reads 'compliance'"):
+        Lookahead(s, policies=[tbs, FCFS(s, observation="compliance")])
+    Lookahead(s, policies=[tbs, FCFS(s), FCFS(s, observation="cleared")])  # the start of cleared+type
+    for h in (0.5, -1, float("nan"), "10"):
+        with pytest.raises(ValueError, match="Lookahead.horizon"):
+            Lookahead(s, policies=[tbs], horizon=h)
+    with pytest.raises(ValueError, match="turn_bank"):
+        Lookahead(SectorParams(accel=1.0, turn_bank=25.0), policies=[tbs])
+
+
+def test_the_registry_makes_the_portfolio_for_the_sector_flown():
+    s = SectorParams(accel=0.5)
+    la = make_rule("tbs-lookahead", sector=s)
+    names = dict(CONTROLLERS["tbs-lookahead"].options)["portfolio"]
+    assert [p.name for p in la.policies] == [CONTROLLERS[n].display for n in names]
+    assert all(p.sector is s and p.observation == la.observation for p in la.policies)
+    assert la.env_kwargs == {"observation": "cleared+type"}
+
+
+def test_the_lookahead_wins_mixed_episodes_its_first_rule_loses():
+    """Seed 7, bluesky preset, 1 m/s^2: four episodes that tbs-edf (the portfolio's first rule)
+    loses (of its 15 losses in the first 300, docs/vehicles.md); the look-ahead flies them all,
+    and it flies an episode tbs-edf flies as fast or faster."""
+    c = Condition(seed=7, episodes=300, accel=1.0, vehicles="bluesky")
+    sc = [scenarios_for(c)[k] for k in (6, 10, 27, 42, 1)]
+    la, edf = make_controller("tbs-lookahead", sector=c.sector), make_controller("tbs-edf", sector=c.sector)
+    kw = {**c.env_kwargs, **la.env_kwargs}
+    mine = evaluate(la, sc, env_kwargs=kw)
+    theirs = evaluate(edf, sc, env_kwargs=kw)
+    assert [r["success"] for r in theirs] == [False] * 4 + [True]
+    assert all(r["success"] for r in mine)
+    assert mine[4]["mean_crossing_time"] <= theirs[4]["mean_crossing_time"] + 1e-9
+    assert la.counts["looked_ahead"] > 0 and la.chosen.sum() > 0
+
+
+def test_the_lookahead_keeps_the_papers_instant_traffic_whole():
+    """The paper's instant sector: every episode of a seeded draw, as its first rule does."""
+    la = make_controller("tbs-lookahead")
+    sc = sample_scenarios(11, 12, traffic_preset("training"))
+    assert all(r["success"] for r in evaluate(la, sc, env_kwargs=la.env_kwargs))
