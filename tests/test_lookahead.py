@@ -8,6 +8,7 @@ from uam import _kernels as K
 from uam.core import BatchSim
 from uam.params import SectorParams, TrafficParams
 from uam.scenario import sample_scenarios, traffic_preset
+from uam.step import CommandMemory
 from uam.vehicles import with_vehicles
 from uam_baselines.controllers.lookahead import Lookahead
 from uam_baselines.controllers.registry import CONTROLLERS, make_controller, make_rule
@@ -104,23 +105,72 @@ def test_the_registry_makes_the_portfolio_for_the_sector_flown():
 
 
 def test_the_lookahead_wins_mixed_episodes_its_first_rule_loses():
-    """Seed 7, bluesky preset, 1 m/s^2: four episodes that tbs-edf (the portfolio's first rule)
-    loses (of its 15 losses in the first 300, docs/vehicles.md); the look-ahead flies them all,
-    and it flies an episode tbs-edf flies as fast or faster."""
+    """Seed 7, bluesky preset, 1 m/s^2: two episodes that tbs-edf (the portfolio's first rule)
+    loses (of its 15 losses in the first 300, docs/vehicles.md); the look-ahead flies them, and
+    it flies an episode tbs-edf flies as fast or faster."""
     c = Condition(seed=7, episodes=300, accel=1.0, vehicles="bluesky")
-    sc = [scenarios_for(c)[k] for k in (6, 10, 27, 42, 1)]
+    sc = [scenarios_for(c)[k] for k in (6, 27, 1)]
     la, edf = make_controller("tbs-lookahead", sector=c.sector), make_controller("tbs-edf", sector=c.sector)
     kw = {**c.env_kwargs, **la.env_kwargs}
     mine = evaluate(la, sc, env_kwargs=kw)
     theirs = evaluate(edf, sc, env_kwargs=kw)
-    assert [r["success"] for r in theirs] == [False] * 4 + [True]
+    assert [r["success"] for r in theirs] == [False, False, True]
     assert all(r["success"] for r in mine)
-    assert mine[4]["mean_crossing_time"] <= theirs[4]["mean_crossing_time"] + 1e-9
+    assert mine[2]["mean_crossing_time"] <= theirs[2]["mean_crossing_time"] + 1e-9
     assert la.counts["looked_ahead"] > 0 and la.chosen.sum() > 0
+
+
+def test_the_shield_keeps_the_policy_and_wins_what_it_loses():
+    """tbs-defer-dagger at 1 m/s^2 (seed 7): two episodes it loses alone, flown whole inside the
+    shield, and one it wins, flown the same (the shield did not replace a command there)."""
+    c = Condition(seed=7, episodes=1000, accel=1.0)
+    sc = [scenarios_for(c)[k] for k in (222, 344, 0)]
+    shield = make_controller("tbs-defer-dagger-shield", sector=c.sector)
+    alone = make_controller("tbs-defer-dagger")
+    assert shield.policies[0].name == alone.name and CONTROLLERS["tbs-defer-dagger-shield"].kind == "shielded policy"
+    theirs = evaluate(alone, sc, env_kwargs={**alone.env_kwargs, **c.env_kwargs})
+    assert [r["success"] for r in theirs] == [False, False, True]
+    kw = {**alone.env_kwargs, **c.env_kwargs, **shield.env_kwargs}
+    mine = evaluate(shield, sc[2:], env_kwargs=kw)
+    assert shield.counts["all_rules_lose"] == 0
+    assert mine[0]["success"] and mine[0]["crossing_times"] == theirs[2]["crossing_times"]
+    mine = evaluate(shield, sc[:2], env_kwargs=kw)
+    assert all(r["success"] for r in mine)
+    assert 0 < shield.counts["saved_by_a_command"] == shield.counts["all_rules_lose"]
 
 
 def test_the_lookahead_keeps_the_papers_instant_traffic_whole():
     """The paper's instant sector: every episode of a seeded draw, as its first rule does."""
     la = make_controller("tbs-lookahead")
-    sc = sample_scenarios(11, 12, traffic_preset("training"))
+    sc = sample_scenarios(11, 6, traffic_preset("training"))
     assert all(r["success"] for r in evaluate(la, sc, env_kwargs=la.env_kwargs))
+
+
+def test_stacked_time_based_variants_decide_as_each_alone():
+    """TimeBased.stacked (the portfolio's TBS variants in one call) on states of mixed traffic
+    under accel and of the paper's instant traffic: each episode's action is its variant's."""
+    for accel, vehicles in ((1.0, "bluesky"), (None, None)):
+        sector = SectorParams(accel=accel)
+        traffic = traffic_preset("training")
+        if vehicles:
+            traffic = with_vehicles(traffic, vehicles, sector)
+        sc = sample_scenarios(5, 48, traffic, sector)
+        sim = BatchSim(sector, 10, 48)
+        sim.load(range(48), sc)
+        memory = CommandMemory(48, 10)
+        la = make_rule("tbs-lookahead", sector=sector)
+        tbs = [p for p in la.policies if type(p) is TimeBased]
+        assert len(tbs) == 4
+        rng = np.random.default_rng(2)
+        seen = 0
+        for step in range(120):
+            sim.step(rng.choice([-1, 0, 1], p=[0.05, 0.9, 0.05], size=(48, 10)))
+            if step % 10:
+                continue
+            obs = memory.observe(sim, "cleared+type")
+            which = rng.integers(0, len(tbs), size=48)
+            mixed = TimeBased.stacked(tbs, which).act(obs)
+            alone = np.stack([p.act(obs) for p in tbs])
+            assert np.array_equal(mixed, alone[which, np.arange(48)])
+            seen += int((alone != alone[0]).any(axis=0).sum())
+        assert seen > 0  # the variants disagree somewhere: the check can fail

@@ -42,7 +42,7 @@ import numpy as np
 from uam.core import BatchSim, changes_speed
 from uam.params import SectorParams, check
 from uam.step import CommandMemory, action_masks, fold_actions, observation_blocks, observation_size
-from uam_baselines.controllers.rules import FCFSBlockage, Rule
+from uam_baselines.controllers.rules import FCFSBlockage, Rule, TimeBased
 
 __all__ = ["Lookahead", "policy_observation"]
 
@@ -120,6 +120,13 @@ class Lookahead(Rule):
             horizon,
         )
         self.policies = policies
+        # the time-based variants of the portfolio decide together, one call a step (TimeBased.stacked)
+        tbs = [k for k, p in enumerate(policies) if type(p) is TimeBased]
+        same = all(
+            policies[k].sector == policies[tbs[0]].sector and policies[k].observation == policies[tbs[0]].observation
+            and policies[k].order == policies[tbs[0]].order for k in tbs
+        )  # fmt: skip
+        self._tbs = np.array(tbs if len(tbs) > 1 and same else [], dtype=np.int64)
         self.steps = int(math.ceil(horizon / self.sector.dt))
         self.deviations = bool(deviations)
         self.plans: dict[bytes, int] = {}
@@ -136,6 +143,22 @@ class Lookahead(Rule):
         m = np.stack([progress, speed, cleared, angle, sep], axis=-1) * active[..., None]
         m = np.round(m, 1) + 0.0  # + 0.0: -0.0 and 0.0 are the same state
         return [m[r].tobytes() for r in range(m.shape[0])]
+
+    def _decide(self, obs: np.ndarray, masks: np.ndarray, rule: np.ndarray) -> np.ndarray:
+        """Actions ``(R,)``: row ``k`` of ``obs`` (the look-ahead's observation) decided by
+        portfolio controller ``rule[k]``."""
+        n = masks.shape[1] // 2
+        out = np.zeros(rule.size, dtype=np.int64)
+        stacked = np.isin(rule, self._tbs)
+        if stacked.any():
+            g = np.flatnonzero(stacked)
+            which = np.searchsorted(self._tbs, rule[g])
+            tbs = TimeBased.stacked([self.policies[k] for k in self._tbs], which)
+            out[g] = tbs.act(obs[g, : self._sizes[self._tbs[0]] * n], masks[g])
+        for p in np.unique(rule[~stacked]):
+            g = np.flatnonzero(rule == p)
+            out[g] = np.asarray(self.policies[p].act(obs[g, : self._sizes[p] * n], masks[g])).reshape(-1)
+        return out
 
     def _fly(self, st: dict[str, np.ndarray], rows: np.ndarray, rule: np.ndarray, first: np.ndarray | None = None):
         """Fly rule ``rule[k]`` from state ``st[rows[k]]`` on the model (the first action
@@ -160,8 +183,6 @@ class Lookahead(Rule):
         memory = CommandMemory(r, sim.n)  # no command noted: the observation's own blocks only
         lost = np.full(r, np.inf)
         passed: list[list[bytes]] = [[] for _ in range(r)]
-        groups = [(p, np.flatnonzero(rule == p)) for p in np.unique(rule)]
-        n = sim.n
         act = np.zeros(r, dtype=np.int64)
         angle = np.where(st["on_exit"][rows], 0.0, st["angle"][rows])
         sep = st["sep"][rows]
@@ -169,10 +190,7 @@ class Lookahead(Rule):
             if h == 0 and first is not None:
                 act[:] = first
             else:
-                obs = memory.observe(sim, self.observation)
-                masks = action_masks(sim, self.sector)
-                for p, g in groups:
-                    act[g] = np.asarray(self.policies[p].act(obs[g, : self._sizes[p] * n], masks[g])).reshape(-1)
+                act[:] = self._decide(memory.observe(sim, self.observation), action_masks(sim, self.sector), rule)
             fold_actions(sim, act, deltas)
             sim.step(deltas)
             lost[sim.collision & ~np.isfinite(lost)] = h + 1
@@ -206,9 +224,8 @@ class Lookahead(Rule):
         n_rules = len(self.policies)
         if len(self.plans) > 2_000_000:  # forget old plans rather than grow without bound
             self.plans = {}
-        acts = np.stack(
-            [np.asarray(p.act(obs[:, : k * n], masks)).reshape(-1) for p, k in zip(self.policies, self._sizes)]
-        ).astype(np.int64)  # (rules, B)
+        rules = np.repeat(np.arange(n_rules), b)
+        acts = self._decide(np.tile(obs, (n_rules, 1)), np.tile(masks, (n_rules, 1)), rules).reshape(n_rules, b)
         angle = np.where(st["on_exit"], 0.0, st["angle"])
         keys = self._keys(st["active"], st["progress"], st["speed"], st["cleared"], angle, st["sep"])
         known = np.array([self.plans.get(k, -1) for k in keys], dtype=np.int64)

@@ -62,7 +62,8 @@ class Entry(NamedTuple):
     display: str
     """Name in tables and plots."""
     kind: str
-    """``"rule"`` or ``"policy"`` (a shipped file)."""
+    """``"rule"``, ``"policy"`` (a shipped file) or ``"shielded policy"`` (a shipped policy flown
+    inside a look-ahead shield: made as a rule, of class ``"Lookahead"``)."""
     stem: str | None
     """File stem under ``pretrained/`` for a policy."""
     rule: str | None = None
@@ -121,6 +122,17 @@ CONTROLLERS = {
         "cleared+type",
         (("portfolio", ("tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared")),),
     ),
+    # the learned tbs-defer-dagger with a look-ahead shield: the policy decides; a single command of
+    # the shield's replaces its command only when the policy's own predicted future (the aircraft in
+    # the sector flown on the core with the policy) loses separation (uam_baselines.controllers.lookahead)
+    "tbs-defer-dagger-shield": Entry(
+        "DAgger of TBS-defer + look-ahead shield",
+        "shielded policy",
+        None,
+        "Lookahead",
+        "cleared+type",
+        (("portfolio", ("tbs-defer-dagger",)),),
+    ),
     # FCFS flown by every aircraft for itself on the ParallelEnv's observation (decentralized)
     "fcfs-local": Entry("FCFS (each aircraft, local view)", "rule", None, "LocalFCFS"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
@@ -140,6 +152,8 @@ _RULE_CLASSES = {**RULES, "Lookahead": Lookahead}
 """The classes a registry rule names: :data:`~uam_baselines.controllers.rules.RULES` and the look-ahead."""
 RULE_NAMES = tuple(name for name, entry in CONTROLLERS.items() if entry.kind == "rule")
 """The rules of the registry."""
+_MADE = tuple(name for name, entry in CONTROLLERS.items() if entry.rule is not None)
+"""What :func:`make_rule` makes: the rules, and the shielded policies (a look-ahead over a policy)."""
 DEFAULT_COMPARISON = [
     "none",
     "fcfs",
@@ -174,12 +188,12 @@ def env_id(env: Any) -> str:
 
 
 def make_rule(name: str, env: Any = MERGE, observation: str | None = None, sector: SectorParams | None = None):
-    """The rule ``name`` (one of :data:`RULE_NAMES`) made for ``env``: in the paper's episodes it
+    """The rule ``name`` (one of :data:`RULE_NAMES`, or a shielded policy) made for ``env``: in the paper's episodes it
     orders the slots by arrival (``order="slot"``), in the stream by position (``order="merge"``).
     ``observation`` (default the registry's: ``"paper"``, or ``"cleared"`` for the rules that read
     the cleared speed; in the stream FCFS-blockage reads ``"compliance"``, which it needs there);
     ``sector``: the sector flown (its ``accel`` is what the time-based scheduler plans with)."""
-    check(name in RULE_NAMES, "rule", f"one of {sorted(RULE_NAMES)}", name)
+    check(name in _MADE, "rule", f"one of {sorted(_MADE)}", name)
     stream = env_id(env) == STREAM
     entry = CONTROLLERS[name]
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
@@ -238,7 +252,7 @@ def make_controller(name: str, env: Any = MERGE, sector: SectorParams | None = N
 
     Raises ``ValueError`` for an unknown name or env, or a policy file that does not load
     (naming the file and what was looked for)."""
-    if name in RULE_NAMES:
+    if name in _MADE:
         return make_rule(name, env, sector=sector)
     env_id(env)  # an unknown env fails here
     if name in CONTROLLERS:

@@ -45,6 +45,8 @@ Every rule takes ``observation`` (``"paper"``, the default, or ``"compliance"``,
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from uam.centralized import OBSERVATIONS, decode_observation
@@ -64,6 +66,12 @@ def _decode(obs: np.ndarray, sector: SectorParams) -> dict[str, np.ndarray]:
     """:func:`~uam.centralized.decode_observation` of every row of ``obs (B, 3N)``, as ``(B, N)`` arrays."""
     shape = (obs.shape[0], obs.shape[1] // 3)
     return {k: v.reshape(shape) for k, v in decode_observation(obs, sector).items()}
+
+
+def _per_slot(x):
+    """A rule's parameter beside ``(B, N)`` arrays: a scalar as it is, one value per episode
+    ``(B,)`` (:meth:`TimeBased.stacked`) as a column."""
+    return x[:, None] if isinstance(x, np.ndarray) else x
 
 
 def _first_argmin(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -686,6 +694,31 @@ class TimeBased(_Rule):
         self.grid = np.asarray(self.sector.speeds, dtype=float)
         self.accel = np.inf if self.sector.accel is None else float(self.sector.accel)
 
+    STACKED = ("headway", "margin", "min_gap", "push_gap", "push_time", "sequence", "defer")
+    """The options :meth:`stacked` takes one value per episode of."""
+
+    @classmethod
+    def stacked(cls, rules: list[TimeBased], which: np.ndarray) -> TimeBased:
+        """One TimeBased that decides episode ``k`` of a batch as ``rules[which[k]]`` would (the
+        same sector, observation and order; :data:`STACKED` options per episode): many
+        variants in one call, so that the per-call cost is paid once (the look-ahead's
+        portfolio, :mod:`uam_baselines.controllers.lookahead`)."""
+        first = rules[0]
+        for r in rules:
+            check(
+                type(r) is cls and r.sector == first.sector and r.observation == first.observation
+                and r.order == first.order,
+                "TimeBased.stacked rules",
+                "TimeBased rules of one sector, observation and order",
+                type(r).__name__,
+            )  # fmt: skip
+        out = copy.copy(first)
+        which = np.asarray(which, dtype=np.int64)
+        for name in cls.STACKED:
+            values = np.array([getattr(r, name) for r in rules])
+            setattr(out, name, values[which])
+        return out
+
     # -- profiles ------------------------------------------------------------
     def latest(self, d, v, u, a=None, vmax=None) -> tuple[np.ndarray, np.ndarray]:
         """Arrival time [s] and merge speed [m/s] of the latest profile of speed ``u`` (class
@@ -808,7 +841,7 @@ class TimeBased(_Rule):
         # in trail on an entry route: no faster than the leader ahead on it, when close
         lead, gap = self.leader_on_route(st)
         lead_r = np.take_along_axis(st["sep"], np.maximum(lead, 0), axis=1)
-        near = (lead >= 0) & (gap < self.min_gap + 0.5 * (st["sep"] + lead_r))
+        near = (lead >= 0) & (gap < _per_slot(self.min_gap) + 0.5 * (st["sep"] + lead_r))
         lead_c = np.take_along_axis(cleared, np.maximum(lead, 0), axis=1)
         target = np.where(near, np.minimum(target, lead_c), target)
         # and a leader no slower than what a follower on its route can slow to, when that one is
@@ -819,9 +852,9 @@ class TimeBased(_Rule):
         a_l = np.take_along_axis(st["accel"], lead0, axis=1)
         dv = np.maximum(st["v_low"] - v_l, 0.0)  # how much faster the follower stays at its slowest
         with np.errstate(divide="ignore", invalid="ignore"):
-            catch = np.where(dv > 0, dv * dv / (2.0 * a_l) + self.push_time * dv, 0.0)
-        room = 0.5 * (st["sep"] + np.take_along_axis(st["sep"], lead0, axis=1)) + self.margin
-        push = (lead >= 0) & ((gap < self.push_gap) | (gap < room + catch))
+            catch = np.where(dv > 0, dv * dv / (2.0 * a_l) + _per_slot(self.push_time) * dv, 0.0)
+        room = 0.5 * (st["sep"] + np.take_along_axis(st["sep"], lead0, axis=1)) + _per_slot(self.margin)
+        push = (lead >= 0) & ((gap < _per_slot(self.push_gap)) | (gap < room + catch))
         r, i = np.nonzero(push)
         np.maximum.at(target, (r, lead[r, i]), st["v_low"][r, i])
         return target
@@ -834,8 +867,9 @@ class TimeBased(_Rule):
         envelope: earliest deadline first), never ahead of the aircraft ahead of them on their
         route; free slots last."""
         b, n = st["active"].shape
-        if self.sequence == "arrival":
-            return np.broadcast_to(np.arange(n), (b, n))
+        arrival = np.broadcast_to(np.arange(n), (b, n))
+        if isinstance(self.sequence, str) and self.sequence == "arrival":
+            return arrival
         active, on_exit, dist = st["active"], st["on_exit"], st["distance"]
         t_late, _ = self.latest(np.where(on_exit, 0.0, dist), st["speed"], st["v_low"], st["accel"], st["v_high"])
         key = np.where(on_exit, -1e6 - dist, t_late)  # past the merge: by distance past it (dist < 0 there)
@@ -844,7 +878,10 @@ class TimeBased(_Rule):
         for _ in range(n):  # behind the aircraft ahead on the route
             key = np.where(has, np.maximum(key, np.take_along_axis(key, np.maximum(lead, 0), axis=1) + 1e-3), key)
         key = np.where(active, key, np.inf)
-        return np.argsort(key, axis=1, kind="stable")
+        order = np.argsort(key, axis=1, kind="stable")
+        if isinstance(self.sequence, np.ndarray):  # per episode (TimeBased.stacked)
+            return np.where((self.sequence == "arrival")[:, None], arrival, order)
+        return order
 
     @staticmethod
     def leader_on_route(st: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -873,6 +910,10 @@ class TimeBased(_Rule):
             t_los = np.where(closing, (gap - 0.5 * (st["sep"] + lead_r)) / (st["speed"] - lead_v), np.inf)
             tte = np.where(st["on_exit"], -1.0, st["distance"] / st["speed"])
         urgency = np.where(closing, np.minimum(t_los, tte) - 1e3, tte)
+        if isinstance(self.defer, np.ndarray):  # per episode (TimeBased.stacked)
+            now = _command(st, target, urgency=urgency)
+            later = _command(st, target, urgency=urgency, defer_dt=self.sector.dt)
+            return np.where(self.defer, later, now)
         return _command(st, target, urgency=urgency, defer_dt=self.sector.dt if self.defer else None)
 
 
