@@ -36,6 +36,8 @@ predicted future loses separation (``counts["all_rules_lose"]`` says how often i
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -80,7 +82,7 @@ class Lookahead(Rule):
         sector: SectorParams | None = None,
         observation: str = "cleared+type",
         order: str = "slot",
-        policies=(),
+        policies: Sequence[Any] = (),
         horizon: float = 150.0,
         deviations: bool = True,
     ):
