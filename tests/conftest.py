@@ -59,6 +59,7 @@ SLOW_FIRST = (
     "test_learning.py",
     "test_packaging.py",
     "test_compare_conditions.py",
+    "test_lookahead.py",
 )
 
 
