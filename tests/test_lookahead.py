@@ -174,3 +174,14 @@ def test_stacked_time_based_variants_decide_as_each_alone():
             assert np.array_equal(mixed, alone[which, np.arange(48)])
             seen += int((alone != alone[0]).any(axis=0).sum())
         assert seen > 0  # the variants disagree somewhere: the check can fail
+
+
+def test_compare_refuses_a_look_ahead_over_fly_by_turns_in_one_line(tmp_path):
+    from inprocess import run_main
+
+    for name in ("tbs-lookahead", "tbs-defer-dagger-shield"):
+        out = str(tmp_path / name)
+        r = run_main("compare", "--controllers", name, "--turn-bank", "25", "--episodes", "2", "--out", out)
+        assert r.returncode == 2 and "Traceback" not in r.stderr
+        assert f"--controllers {name}: Lookahead.sector.turn_bank must be None" in r.stderr
+        assert not (tmp_path / name).exists()

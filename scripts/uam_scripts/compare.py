@@ -30,7 +30,7 @@ from uam_baselines.cli import (
     preload_policies,
     traffic_from_args,
 )
-from uam_baselines.controllers.registry import CONTROLLERS, DEFAULT_COMPARISON
+from uam_baselines.controllers.registry import CONTROLLERS, DEFAULT_COMPARISON, make_rule
 from uam_baselines.evaluation.evaluate import SIMS
 from uam_baselines.evaluation.runner import Condition
 from uam_baselines.flags import Parser, non_negative_int, positive_int
@@ -129,6 +129,13 @@ def main(argv=None) -> None:
             p.error("--backend ray needs Ray: pip install 'uam-merge[ray]'")
     traffic, label = traffic_from_args(p, a)
     perturb, label = condition_from_args(p, a, traffic, label)
+    # a rule refuses a sector it cannot plan for (the look-ahead: fly-by turns): one line, not a worker's traceback
+    for c in ctls:
+        if c in CONTROLLERS and CONTROLLERS[c].rule is not None:
+            try:
+                make_rule(c, sector=Condition(traffic=traffic, **perturb).sector)
+            except ValueError as e:
+                p.error(f"--controllers {c}: {e}")
     check_out_dir(p, out)  # every check passed: now create it
     conds = {
         sim: Condition(
