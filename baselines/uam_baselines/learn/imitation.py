@@ -67,7 +67,10 @@ from uam_baselines.policies.policy_io import extractor_class, read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
-EXPERTS = ("fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf", "tbs-defer", "fcfs-local")
+EXPERTS = (
+    "fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf", "tbs-defer", "tbs-lookahead",
+    "fcfs-local",
+)  # fmt: skip
 """The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
 DECENTRALIZED_EXPERTS = ("fcfs-local",)
 """The rules that command each aircraft from its own view: the experts of ``env="parallel"``."""
