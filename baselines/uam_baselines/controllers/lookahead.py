@@ -37,11 +37,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
-from uam.core import BatchSim, changes_speed
+from uam.core import BatchSim
 from uam.params import SectorParams, check
 from uam.step import CommandMemory, action_masks, fold_actions, observation_blocks, observation_size
 from uam_baselines.controllers.rules import FCFSBlockage, Rule, TimeBased
@@ -168,26 +169,25 @@ class Lookahead(Rule):
         (inf: none), the sum of its aircraft's exit times [s] and the states it passed."""
         r = rows.size
         sim = BatchSim(self.sector, st["active"].shape[1], r)
-        a = st["accel"][rows]
+        angle = np.where(st["on_exit"][rows], 0.0, st["angle"][rows])
+        sep = st["sep"][rows]
         sim.load_state(
             np.arange(r),
             st["active"][rows],
-            np.where(st["on_exit"][rows], 0.0, st["angle"][rows]),
+            angle,
             st["progress"][rows],
             st["speed"][rows],
             st["cleared"][rows],
             st["v_low"][rows],
             st["v_high"][rows],
-            a,
-            st["sep"][rows],
+            st["accel"][rows],
+            sep,
         )
         deltas = np.zeros((r, sim.n), dtype=np.int64)
         memory = CommandMemory(r, sim.n)  # no command noted: the observation's own blocks only
         lost = np.full(r, np.inf)
         passed: list[list[bytes]] = [[] for _ in range(r)]
         act = np.zeros(r, dtype=np.int64)
-        angle = np.where(st["on_exit"][rows], 0.0, st["angle"][rows])
-        sep = st["sep"][rows]
         for h in range(self.steps):
             if h == 0 and first is not None:
                 act[:] = first
@@ -217,11 +217,9 @@ class Lookahead(Rule):
         obs = np.atleast_2d(np.asarray(obs))
         st = self.decode(obs)
         b, n = st["active"].shape
-        if masks is None:
-            s = self.sector
-            masks = np.ones((b, 2 * n + 1), dtype=bool)
-            masks[:, 1::2] = changes_speed(st["active"], st["cleared"], -1, s, st["v_low"], st["v_high"])
-            masks[:, 2::2] = changes_speed(st["active"], st["cleared"], 1, s, st["v_low"], st["v_high"])
+        if masks is None:  # the env's masks (uam.step.action_masks) of the decoded state
+            seen = SimpleNamespace(**{k: st[k] for k in ("active", "cleared", "v_low", "v_high")})
+            masks = action_masks(seen, self.sector)
         masks = np.atleast_2d(np.asarray(masks, dtype=bool))
         n_rules = len(self.policies)
         if len(self.plans) > 2_000_000:  # forget old plans rather than grow without bound
