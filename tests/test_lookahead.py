@@ -136,7 +136,23 @@ def test_the_shield_keeps_the_policy_and_wins_what_it_loses():
     assert mine[0]["success"] and mine[0]["crossing_times"] == theirs[2]["crossing_times"]
     mine = evaluate(shield, sc[:2], env_kwargs=kw)
     assert all(r["success"] for r in mine)
-    assert 0 < shield.counts["saved_by_a_command"] == shield.counts["all_rules_lose"]
+    assert 0 < shield.counts["saved_by_a_command"] == shield.counts["all_rules_lose"] == shield.decided[-1]
+    assert shield.decided.sum() == shield.counts["decisions"]
+
+
+def test_the_policy_in_the_rules_portfolio_decides_and_the_rules_win_what_it_loses():
+    """tbs-defer-dagger-lookahead: the policy first in tbs-lookahead's portfolio. The two episodes
+    the policy loses alone (seed 7, 1 m/s^2) are flown whole, and every decision is accounted
+    for, the policy's the largest share."""
+    c = Condition(seed=7, episodes=1000, accel=1.0)
+    sc = [scenarios_for(c)[k] for k in (222, 344, 0)]
+    hyb = make_controller("tbs-defer-dagger-lookahead", sector=c.sector)
+    rules = dict(CONTROLLERS["tbs-lookahead"].options)["portfolio"]
+    assert [p.name for p in hyb.policies] == [CONTROLLERS[n].display for n in ("tbs-defer-dagger", *rules)]
+    kw = {**hyb.policies[0].env_kwargs, **c.env_kwargs, **hyb.env_kwargs}
+    assert all(r["success"] for r in evaluate(hyb, sc, env_kwargs=kw))
+    assert hyb.decided.sum() == hyb.counts["decisions"] > 0
+    assert hyb.decided[0] == hyb.decided.max() and hyb.decided[1:-1].sum() > 0
 
 
 def test_the_lookahead_keeps_the_papers_instant_traffic_whole():

@@ -190,12 +190,13 @@ class Scenario:
                 ok = isinstance(s, (int, float)) and lo <= s and (s < hi if r == EXIT else s <= hi)
                 check(ok, f"Scenario.start_progress[{i}]", f"in [{lo}, {hi}] m on route {r}", s)
 
-    def with_blocked(self, index: int) -> Scenario:
-        """The same traffic with aircraft ``index`` ignoring every command."""
-        index = as_int(index, "index", f"an integer in 0..{self.n_aircraft - 1}")
-        check(0 <= index < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", index)
+    def with_blocked(self, index: int | Sequence[int]) -> Scenario:
+        """The same traffic with aircraft ``index`` (one index, or several) ignoring every command."""
         b = [False] * self.n_aircraft
-        b[index] = True
+        for i in [index] if np.ndim(index) == 0 else list(index):
+            i = as_int(i, "index", f"an integer in 0..{self.n_aircraft - 1}")
+            check(0 <= i < self.n_aircraft, "index", f"in 0..{self.n_aircraft - 1}", i)
+            b[i] = True
         return replace(self, blocked=tuple(b))
 
     def with_entry_speed(self, index: int, speed: float) -> Scenario:

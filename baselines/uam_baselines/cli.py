@@ -29,6 +29,7 @@ from uam_baselines.flags import (
     config_from_args,
     field_default,
     non_negative_int,
+    positive_int,
     turn_bank_value,
 )
 from uam_baselines.learn.seeds import plan
@@ -213,9 +214,13 @@ def add_condition_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("perturbations (the paper's experiments)")
     g.add_argument(
         "--blocked",
-        action="store_true",
-        help="one random aircraft per episode ignores every command, the same one for every controller "
-        "(the paper's Experiment III)",
+        type=positive_int,
+        nargs="?",
+        const=1,
+        default=None,
+        metavar="N",
+        help="N random aircraft per episode (default 1) ignore every command, the same ones for every "
+        "controller (one: the paper's Experiment III)",
     )
     g.add_argument(
         "--entry-speed",
@@ -249,9 +254,14 @@ def condition_from_args(
     if getattr(a, "turn_bank", None) is not None:
         kw["turn_bank"] = a.turn_bank
         label += f", fly-by turns at {a.turn_bank:g} deg bank"
-    if a.blocked:
+    if a.blocked is not None:
+        n = traffic.n_aircraft
+        if a.blocked > n:
+            p.error(f"--blocked must be an aircraft count in 1..{n} (aircraft per episode); got {a.blocked}")
         kw["blocked"] = "random"
-        label += ", one aircraft blocked"
+        label += ", one aircraft blocked" if a.blocked == 1 else f", {a.blocked} aircraft blocked"
+        if a.blocked > 1:
+            kw["n_blocked"] = a.blocked
     if a.entry_speed is None:
         if a.entry_aircraft != 5:
             p.error("--entry-aircraft needs --entry-speed")
@@ -285,8 +295,8 @@ def condition_flags(a: argparse.Namespace) -> list[str]:
         out += ["--vehicles", a.vehicles]
     if getattr(a, "turn_bank", None) is not None:
         out += ["--turn-bank", f"{a.turn_bank:g}"]
-    if getattr(a, "blocked", False):
-        out += ["--blocked"]
+    if getattr(a, "blocked", None) is not None:
+        out += ["--blocked"] if a.blocked == 1 else ["--blocked", str(a.blocked)]
     if getattr(a, "entry_speed", None) is not None:
         out += ["--entry-speed", f"{a.entry_speed:g}", "--entry-aircraft", str(a.entry_aircraft)]
     return out

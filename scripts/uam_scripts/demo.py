@@ -128,7 +128,7 @@ def _stream_demo(p: Parser, a, outputs: _Outputs) -> None:
 
     if a.controller not in CONTROLLERS and not a.controller.endswith(".zip"):
         p.error(f"--controller must be one of {sorted(CONTROLLERS)} or a policy .zip; got {a.controller!r}")
-    if a.blocked or a.entry_speed is not None:
+    if a.blocked is not None or a.entry_speed is not None:
         p.error(
             "--blocked and --entry-speed perturb the paper's episodes, not --stream "
             "(there --blocked-share blocks aircraft at random)"

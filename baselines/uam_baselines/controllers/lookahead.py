@@ -139,6 +139,9 @@ class Lookahead(Rule):
         separation, and of those the ones a single command kept clear."""
         self.chosen = np.zeros(len(policies), dtype=np.int64)
         """How often each rule's flight was chosen when looked ahead."""
+        self.decided = np.zeros(len(policies) + 1, dtype=np.int64)
+        """Whose command each decision was: each rule's (a flight of it chosen now or remembered),
+        and last the look-ahead's own (every rule lost separation)."""
 
     # -- the model ---------------------------------------------------------
     @staticmethod
@@ -231,6 +234,7 @@ class Lookahead(Rule):
         known = np.array([self.plans.get(k, -1) for k in keys], dtype=np.int64)
         out = acts[np.maximum(known, 0), np.arange(b)]
         self.counts["decisions"] += b
+        np.add.at(self.decided, known[known >= 0], 1)
         todo = np.flatnonzero(known < 0)
         if todo.size == 0:
             return out
@@ -243,6 +247,7 @@ class Lookahead(Rule):
             if clear.size:
                 p = int(clear[np.argmin(cost[j, clear])])
                 self.chosen[p] += 1
+                self.decided[p] += 1
                 out[row] = acts[p, row]
                 self.plans.update(dict.fromkeys(passed[j * n_rules + p], p))
             else:
@@ -250,6 +255,7 @@ class Lookahead(Rule):
         if not stuck:
             return out
         self.counts["all_rules_lose"] += len(stuck)
+        self.decided[-1] += len(stuck)
         if not self.deviations:
             for row, _, p in stuck:
                 out[row] = acts[p, row]

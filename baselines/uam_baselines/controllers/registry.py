@@ -133,6 +133,31 @@ CONTROLLERS = {
         "cleared+type",
         (("portfolio", ("tbs-defer-dagger",)),),
     ),
+    # the learned tbs-defer-dagger as the first member of tbs-lookahead's portfolio: its command
+    # stands unless its predicted future loses separation or a rule's gets the aircraft out
+    # strictly sooner (a tie is the policy's); uam_baselines.controllers.lookahead
+    "tbs-defer-dagger-lookahead": Entry(
+        "DAgger of TBS-defer + look-ahead over the rules",
+        "shielded policy",
+        None,
+        "Lookahead",
+        "cleared+type",
+        (
+            (
+                "portfolio",
+                ("tbs-defer-dagger", "tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared"),
+            ),
+        ),
+    ),
+    # the stream's learned stream-tbs-defer with the same look-ahead shield
+    "stream-tbs-defer-shield": Entry(
+        "Stream DAgger of TBS-defer + look-ahead shield",
+        "shielded policy",
+        None,
+        "Lookahead",
+        "cleared+type",
+        (("portfolio", ("stream-tbs-defer",)),),
+    ),
     # FCFS flown by every aircraft for itself on the ParallelEnv's observation (decentralized)
     "fcfs-local": Entry("FCFS (each aircraft, local view)", "rule", None, "LocalFCFS"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),

@@ -20,7 +20,7 @@ from multiprocessing import forkserver
 
 import numpy as np
 
-from uam.params import SectorParams, TrafficParams, check
+from uam.params import SectorParams, TrafficParams, check, is_integer
 from uam.scenario import Scenario, sample_scenario
 from uam.vehicles import VEHICLE_PRESETS, with_vehicles
 from uam_baselines.controllers.registry import make_controller
@@ -55,8 +55,8 @@ class Condition:
         traffic: the scenario distribution.
         seed: scenario ``k`` is drawn from ``default_rng([seed, k])``.
         episodes: number of scenarios.
-        blocked: ``"random"`` blocks one aircraft per episode, drawn uniformly
-            (the paper's experiment III); ``None`` blocks nobody.
+        blocked: ``"random"`` blocks ``n_blocked`` aircraft per episode, drawn uniformly
+            (one: the paper's experiment III); ``None`` blocks nobody.
         entry_speed: ``(aircraft index, speed)`` to change one aircraft's entry
             speed (the paper's Figure 11, aircraft ID 5 = index 4).
         label: free text carried into the records.
@@ -81,10 +81,15 @@ class Condition:
     vehicles: str | None = None
     sim: str = "core"
     turn_bank: float | None = None
+    n_blocked: int = 1
+    """How many aircraft ``blocked="random"`` blocks (distinct, drawn per episode)."""
 
     def __post_init__(self) -> None:
         check(isinstance(self.episodes, int) and self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         check(self.blocked in (None, "random"), "blocked", "None or 'random'", self.blocked)
+        n = self.traffic.n_aircraft
+        check(is_integer(self.n_blocked) and 1 <= self.n_blocked <= n, "n_blocked",
+              f"an integer in 1..{n} (the aircraft per episode)", self.n_blocked)  # fmt: skip
         _ = self.sector  # a bad accel or turn_bank is refused here, naming the SectorParams field
         check(self.vehicles is None or self.vehicles in VEHICLE_PRESETS, "vehicles",
               f"None or one of {list(VEHICLE_PRESETS)}", self.vehicles)  # fmt: skip
@@ -118,7 +123,11 @@ def scenarios_for(cond: Condition, start: int = 0, stop: int | None = None) -> l
     for k in range(start, stop):
         sc = sample_scenario(np.random.default_rng([cond.seed, k]), traffic)
         if cond.blocked == "random":
-            sc = sc.with_blocked(int(np.random.default_rng([cond.seed, k, 1]).integers(sc.n_aircraft)))
+            rng = np.random.default_rng([cond.seed, k, 1])
+            if cond.n_blocked == 1:  # the paper's experiment III, drawn as it always was
+                sc = sc.with_blocked(int(rng.integers(sc.n_aircraft)))
+            else:
+                sc = sc.with_blocked(rng.choice(sc.n_aircraft, size=cond.n_blocked, replace=False).tolist())
         if cond.entry_speed is not None:
             sc = sc.with_entry_speed(int(cond.entry_speed[0]), float(cond.entry_speed[1]))
         out.append(sc)
