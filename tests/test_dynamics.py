@@ -99,7 +99,14 @@ def test_compliance_under_lag_an_accelerating_aircraft_follows_a_blocked_one_doe
     obs, *_ = e.step(2 * 1 + 2)  # the blocked aircraft ignores it
     assert obs[9] == 1 and obs[11] == -1
     obs, *_ = e.step(DOWN0)  # cleared 60 while the speed (53) is below it: it still rises, toward 60
-    assert e.sim.speed[0] == 54.0 and obs[8] == -1 and obs[10] == -1  # not the commanded way
+    assert e.sim.speed[0] == 54.0 and obs[8] == -1 and obs[10] == 1  # toward what was cleared: it follows
+    obs, *_ = e.step(2 * 1 + 1)  # the blocked aircraft ignores this one too
+    assert obs[9] == -1 and obs[11] == -1
+    for _ in range(6):  # 55 ... 60: at the cleared speed
+        obs, *_ = e.step(0)
+    assert e.sim.speed[0] == 60.0 and e.sim.cleared[0] == 60.0
+    obs, *_ = e.step(DOWN0)  # cleared 50: the speed falls toward it
+    assert e.sim.speed[0] == 59.0 and obs[8] == -1 and obs[10] == 1
 
 
 @pytest.mark.skipif(not K.AVAILABLE, reason="numba not installed")

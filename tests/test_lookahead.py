@@ -29,6 +29,7 @@ def _state_of(sim, rows):
         v_high=sim.v_high[rows],
         accel=sim.dv_max[rows] / sim.sector.dt,
         sep_radius=sim.sep_radius[rows],
+        blocked=sim.blocked[rows],
     )
 
 
@@ -42,6 +43,7 @@ def test_a_model_started_from_the_state_flies_as_the_sector_does(backend):
     traffic = with_vehicles(TrafficParams(n_aircraft=5, inter_arrival_mean=5.0, n_routes_choices=(4, 5, 6)), "bluesky",
                             sector)  # fmt: skip
     sc = sample_scenarios(3, 64, traffic, sector)
+    sc = [s.with_blocked(k % 5) if k % 3 == 0 else s for k, s in enumerate(sc)]  # some ignore commands
     real = BatchSim(sector, 5, 64, backend=backend)
     real.load(range(64), sc)
     rng = np.random.default_rng(0)
@@ -72,6 +74,8 @@ def test_load_state_refuses_what_it_cannot_model():
               speed=np.full((2, 4), 50.0))  # fmt: skip
     with pytest.raises(ValueError, match="active"):
         sim.load_state([0, 1], **{**ok, "active": np.ones((2, 3), bool)})
+    with pytest.raises(ValueError, match="blocked"):
+        sim.load_state([0, 1], **{**ok, "blocked": np.ones(4, bool)})
     with pytest.raises(ValueError, match="finite"):
         sim.load_state([0, 1], **{**ok, "speed": np.full((2, 4), np.nan)})
     with pytest.raises(ValueError, match="turn_bank"):
@@ -86,8 +90,10 @@ def test_bad_portfolios_and_horizons_name_the_field():
     with pytest.raises(ValueError, match="Lookahead.policies.*remembers"):
         Lookahead(s, policies=[FCFSBlockage(s, observation="cleared+type")])
     with pytest.raises(ValueError, match="Lookahead.policies.*reads 'compliance'"):
-        Lookahead(s, policies=[tbs, FCFS(s, observation="compliance")])
-    Lookahead(s, policies=[tbs, FCFS(s), FCFS(s, observation="cleared")])  # the start of cleared+type
+        Lookahead(s, observation="cleared+type", policies=[tbs, FCFS(s, observation="compliance")])
+    Lookahead(s, observation="cleared+type", policies=[tbs, FCFS(s), FCFS(s, observation="cleared")])
+    # blocks of the look-ahead's, not its start: each controller is given its own
+    Lookahead(s, policies=[tbs, FCFS(s, observation="compliance"), FCFS(s)])
     for h in (0.5, -1, float("nan"), "10"):
         with pytest.raises(ValueError, match="Lookahead.horizon"):
             Lookahead(s, policies=[tbs], horizon=h)
@@ -101,7 +107,7 @@ def test_the_registry_makes_the_portfolio_for_the_sector_flown():
     names = dict(CONTROLLERS["tbs-lookahead"].options)["portfolio"]
     assert [p.name for p in la.policies] == [CONTROLLERS[n].display for n in names]
     assert all(p.sector is s and p.observation == la.observation for p in la.policies)
-    assert la.env_kwargs == {"observation": "cleared+type"}
+    assert la.env_kwargs == {"observation": "cleared+compliance+type"}
 
 
 def test_the_lookahead_wins_mixed_episodes_its_first_rule_loses():
@@ -113,7 +119,7 @@ def test_the_lookahead_wins_mixed_episodes_its_first_rule_loses():
     la, edf = make_controller("tbs-lookahead", sector=c.sector), make_controller("tbs-edf", sector=c.sector)
     kw = {**c.env_kwargs, **la.env_kwargs}
     mine = evaluate(la, sc, env_kwargs=kw)
-    theirs = evaluate(edf, sc, env_kwargs=kw)
+    theirs = evaluate(edf, sc, env_kwargs={**c.env_kwargs, **edf.env_kwargs})
     assert [r["success"] for r in theirs] == [False, False, True]
     assert all(r["success"] for r in mine)
     assert mine[2]["mean_crossing_time"] <= theirs[2]["mean_crossing_time"] + 1e-9

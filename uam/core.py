@@ -321,6 +321,7 @@ class BatchSim:
         v_high: np.ndarray | None = None,
         accel: np.ndarray | None = None,
         sep_radius: np.ndarray | None = None,
+        blocked: np.ndarray | None = None,
     ) -> None:
         """Start rows ``rows`` from aircraft already in the sector, as a controller sees them:
         a controller's model of the sector's future (look-ahead,
@@ -332,7 +333,9 @@ class BatchSim:
         the speed), and each slot's vehicle type, ``v_low``/``v_high`` [m/s], ``accel`` [m/s^2]
         (inf: instant) and ``sep_radius`` [m] (default: the sector's own vehicle). Slots not
         ``active`` are absent and nobody waits to enter, so a row ends once its aircraft have
-        left (``success``) or two lose separation. Time starts at 0; nobody is blocked."""
+        left (``success``) or two lose separation. Time starts at 0; ``blocked`` (bool, default
+        nobody): the aircraft that ignore every command (a controller that has seen one not
+        follow its command knows)."""
         check(not self._turns, "BatchSim.load_state", "a sector without fly-by turns (turn_bank None)",
               self.sector.turn_bank)  # fmt: skip
         rows = np.asarray(rows, dtype=np.int64).reshape(-1)
@@ -358,7 +361,10 @@ class BatchSim:
         self._arrival_pad[rows] = np.inf
         self.next_arrival[rows] = np.inf
         self.entry_speeds[rows] = v
-        self.blocked[rows] = False
+        if blocked is not None:
+            blocked = np.asarray(blocked, dtype=bool)
+            check(blocked.shape == shape, "BatchSim.load_state blocked", f"an array of shape {shape}", blocked.shape)
+        self.blocked[rows] = False if blocked is None else blocked
         self.start_progress[rows] = 0.0
         self.status[rows] = np.where(act, ACTIVE, LEFT)
         self.active[rows] = act

@@ -147,11 +147,15 @@ class CommandMemory:
     behind the ``"compliance"`` observation.
 
     ``last`` ``(B, N)`` int8: the last command that should have changed the aircraft's
-    speed (-1 slow down, +1 speed up, 0 none yet); ``followed`` ``(B, N)`` int8: +1 if the
-    speed changed on that step, -1 if it did not (the aircraft ignores commands), 0
-    none yet. Commands that cannot change a speed (to an aircraft outside the sector or
-    at the envelope limit) are not recorded. Everything here is observable from the
-    controller's side: its own commands and the speeds before and after.
+    speed (-1 slow down, +1 speed up, 0 none yet); ``followed`` ``(B, N)`` int8: +1 if on
+    that step the speed moved toward the speed the command cleared (or was at it), -1 if it
+    did not (the aircraft ignores commands), 0 none yet. Under the paper's instant change a
+    speed that follows is the cleared speed at once; under an acceleration limit it may
+    still be ramping, even the other way (cleared down to 80 m/s while it rises from 77
+    toward the 90 it was cleared before: it follows). Commands that cannot change a speed
+    (to an aircraft outside the sector or at the envelope limit) are not recorded.
+    Everything here is observable from the controller's side: its own commands, the speeds
+    they cleared and the speeds before and after.
     """
 
     def __init__(self, batch_size: int, n_aircraft: int):
@@ -161,6 +165,7 @@ class CommandMemory:
         self._slots = np.zeros(0, dtype=np.int64)
         self._delta = np.zeros(0, dtype=np.int64)
         self._v0 = np.zeros(0)
+        self._target = np.zeros(0)
 
     def clear(self, rows) -> None:
         """Forget the episodes in ``rows`` (new episodes start there)."""
@@ -182,15 +187,18 @@ class CommandMemory:
         r = np.flatnonzero(go)
         self._rows, self._slots, self._delta = r, slot[r], delta[r]
         self._v0 = sim.speed[r, self._slots].copy()
+        k = self._slots  # the speed the command clears (uam.core: v_step within the aircraft's envelope)
+        self._target = np.clip(sim.cleared[r, k] + self._delta * sim.sector.v_step, sim.v_low[r, k], sim.v_high[r, k])
 
     def after_step(self, sim) -> None:
         """Record, after ``sim.step``, whether each noted command's speed followed."""
         r, k = self._rows, self._slots
         if r.size:
             self.last[r, k] = self._delta
-            # followed: the speed moved the commanded way (under acceleration limits it is still
-            # ramping toward the cleared speed; the paper's instant change moves it by v_step)
-            self.followed[r, k] = np.where((sim.speed[r, k] - self._v0) * self._delta > 1e-9, 1, -1)
+            # followed: the speed moved toward the speed the command cleared, or is at it (under
+            # acceleration limits it may still be ramping; the paper's instant change puts it there)
+            d0, d1 = np.abs(self._v0 - self._target), np.abs(sim.speed[r, k] - self._target)
+            self.followed[r, k] = np.where((d1 < d0 - 1e-9) | (d1 <= 1e-9), 1, -1)
         self._rows = self._rows[:0]
 
     def observe(self, sim, observation: str, out: np.ndarray | None = None) -> np.ndarray:

@@ -295,8 +295,8 @@ def condition_flags(a: argparse.Namespace) -> list[str]:
         out += ["--vehicles", a.vehicles]
     if getattr(a, "turn_bank", None) is not None:
         out += ["--turn-bank", f"{a.turn_bank:g}"]
-    if getattr(a, "blocked", None) is not None:
-        out += ["--blocked"] if a.blocked == 1 else ["--blocked", str(a.blocked)]
+    if getattr(a, "blocked", None):  # None (or False): nobody blocked
+        out += ["--blocked"] if int(a.blocked) == 1 else ["--blocked", str(int(a.blocked))]
     if getattr(a, "entry_speed", None) is not None:
         out += ["--entry-speed", f"{a.entry_speed:g}", "--entry-aircraft", str(a.entry_aircraft)]
     return out

@@ -5,7 +5,11 @@
 works: it knows the aircraft now in the sector (what its observation says: positions,
 speeds, the speeds it cleared, each aircraft's vehicle type) and the dynamics (the core's:
 :meth:`uam.core.BatchSim.load_state` starts a model of the sector from that state), and
-it does not know who will enter next.
+it does not know who will enter next. With the ``"compliance"`` blocks in its observation
+(the registry's look-aheads read ``"cleared+compliance+type"``), an aircraft it has seen
+not follow a command (``followed`` -1, :class:`uam.step.CommandMemory`) ignores every
+command in the model too; without them, or before it has seen one, the model assumes
+every aircraft follows.
 
 Each step, for each episode:
 
@@ -24,9 +28,9 @@ speeds, types): while the sector is where the model said it would be and its rul
 followed, nothing is flown again; a new aircraft, or a command off the plan, changes the
 state and the look-ahead runs again. The portfolio's controllers (rules, or policies
 loaded from files) must decide from the observation alone (no memory:
-:class:`~uam_baselines.controllers.rules.FCFSBlockage` is refused), each reading the start
-of the look-ahead's observation (``"paper"`` and ``"cleared"`` are the start of
-``"cleared+type"``); the model assumes every aircraft follows its commands.
+:class:`~uam_baselines.controllers.rules.FCFSBlockage` is refused), each reading blocks
+the look-ahead's observation has (``"paper"``, ``"cleared"`` and ``"cleared+type"`` are
+parts of ``"cleared+compliance+type"``): each is given those, in its own order.
 
 With one learned policy as the whole portfolio, the look-ahead is a shield: the policy
 decides, and a command of the look-ahead's own replaces its command only when the policy's
@@ -44,7 +48,7 @@ import numpy as np
 
 from uam.core import BatchSim
 from uam.params import SectorParams, check
-from uam.step import CommandMemory, action_masks, fold_actions, observation_blocks, observation_size
+from uam.step import CommandMemory, action_masks, fold_actions, observation_blocks
 from uam_baselines.controllers.rules import FCFSBlockage, Rule, TimeBased
 
 __all__ = ["Lookahead", "policy_observation"]
@@ -81,7 +85,7 @@ class Lookahead(Rule):
     def __init__(
         self,
         sector: SectorParams | None = None,
-        observation: str = "cleared+type",
+        observation: str = "cleared+compliance+type",
         order: str = "slot",
         policies: Sequence[Any] = (),
         horizon: float = 150.0,
@@ -91,7 +95,7 @@ class Lookahead(Rule):
         policies = list(policies)
         check(len(policies) >= 1, "Lookahead.policies", "one or more controllers", policies)
         mine = observation_blocks(observation)
-        self._sizes = []
+        self._blocks = []  # which of the look-ahead's blocks each controller reads, in its order
         for p in policies:
             label = getattr(p, "name", type(p).__name__)
             check(
@@ -101,15 +105,15 @@ class Lookahead(Rule):
                 "centralized controllers that decide from the observation alone (not FCFS-blockage: it remembers)",
                 label,
             )  # fmt: skip
-            theirs = policy_observation(p)
+            theirs = observation_blocks(policy_observation(p))
             check(
-                mine[: len(observation_blocks(theirs))] == observation_blocks(theirs),
+                set(theirs) <= set(mine),
                 "Lookahead.policies",
-                f"controllers whose observation is the start of the look-ahead's {observation!r} "
+                f"controllers whose observation's blocks are among the look-ahead's {observation!r} "
                 f"({' + '.join(('paper',) + mine)})",
-                f"{label} reads {theirs!r}",
+                f"{label} reads {policy_observation(p)!r}",
             )
-            self._sizes.append(observation_size(theirs, 1))  # values per slot of its observation
+            self._blocks.append(np.array([mine.index(b) for b in theirs], dtype=np.int64))
         check(
             self.sector.turn_bank is None,
             "Lookahead.sector.turn_bank",
@@ -145,10 +149,19 @@ class Lookahead(Rule):
 
     # -- the model ---------------------------------------------------------
     @staticmethod
-    def _keys(active, progress, speed, cleared, angle, sep) -> list[bytes]:
-        m = np.stack([progress, speed, cleared, angle, sep], axis=-1) * active[..., None]
+    def _keys(active, progress, speed, cleared, angle, sep, blocked) -> list[bytes]:
+        m = np.stack([progress, speed, cleared, angle, sep, blocked], axis=-1) * active[..., None]
         m = np.round(m, 1) + 0.0  # + 0.0: -0.0 and 0.0 are the same state
         return [m[r].tobytes() for r in range(m.shape[0])]
+
+    def _theirs(self, obs: np.ndarray, rows: np.ndarray, p: int, n: int) -> np.ndarray:
+        """Rows ``rows`` of ``obs`` (the look-ahead's observation, ``n`` slots) as portfolio
+        controller ``p`` reads them: the paper's ``3n`` values, then its own blocks."""
+        b = self._blocks[p]
+        if np.array_equal(b, np.arange(b.size)):  # the start of the look-ahead's
+            return obs[rows, : (3 + b.size) * n]
+        cols = np.concatenate([np.arange(3 * n), *[np.arange((3 + j) * n, (4 + j) * n) for j in b]])
+        return obs[np.ix_(rows, cols)]
 
     def _decide(self, obs: np.ndarray, masks: np.ndarray, rule: np.ndarray) -> np.ndarray:
         """Actions ``(R,)``: row ``k`` of ``obs`` (the look-ahead's observation) decided by
@@ -160,10 +173,10 @@ class Lookahead(Rule):
             g = np.flatnonzero(stacked)
             which = np.searchsorted(self._tbs, rule[g])
             tbs = TimeBased.stacked([self.policies[k] for k in self._tbs], which)
-            out[g] = tbs.act(obs[g, : self._sizes[self._tbs[0]] * n], masks[g])
+            out[g] = tbs.act(self._theirs(obs, g, int(self._tbs[0]), n), masks[g])
         for p in np.unique(rule[~stacked]):
             g = np.flatnonzero(rule == p)
-            out[g] = np.asarray(self.policies[p].act(obs[g, : self._sizes[p] * n], masks[g])).reshape(-1)
+            out[g] = np.asarray(self.policies[p].act(self._theirs(obs, g, int(p), n), masks[g])).reshape(-1)
         return out
 
     def _fly(self, st: dict[str, np.ndarray], rows: np.ndarray, rule: np.ndarray, first: np.ndarray | None = None):
@@ -185,6 +198,7 @@ class Lookahead(Rule):
             st["v_high"][rows],
             st["accel"][rows],
             sep,
+            st["blocked"][rows],
         )
         deltas = np.zeros((r, sim.n), dtype=np.int64)
         memory = CommandMemory(r, sim.n)  # no command noted: the observation's own blocks only
@@ -202,8 +216,9 @@ class Lookahead(Rule):
             live = np.flatnonzero(~sim.terminated)
             if live.size:
                 keys = self._keys(
-                    sim.active[live], sim.progress[live], sim.speed[live], sim.cleared[live], angle[live], sep[live]
-                )
+                    sim.active[live], sim.progress[live], sim.speed[live], sim.cleared[live], angle[live], sep[live],
+                    sim.blocked[live],
+                )  # fmt: skip
                 for k, key in zip(live.tolist(), keys):
                     passed[k].append(key)
             else:
@@ -220,6 +235,9 @@ class Lookahead(Rule):
         obs = np.atleast_2d(np.asarray(obs))
         st = self.decode(obs)
         b, n = st["active"].shape
+        # an aircraft seen not to follow a command (the "compliance" blocks) ignores every command
+        # in the model too; without those blocks the model assumes every aircraft follows
+        st["blocked"] = st["active"] & (st["followed"] < 0) if "followed" in st else np.zeros((b, n), dtype=bool)
         if masks is None:  # the env's masks (uam.step.action_masks) of the decoded state
             seen = SimpleNamespace(**{k: st[k] for k in ("active", "cleared", "v_low", "v_high")})
             masks = action_masks(seen, self.sector)
@@ -230,7 +248,7 @@ class Lookahead(Rule):
         rules = np.repeat(np.arange(n_rules), b)
         acts = self._decide(np.tile(obs, (n_rules, 1)), np.tile(masks, (n_rules, 1)), rules).reshape(n_rules, b)
         angle = np.where(st["on_exit"], 0.0, st["angle"])
-        keys = self._keys(st["active"], st["progress"], st["speed"], st["cleared"], angle, st["sep"])
+        keys = self._keys(st["active"], st["progress"], st["speed"], st["cleared"], angle, st["sep"], st["blocked"])
         known = np.array([self.plans.get(k, -1) for k in keys], dtype=np.int64)
         out = acts[np.maximum(known, 0), np.arange(b)]
         self.counts["decisions"] += b

@@ -119,7 +119,7 @@ CONTROLLERS = {
         "rule",
         None,
         "Lookahead",
-        "cleared+type",
+        "cleared+compliance+type",
         (("portfolio", ("tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared")),),
     ),
     # the learned tbs-defer-dagger with a look-ahead shield: the policy decides; a single command of
@@ -130,7 +130,7 @@ CONTROLLERS = {
         "shielded policy",
         None,
         "Lookahead",
-        "cleared+type",
+        "cleared+compliance+type",
         (("portfolio", ("tbs-defer-dagger",)),),
     ),
     # the learned tbs-defer-dagger as the first member of tbs-lookahead's portfolio: its command
@@ -141,7 +141,7 @@ CONTROLLERS = {
         "shielded policy",
         None,
         "Lookahead",
-        "cleared+type",
+        "cleared+compliance+type",
         (
             (
                 "portfolio",
@@ -155,7 +155,7 @@ CONTROLLERS = {
         "shielded policy",
         None,
         "Lookahead",
-        "cleared+type",
+        "cleared+compliance+type",
         (("portfolio", ("stream-tbs-defer",)),),
     ),
     # FCFS flown by every aircraft for itself on the ParallelEnv's observation (decentralized)
