@@ -74,6 +74,9 @@ class Entry(NamedTuple):
     """Keyword arguments of the rule's class (a tuned variant)."""
 
 
+_LOOKAHEAD_RULES = ("tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared")
+"""tbs-lookahead's portfolio (chosen on 300 episodes of seed 7, bluesky preset, 1 m/s^2)."""
+
 CONTROLLERS = {
     "none": Entry("NoAction", "rule", None, "NoAction"),
     "fcfs": Entry("FCFS", "rule", None, "FCFS"),
@@ -120,7 +123,7 @@ CONTROLLERS = {
         None,
         "Lookahead",
         "cleared+compliance+type",
-        (("portfolio", ("tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared")),),
+        (("portfolio", _LOOKAHEAD_RULES),),
     ),
     # the learned tbs-defer-dagger with a look-ahead shield: the policy decides; a single command of
     # the shield's replaces its command only when the policy's own predicted future (the aircraft in
@@ -145,10 +148,22 @@ CONTROLLERS = {
         (
             (
                 "portfolio",
-                ("tbs-defer-dagger", "tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared"),
+                ("tbs-defer-dagger", *_LOOKAHEAD_RULES),
             ),
         ),
     ),
+    # seeds 1 and 2 of tbs-defer-dagger's recipe in the same place (the spread over seeds)
+    **{
+        f"tbs-defer-dagger-seed{k}-lookahead": Entry(
+            f"DAgger of TBS-defer, seed {k}, + look-ahead over the rules",
+            "shielded policy",
+            None,
+            "Lookahead",
+            "cleared+compliance+type",
+            (("portfolio", (f"tbs-defer-dagger-seed{k}", *_LOOKAHEAD_RULES)),),
+        )
+        for k in (1, 2)
+    },
     # the stream's learned stream-tbs-defer with the same look-ahead shield
     "stream-tbs-defer-shield": Entry(
         "Stream DAgger of TBS-defer + look-ahead shield",
@@ -168,6 +183,12 @@ CONTROLLERS = {
     "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
     "tbs-dagger": Entry("DAgger of TBS (1 m/s^2)", "policy", "tbs_dagger"),
     "tbs-defer-dagger": Entry("DAgger of TBS-defer (1 m/s^2, randomized)", "policy", "tbs_defer_dagger"),
+    "tbs-defer-dagger-seed1": Entry(
+        "DAgger of TBS-defer (1 m/s^2, randomized), seed 1", "policy", "tbs_defer_dagger_seed1"
+    ),
+    "tbs-defer-dagger-seed2": Entry(
+        "DAgger of TBS-defer (1 m/s^2, randomized), seed 2", "policy", "tbs_defer_dagger_seed2"
+    ),
     "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),

@@ -61,8 +61,9 @@ DEMANDS = (60, 150, 300, 450, 600, 750, 900, 1050, 1200, 1350, 1500, 1650, 1800)
 QUICK_DEMANDS = (60, 300, 600, 900, 1200, 1800)
 GEOMETRIES = {"training": TrafficParams(), "figure2": TrafficParams(entry_angles=(165.0, 195.0))}
 """Sector geometries: drawn per hour as in training (2-3 routes), or the Figure 2 sector."""
-DEFAULT_CONTROLLERS = list(CONTROLLERS)
-"""Every controller of the registry: the rules, the shipped centralized and decentralized policies."""
+DEFAULT_CONTROLLERS = [name for name, entry in CONTROLLERS.items() if entry.rule != "Lookahead"]
+"""Every controller of the registry but the look-aheads: the rules, the shipped centralized and
+decentralized policies (a look-ahead costs minutes of a core per stream hour: name it)."""
 METRICS = (
     "losses",
     "los_per_flight_hour",
