@@ -106,7 +106,7 @@ def test_the_registry_makes_the_portfolio_for_the_sector_flown():
     la = make_rule("tbs-lookahead", sector=s)
     names = dict(CONTROLLERS["tbs-lookahead"].options)["portfolio"]
     assert [p.name for p in la.policies] == [CONTROLLERS[n].display for n in names]
-    assert all(p.sector is s and p.observation == la.observation for p in la.policies)
+    assert all(p.sector is s and p.observation == "cleared+type" for p in la.policies)
     assert la.env_kwargs == {"observation": "cleared+compliance+type"}
 
 
@@ -159,6 +159,19 @@ def test_the_policy_in_the_rules_portfolio_decides_and_the_rules_win_what_it_los
     assert all(r["success"] for r in evaluate(hyb, sc, env_kwargs=kw))
     assert hyb.decided.sum() == hyb.counts["decisions"] > 0
     assert hyb.decided[0] == hyb.decided.max() and hyb.decided[1:-1].sum() > 0
+
+
+@pytest.mark.parametrize("accel, episodes", [(1.0, (272, 283)), (None, (19, 69))])
+def test_an_aircraft_seen_not_to_follow_is_flown_blocked_in_the_model(accel, episodes):
+    """One blocked aircraft (seed 2023, uam-compare --blocked): episodes the look-ahead loses when
+    its model assumes every aircraft follows ("cleared+type"), flown whole when it reads the
+    compliance blocks and models the aircraft it has seen not follow as blocked."""
+    c = Condition(seed=2023, episodes=1000, accel=accel, blocked="random")
+    sc = [scenarios_for(c, k, k + 1)[0] for k in episodes]
+    la = make_controller("tbs-lookahead", sector=c.sector)
+    blind = Lookahead(c.sector, observation="cleared+type", policies=la.policies)
+    assert not any(r["success"] for r in evaluate(blind, sc, env_kwargs={**c.env_kwargs, **blind.env_kwargs}))
+    assert all(r["success"] for r in evaluate(la, sc, env_kwargs={**c.env_kwargs, **la.env_kwargs}))
 
 
 def test_the_lookahead_keeps_the_papers_instant_traffic_whole():

@@ -244,9 +244,9 @@ def make_rule(name: str, env: Any = MERGE, observation: str | None = None, secto
     entry = CONTROLLERS[name]
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
     options = dict(entry.options)
-    if "portfolio" in options:  # a look-ahead over other controllers of the registry, made alike
-        options["policies"] = [
-            make_rule(p, env, obs, sector) if p in RULE_NAMES else make_controller(p, env, sector)
+    if "portfolio" in options:  # a look-ahead over other controllers of the registry, each reading its own
+        options["policies"] = [  # observation (or the one asked for), which the look-ahead's contains
+            make_rule(p, env, observation, sector) if p in RULE_NAMES else make_controller(p, env, sector)
             for p in options.pop("portfolio")
         ]
     rule = _RULE_CLASSES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **options)
