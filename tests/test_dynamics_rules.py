@@ -127,6 +127,14 @@ def test_the_learned_controller_for_real_dynamics_loads_from_its_card_and_flies_
     assert s >= 0.7  # 81.9 % on 1000; tbs-dagger 3.4 %
 
 
+@pytest.mark.parametrize("name", ["tbs-defer-dagger-seed1", "tbs-defer-dagger-seed2"])
+def test_the_other_seeds_of_the_learned_controller_load_and_fly_1_m_s2(name):
+    ctl = make_controller(name)
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    s, crossing, _ = fly(ctl, 1.0, uam.sample_scenarios(4242, 300))
+    assert s >= 0.96 and crossing <= 50.5  # 98.37 % / 49.85 s and 98.67 % / 49.48 s on their cards' 6000
+
+
 def test_the_stream_counterpart_loads_from_its_card_and_flies_continuous_operations_at_1_m_s2():
     """stream-tbs-defer (the DAgger of tbs-defer in the stream at 1 m/s^2) flies a
     stream at 700/h (20 minutes), tbs-defer's capacity, beside tbs-defer on the same stream."""
