@@ -258,10 +258,8 @@ def condition_from_args(
         n = traffic.n_aircraft
         if a.blocked > n:
             p.error(f"--blocked must be an aircraft count in 1..{n} (aircraft per episode); got {a.blocked}")
-        kw["blocked"] = "random"
+        kw["blocked"], kw["n_blocked"] = "random", a.blocked
         label += ", one aircraft blocked" if a.blocked == 1 else f", {a.blocked} aircraft blocked"
-        if a.blocked > 1:
-            kw["n_blocked"] = a.blocked
     if a.entry_speed is None:
         if a.entry_aircraft != 5:
             p.error("--entry-aircraft needs --entry-speed")

@@ -96,6 +96,7 @@ class Lookahead(Rule):
         check(len(policies) >= 1, "Lookahead.policies", "one or more controllers", policies)
         mine = observation_blocks(observation)
         self._blocks = []  # which of the look-ahead's blocks each controller reads, in its order
+        self._cols: dict[tuple[int, int], np.ndarray] = {}  # (controller, slots) -> its columns
         for p in policies:
             label = getattr(p, "name", type(p).__name__)
             check(
@@ -160,7 +161,11 @@ class Lookahead(Rule):
         b = self._blocks[p]
         if np.array_equal(b, np.arange(b.size)):  # the start of the look-ahead's
             return obs[rows, : (3 + b.size) * n]
-        cols = np.concatenate([np.arange(3 * n), *[np.arange((3 + j) * n, (4 + j) * n) for j in b]])
+        cols = self._cols.get((p, n))
+        if cols is None:  # once per controller and slot count: this runs every step of every flight
+            cols = self._cols[p, n] = np.concatenate(
+                [np.arange(3 * n), *[np.arange((3 + j) * n, (4 + j) * n) for j in b]]
+            )
         return obs[np.ix_(rows, cols)]
 
     def _decide(self, obs: np.ndarray, masks: np.ndarray, rule: np.ndarray) -> np.ndarray:
