@@ -136,10 +136,17 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--env", "parallel"], "--expert"),
         (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
         (["--preset", "moon"], "--preset"),
+        (["--init-from", "nowhere.zip"], "--init-from"),
+        (["--init-from", "SHIPPED"], "--init-from"),  # an equivariant policy, the default encoder is attention
+        (["--encoder", "equivariant", "--init-from", "SHIPPED"], "--init-from"),  # it reads 'cleared'
+        (["--env", "parallel", "--expert", "fcfs-local", "--init-from", "SHIPPED"], "--init-from"),
     ],
 )
 def test_bad_imitation_flags_exit_2_naming_the_flag(tmp_path, capsys, monkeypatch, args, flag):
     main = importlib.import_module("uam_scripts.train_imitation").main
+    shipped = Path(importlib.import_module("uam_baselines").__file__).parent / "pretrained" / "tbs_defer_dagger.zip"
+    shipped = str(shipped)
+    args = [shipped if a == "SHIPPED" else a for a in args]
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as e:
         main(["--out", str(tmp_path / "r"), *args, "--no-progress"])
@@ -160,7 +167,30 @@ def test_every_listed_expert_can_be_built(observation):
             with pytest.raises(ValueError, match="observation"):
                 make_expert(name, "compliance")
             continue
+        if name == "tbs-defer-dagger-lookahead":  # its policy reads the cleared speeds
+            with pytest.raises(ValueError, match="Lookahead.policies"):
+                make_expert(name, observation)
+            assert make_expert(name, "cleared").observation == "cleared"
+            continue
         assert make_expert(name, observation).observation == observation
+
+
+def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):
+    """--init-from loads the policy before round 0: at a negligible learning rate the run ends where
+    the file started (a fresh network of the same seed would not), and the card says where from."""
+    start = str(dagger / "best_model.zip")
+    out = tmp_path / "warm"
+    r = cli("train_imitation", "--out", str(out), *TINY, "--init-from", start, "--lr", "1e-12")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert strict_json(out / "card.json")["recipe"]["init_from"] == start
+    before, after = read_tensors(start), read_tensors(out / "final_model.zip")
+    cold = tmp_path / "cold"
+    assert cli("train_imitation", "--out", str(cold), *TINY, "--lr", "1e-12").returncode == 0
+    fresh = read_tensors(cold / "final_model.zip")
+    for k in ("features_extractor.embed_in.weight", "action_net.weight"):
+        warm = float((after[k] - before[k]).norm() / before[k].norm())
+        away = float((fresh[k] - before[k]).norm() / before[k].norm())
+        assert warm < 1e-6 < 1e-2 < away, (k, warm, away)
 
 
 def test_fine_tune_from_the_imitation_policy(dagger, tmp_path):

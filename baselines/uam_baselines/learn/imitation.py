@@ -62,16 +62,17 @@ from uam_baselines.learn.runs import (
     finish_run,
     save_atomic,
 )
-from uam_baselines.policies.cards import policy_card_entry, read_card, write_card
+from uam_baselines.policies.cards import policy_card_entry, policy_files, read_card, write_card
 from uam_baselines.policies.policy_io import extractor_class, read_tensors
 
 __all__ = ["ImitationConfig", "train_imitation", "EXPERTS", "IMITATION_COLUMNS"]
 
 EXPERTS = (
     "fcfs", "fcfs-blockage", "mvp", "tbs", "fcfs-cleared", "mvp-cleared", "tbs-edf", "tbs-defer", "tbs-lookahead",
-    "fcfs-local",
+    "tbs-defer-dagger-lookahead", "fcfs-local",
 )  # fmt: skip
-"""The rules a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`)."""
+"""The controllers a policy can imitate (names of :data:`uam_baselines.controllers.registry.CONTROLLERS`): the
+rules, and ``tbs-defer-dagger-lookahead`` (the shipped ``tbs-defer-dagger`` first in the look-ahead's portfolio)."""
 DECENTRALIZED_EXPERTS = ("fcfs-local",)
 """The rules that command each aircraft from its own view: the experts of ``env="parallel"``."""
 
@@ -176,6 +177,11 @@ class ImitationConfig:
         "traffic and its evaluations; omitted: the paper's one vehicle",
         choices=VEHICLE_PRESETS,
     )
+    init_from: str = config_field(
+        "",
+        "start from the weights of this centralized policy file (a uam-train-imitation run's best_model.zip or a "
+        "shipped policy) with the network, the observation and N of this recipe; the rounds then teach it --expert",
+    )
     traffic: TrafficParams = field(default_factory=TrafficParams)
     """The training distribution (the commands' traffic flags); its ``n_aircraft`` is ``n_aircraft``."""
 
@@ -258,6 +264,7 @@ class ImitationConfig:
         if self.env == "stream":
             self.n_aircraft = self.slots  # the policy's N is the slot count
             stream_arguments(**self.env_arguments())  # the traffic must fit the sector and the stream
+            self.initial_weights()
             return
         if self.traffic.n_aircraft != self.n_aircraft:
             self.traffic = replace(self.traffic, n_aircraft=self.n_aircraft)
@@ -265,8 +272,34 @@ class ImitationConfig:
             check(self.n_aircraft >= 2, f"{n}.n_aircraft", ">= 2 with env 'parallel' (an aircraft needs intruders)",
                   self.n_aircraft)  # fmt: skip
             MergeParallelEnv(**self.env_arguments()).close()  # the traffic must fit the sector
+            self.initial_weights()
             return
         CentralizedMergeEnv(**self.env_arguments()).close()  # the traffic must fit the sector
+        self.initial_weights()  # a bad file fails here, before any work
+
+    def initial_weights(self) -> dict | None:
+        """The state dict of ``init_from`` (``None`` without it), its card checked against this
+        recipe: a centralized policy with the same network (:meth:`policy_entry`), observation and N."""
+        n = "ImitationConfig.init_from"
+        check(isinstance(self.init_from, str), n, "a path to a policy .zip or ''", self.init_from)
+        if not self.init_from:
+            return None
+        check(self.env != "parallel", n, "'' with env 'parallel' (it starts centralized policies)", self.init_from)
+        try:
+            zip_path, card_path, card = policy_files(self.init_from, "centralized")
+            state = read_tensors(zip_path)
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"{n}: {e}") from None
+        theirs = json.loads(json.dumps(card.get("policy")))
+        mine = json.loads(json.dumps(self.policy_entry()))
+        check(theirs == mine, n, f"a policy with this recipe's network {mine} (--encoder, --embed, --heads, --layers, "
+              "--net-arch, --activation)", f"{self.init_from} ({theirs})")  # fmt: skip
+        obs = dict(card.get("env_kwargs") or {}).get("observation", "paper")
+        check(obs == self.observation, n, f"a policy reading --observation {self.observation!r}",
+              f"{self.init_from} (observation {obs!r})")  # fmt: skip
+        check(card.get("n_aircraft") == self.n_aircraft, n, f"a policy for N = {self.n_aircraft}",
+              f"{self.init_from} (N = {card.get('n_aircraft')})")  # fmt: skip
+        return state
 
     @property
     def k(self) -> int:
@@ -580,6 +613,9 @@ def train_imitation(
     torch.manual_seed(cfg.seed)
     model = _new_model(cfg)
     policy = model.policy
+    initial = cfg.initial_weights()
+    if initial is not None:
+        policy.load_state_dict(initial)
     start_round, wall_before = 0, 0.0
     old: dict = {}
     if resume:
