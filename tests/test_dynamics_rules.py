@@ -135,6 +135,20 @@ def test_the_other_seeds_of_the_learned_controller_load_and_fly_1_m_s2(name):
     assert s >= 0.96 and crossing <= 50.5  # 98.37 % / 49.85 s and 98.67 % / 49.48 s on their cards' 6000
 
 
+@pytest.mark.parametrize("k, success", [(1, 0.9852), (2, 0.9707)])
+def test_the_other_seeds_of_the_stream_counterpart_load_fly_and_sit_in_their_shields(k, success):
+    """stream-tbs-defer-seed1/2 (seeds 1 and 2 of stream-tbs-defer's recipe) load from their cards,
+    fly the paper's episodes at 1 m/s^2 and are the whole portfolio of their shields."""
+    name = f"stream-tbs-defer-seed{k}"
+    ctl = make_controller(name, env="uam/MergeStream-v0")
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    s, crossing, _ = fly(make_controller(name), 1.0, uam.sample_scenarios(4242, 300))
+    assert s >= success - 0.03 and crossing <= 50.5  # their cards' 6000: 98.52 % / 49.31 s, 97.07 % / 49.26 s
+    shield = make_controller(f"{name}-shield", env="uam/MergeStream-v0", sector=uam.SectorParams(accel=1.0))
+    (inner,) = shield.policies
+    assert inner.name == ctl.name and shield.observation == "cleared+compliance+type"
+
+
 def test_the_stream_counterpart_loads_from_its_card_and_flies_continuous_operations_at_1_m_s2():
     """stream-tbs-defer (the DAgger of tbs-defer in the stream at 1 m/s^2) flies a
     stream at 700/h (20 minutes), tbs-defer's capacity, beside tbs-defer on the same stream."""

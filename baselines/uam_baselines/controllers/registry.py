@@ -173,6 +173,18 @@ CONTROLLERS = {
         "cleared+compliance+type",
         (("portfolio", ("stream-tbs-defer",)),),
     ),
+    # seeds 1 and 2 of stream-tbs-defer's recipe in the same shield (the spread over seeds)
+    **{
+        f"stream-tbs-defer-seed{k}-shield": Entry(
+            f"Stream DAgger of TBS-defer, seed {k}, + look-ahead shield",
+            "shielded policy",
+            None,
+            "Lookahead",
+            "cleared+compliance+type",
+            (("portfolio", (f"stream-tbs-defer-seed{k}",)),),
+        )
+        for k in (1, 2)
+    },
     # FCFS flown by every aircraft for itself on the ParallelEnv's observation (decentralized)
     "fcfs-local": Entry("FCFS (each aircraft, local view)", "rule", None, "LocalFCFS"),
     "ppo": Entry("PPO (paper)", "policy", "ppo"),
@@ -190,6 +202,12 @@ CONTROLLERS = {
         "DAgger of TBS-defer (1 m/s^2, randomized), seed 2", "policy", "tbs_defer_dagger_seed2"
     ),
     "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
+    **{
+        f"stream-tbs-defer-seed{k}": Entry(
+            f"Stream DAgger of TBS-defer (1 m/s^2), seed {k}", "policy", f"stream_tbs_defer_seed{k}"
+        )
+        for k in (1, 2)
+    },
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
     "d2mav-a-dagger": Entry("D2MAV-A network, DAgger of FCFS-local", "policy", "d2mav_a_dagger"),
