@@ -127,6 +127,22 @@ def test_the_learned_controller_for_real_dynamics_loads_from_its_card_and_flies_
     assert s >= 0.7  # 81.9 % on 1000; tbs-dagger 3.4 %
 
 
+def test_the_network_taught_by_the_learned_look_ahead_loads_from_its_card_and_flies_the_target_conditions():
+    """lookahead-dagger (tbs-defer-dagger taught on its own states by tbs-defer-dagger-lookahead) flies
+    alone, without the planner, and loses fewer episodes than the policy it started from."""
+    ctl, start = make_controller("lookahead-dagger"), make_controller("tbs-defer-dagger")
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    assert not hasattr(ctl, "policies")  # a network, not a look-ahead
+    scen = uam.sample_scenarios(4242, 300)
+    s, crossing, _ = fly(ctl, 1.0, scen)
+    s0, crossing0, _ = fly(start, 1.0, scen)
+    assert s >= 0.99 and crossing <= 49.6  # 99.92 % / 49.27 s on its card's 6000 (tbs-defer-dagger 99.18 % / 49.37 s)
+    assert s >= s0 and crossing < crossing0
+    f2 = uam.sample_scenarios(4242, 200, uam.traffic_preset("figure2", inter_arrival_mean=10.0))
+    s, _, _ = fly(ctl, 1.0, f2)
+    assert s >= 0.97
+
+
 @pytest.mark.parametrize("name", ["tbs-defer-dagger-seed1", "tbs-defer-dagger-seed2"])
 def test_the_other_seeds_of_the_learned_controller_load_and_fly_1_m_s2(name):
     ctl = make_controller(name)

@@ -1,6 +1,7 @@
 """The shipped policies load, fly, and reach their floors; mismatched envs fail clearly."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -19,7 +20,12 @@ def test_card_beside_every_policy(stem):
     card = json.loads((PRETRAINED / f"{stem}.json").read_text())
     for key in ("kind", "algorithm", "recipe", "timesteps", "wall_time_s", "steps_per_s", "evaluation"):
         assert key in card, key
-    assert card["status"] == "done" and card["timesteps"] >= card["recipe"]["total_timesteps"]
+    if card["status"] == "interrupted":  # shipped from a stopped run (ship --interrupted): a checkpoint it reached
+        m = re.fullmatch(r"checkpoints/ckpt_(\d+)_steps", card["shipped_model"])
+        assert m and int(m[1]) <= card["timesteps"] < card["recipe"]["total_timesteps"], card["shipped_model"]
+        assert "stopped" in card["note"] and "--interrupted" in card["made_with"]
+    else:
+        assert card["status"] == "done" and card["timesteps"] >= card["recipe"]["total_timesteps"]
 
 
 @pytest.mark.parametrize("name", ["ppo", "masked"])

@@ -10,6 +10,7 @@ evaluation) and ``<name>.evaluations.csv`` (the training curve).
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -25,7 +26,18 @@ def main(argv=None) -> None:
     p = Parser(__doc__)
     p.add_argument("--run", required=True, help="training output folder")
     p.add_argument("--name", required=True, help="file stem under baselines/uam_baselines/pretrained/")
-    p.add_argument("--model", default="best_model", choices=["best_model", "final_model"])
+    p.add_argument(
+        "--model",
+        default="best_model",
+        help="best_model, final_model, or ckpt_STEPS (the run's checkpoints/ckpt_STEPS_steps.zip: a model chosen on "
+        "other episodes than the evaluation's)",
+    )
+    p.add_argument(
+        "--interrupted",
+        action="store_true",
+        help="ship from a run stopped before the end of its recipe (its card keeps status 'interrupted' and says "
+        "how far it got)",
+    )
     p.add_argument("--episodes", type=int, default=6000)
     p.add_argument("--seed", type=int, default=2023)
     p.add_argument("--workers", type=int, default=None)
@@ -36,13 +48,21 @@ def main(argv=None) -> None:
     )
     a = p.parse_args(argv)
     run = Path(a.run)
+    m = re.fullmatch(r"ckpt_(\d+)", a.model)
+    if a.model not in ("best_model", "final_model") and m is None:
+        p.error(f"--model must be best_model, final_model or ckpt_STEPS; got {a.model!r}")
+    model = f"checkpoints/{a.model}_steps" if m else a.model
+    if not (run / f"{model}.zip").is_file():
+        p.error(f"--model: {run / f'{model}.zip'} does not exist")
     card = read_card(run / "card.json")
-    if card.get("status") != "done":
-        raise SystemExit(f"{run} has not finished training (card status {card.get('status')!r})")
+    if card.get("status") != "done" and not (a.interrupted and card.get("status") == "interrupted"):
+        raise SystemExit(
+            f"{run} has not finished training (card status {card.get('status')!r}; --interrupted ships a stopped run)"
+        )
     dst = PRETRAINED / f"{a.name}.zip"
-    shutil.copy(run / f"{a.model}.zip", dst)
+    shutil.copy(run / f"{model}.zip", dst)
     shutil.copy(run / "evaluations.csv", PRETRAINED / f"{a.name}.evaluations.csv")
-    card["shipped_model"] = a.model
+    card["shipped_model"] = model
     write_card(PRETRAINED / f"{a.name}.json", card)
     # flown under the dynamics it was trained for (the card's env: an acceleration limit, if any)
     accel = card.get("env_kwargs", {}).get("accel")

@@ -201,6 +201,9 @@ CONTROLLERS = {
     "tbs-defer-dagger-seed2": Entry(
         "DAgger of TBS-defer (1 m/s^2, randomized), seed 2", "policy", "tbs_defer_dagger_seed2"
     ),
+    # tbs-defer-dagger taught on its own states by tbs-defer-dagger-lookahead (the policy first in the
+    # look-ahead's portfolio): a network that flies alone (uam-train-imitation --init-from; docs/dynamics.md)
+    "lookahead-dagger": Entry("DAgger of the learned look-ahead (1 m/s^2)", "policy", "lookahead_dagger"),
     "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
     **{
         f"stream-tbs-defer-seed{k}": Entry(
