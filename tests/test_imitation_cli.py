@@ -306,6 +306,35 @@ def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, t
     assert ev["success_rate"] == want["success_rate"] and ev["mean_length"] == want["mean_length"]
 
 
+def test_ship_takes_a_checkpoint_of_a_stopped_run_only_when_asked(dagger, tmp_path, monkeypatch, capsys):
+    """ship --model ckpt_STEPS copies that checkpoint; a run whose card says 'interrupted' ships only
+    with --interrupted, and keeps its status; a bad --model exits 2 naming the flag."""
+    import shutil
+
+    from uam_baselines.policies.cards import read_card, write_card
+    from uam_scripts import ship
+
+    run = tmp_path / "run"
+    shutil.copytree(dagger, run)
+    card = read_card(run / "card.json")
+    write_card(run / "card.json", {**card, "status": "interrupted"})
+    monkeypatch.setattr(ship, "PRETRAINED", tmp_path / "pretrained")
+    (tmp_path / "pretrained").mkdir()
+    base = ["--run", str(run), "--name", "mine", "--episodes", "10", "--workers", "1"]
+    with pytest.raises(SystemExit, match="interrupted"):
+        ship.main([*base, "--model", "ckpt_2048"])
+    for bad in ("ckpt_7", "best"):
+        with pytest.raises(SystemExit) as e:
+            ship.main([*base, "--model", bad])
+        assert e.value.code == 2 and "--model" in capsys.readouterr().err
+    assert not (tmp_path / "pretrained" / "mine.zip").exists()
+    ship.main([*base, "--model", "ckpt_2048", "--interrupted"])
+    shipped = read_card(tmp_path / "pretrained" / "mine.json")
+    assert shipped["shipped_model"] == "checkpoints/ckpt_2048_steps" and shipped["status"] == "interrupted"
+    got = (tmp_path / "pretrained" / "mine.zip").read_bytes()
+    assert got == (run / "checkpoints" / "ckpt_2048_steps.zip").read_bytes()
+
+
 def test_a_caught_signal_stops_the_fit_at_once():
     """Ctrl-C during a round's fit stops after the current minibatch (a stream round's fit and
     evaluation took minutes, and the signal waited for both)."""
