@@ -133,6 +133,9 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--lr-final", "inf"], "--lr-final"),
         (["--command-weight", "0.5"], "--command-weight"),
         (["--tie-weight", "0"], "--tie-weight"),
+        (["--noise", "1"], "--noise"),
+        (["--noise", "-0.1"], "--noise"),
+        (["--env", "parallel", "--expert", "fcfs-local", "--noise", "0.2"], "--noise"),
         (["--env", "parallel"], "--expert"),
         (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
         (["--preset", "moon"], "--preset"),
@@ -173,6 +176,57 @@ def test_every_listed_expert_can_be_built(observation):
             assert make_expert(name, "cleared").observation == "cleared"
             continue
         assert make_expert(name, observation).observation == observation
+
+
+def test_random_valid_actions_are_valid_and_uniform():
+    from uam_baselines.learn.imitation import _random_valid
+
+    rng = np.random.default_rng(0)
+    masks = np.zeros((20000, 5), dtype=bool)
+    masks[:, 0] = True
+    masks[:10000, [2, 4]] = True  # rows with three valid actions, then rows with the no-op only
+    a = _random_valid(masks, rng)
+    assert masks[np.arange(a.size), a].all()
+    assert (a[10000:] == 0).all()
+    share = np.bincount(a[:10000], minlength=5) / 10000
+    assert np.allclose(share[[0, 2, 4]], 1 / 3, atol=0.02), share
+
+
+def test_noise_flies_random_actions_and_keeps_the_experts_labels(tmp_path, monkeypatch):
+    """--noise: the actions flown are partly random (the states after a mistake get into the data
+    set), the labels stay the expert's, and the card says so."""
+    imitation = importlib.import_module("uam_baselines.learn.imitation")
+    told, labels, flown = [], [], []
+    make = imitation.make_expert
+
+    def recording_expert(*args, **kw):
+        e = make(*args, **kw)
+        act = e.act
+        e.act = lambda obs, masks=None: told.append(np.array(act(obs, masks))) or told[-1]
+        return e
+
+    add = imitation._Dataset.add
+    step = imitation.MergeVectorEnv.step_arrays
+    monkeypatch.setattr(imitation, "make_expert", recording_expert)
+    monkeypatch.setattr(
+        imitation._Dataset, "add", lambda self, o, m, a, w: labels.append(a.copy()) or add(self, o, m, a, w)
+    )
+    monkeypatch.setattr(
+        imitation.MergeVectorEnv, "step_arrays", lambda self, a: flown.append(a.copy()) or step(self, a)
+    )
+    out = tmp_path / "noisy"
+    r = cli("train_imitation", "--out", str(out), *TINY, "--noise", "0.5", "--steps", "2048")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert strict_json(out / "card.json")["recipe"]["noise"] == 0.5
+    train = len(flown)  # the rounds' steps (the evaluations fly through evaluate(), not step_arrays)
+    assert train == 2048 // 16 and len(labels) == train
+    for e, lab in zip(told[:train], labels):
+        np.testing.assert_array_equal(e, lab)
+    f, lab = np.concatenate(flown), np.concatenate(labels)
+    # round 0 flies the expert: only the noise makes the flown action differ, about 1/2 * (1 - 1/valid)
+    first = slice(0, 128 * 16 // 2)
+    off = float((f[first] != lab[first]).mean())
+    assert 0.2 < off < 0.5, off
 
 
 def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):

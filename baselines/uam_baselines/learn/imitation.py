@@ -127,6 +127,12 @@ class ImitationConfig:
         "with --env parallel: loss weight of the decisions of an aircraft tied in progress with an intruder (two "
         "that arrived on the same step: the expert's order rule there is the hard part), >= 1",
     )
+    noise: float = config_field(
+        0.0,
+        "noise injection (DART, Laskey et al. 2017): each step flies, with this probability, a valid action drawn "
+        "uniformly instead of the one chosen (its label stays the expert's), so the data set holds the states "
+        "after a mistake, where the recovery is the hard part; in [0, 1), not with --env parallel",
+    )
     max_samples: int = config_field(4_000_000, "size of the aggregated data set (oldest states dropped first)")
     net_arch: list[int] = config_field([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
     activation: str = config_field("relu", "activation of the hidden layers", choices=("tanh", "relu"))
@@ -214,6 +220,7 @@ class ImitationConfig:
         check(self.blocked_weight >= 1, f"{n}.blocked_weight", ">= 1", self.blocked_weight)
         check(self.command_weight >= 1, f"{n}.command_weight", ">= 1", self.command_weight)
         check(self.tie_weight >= 1, f"{n}.tie_weight", ">= 1", self.tie_weight)
+        check(0 <= self.noise < 1, f"{n}.noise", "in [0, 1)", self.noise)
         check(
             len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
             f"{n}.net_arch",
@@ -239,6 +246,7 @@ class ImitationConfig:
                   self.encoder)  # fmt: skip
             check(self.vehicles is None, f"{n}.vehicles", "None with env 'parallel' (one vehicle type)",
                   self.vehicles)  # fmt: skip
+            check(self.noise == 0, f"{n}.noise", "0 with env 'parallel'", self.noise)
         check(
             0 < self.demand_max < float("inf"),
             f"{n}.demand_max",
@@ -523,6 +531,14 @@ def _loss_weights(o: np.ndarray, expert_obs: str, cfg: ImitationConfig) -> np.nd
     return np.where(seen, cfg.blocked_weight, 1.0).astype(np.float32)
 
 
+def _random_valid(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row drawn uniformly among the row's valid ones (``masks`` ``(B, A)``; the
+    no-op is always valid)."""
+    m = np.asarray(masks, dtype=bool)
+    u = rng.random(m.shape) * m  # the largest of uniform draws over the valid entries is uniform among them
+    return u.argmax(axis=1)
+
+
 def _greedy(policy, o: np.ndarray, m: np.ndarray | None) -> np.ndarray:
     """The policy's most probable actions under the masks (``None``: a policy without masks)."""
     import torch
@@ -724,6 +740,8 @@ def train_imitation(
                     a_l = _greedy(policy, mine, masks)
                     agree += int((a_l == a_e).sum())
                     a = np.where(rng.random(cfg.n_envs) < share, a_e, a_l)
+                if cfg.noise > 0:  # drawn only then: a recipe without noise keeps its random stream
+                    a = np.where(rng.random(cfg.n_envs) < cfg.noise, _random_valid(masks, rng), a)
                 data.add(mine, masks, a_e, _loss_weights(obs, expert_obs, cfg))
                 obs, _, _, _ = venv.step_arrays(a.astype(np.int64))
                 steps += cfg.n_envs
