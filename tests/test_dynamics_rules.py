@@ -143,6 +143,20 @@ def test_the_network_taught_by_the_learned_look_ahead_loads_from_its_card_and_fl
     assert s >= 0.97
 
 
+@pytest.mark.parametrize("k", [1, 2])
+def test_the_other_seeds_of_the_network_taught_by_the_look_ahead_load_and_fly_alone(k):
+    """lookahead-dagger-seed1/2 (seeds 1 and 2 of lookahead-dagger's recipe, each started from the same
+    seed of tbs-defer-dagger) fly alone and lose fewer episodes than the policy each started from."""
+    ctl, start = make_controller(f"lookahead-dagger-seed{k}"), make_controller(f"tbs-defer-dagger-seed{k}")
+    assert ctl.env_kwargs["accel"] == 1.0 and ctl.env_kwargs["observation"] == "cleared"
+    assert not hasattr(ctl, "policies")
+    scen = uam.sample_scenarios(4242, 300)
+    s, crossing, _ = fly(ctl, 1.0, scen)
+    s0, _, _ = fly(start, 1.0, scen)
+    assert s >= 0.99 and crossing <= 49.6  # 99.95 % / 49.28 s and 99.92 % / 49.26 s on their cards' 6000
+    assert s >= s0
+
+
 @pytest.mark.parametrize("name", ["tbs-defer-dagger-seed1", "tbs-defer-dagger-seed2"])
 def test_the_other_seeds_of_the_learned_controller_load_and_fly_1_m_s2(name):
     ctl = make_controller(name)

@@ -204,6 +204,12 @@ CONTROLLERS = {
     # tbs-defer-dagger taught on its own states by tbs-defer-dagger-lookahead (the policy first in the
     # look-ahead's portfolio): a network that flies alone (uam-train-imitation --init-from; docs/dynamics.md)
     "lookahead-dagger": Entry("DAgger of the learned look-ahead (1 m/s^2)", "policy", "lookahead_dagger"),
+    **{
+        f"lookahead-dagger-seed{k}": Entry(
+            f"DAgger of the learned look-ahead (1 m/s^2), seed {k}", "policy", f"lookahead_dagger_seed{k}"
+        )
+        for k in (1, 2)
+    },
     "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
     **{
         f"stream-tbs-defer-seed{k}": Entry(
