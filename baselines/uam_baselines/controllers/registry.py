@@ -77,6 +77,16 @@ class Entry(NamedTuple):
 _LOOKAHEAD_RULES = ("tbs-edf", "tbs", "tbs-defer", "tbs-spaced", "mvp-cleared", "fcfs-cleared")
 """tbs-lookahead's portfolio (chosen on 300 episodes of seed 7, bluesky preset, 1 m/s^2)."""
 
+
+def _with_seeds(name: str, entry: Entry, seeds: tuple[int, ...] = (1, 2)) -> dict[str, Entry]:
+    """A shipped policy and the other seeds of its recipe: ``name-seedK``, shown as ``"..., seed K"``,
+    from the files ``stem_seedK`` (the spread over seeds)."""
+    out = {name: entry}
+    for k in seeds:
+        out[f"{name}-seed{k}"] = entry._replace(display=f"{entry.display}, seed {k}", stem=f"{entry.stem}_seed{k}")
+    return out
+
+
 CONTROLLERS = {
     "none": Entry("NoAction", "rule", None, "NoAction"),
     "fcfs": Entry("FCFS", "rule", None, "FCFS"),
@@ -194,29 +204,13 @@ CONTROLLERS = {
     "stream": Entry("Stream (DAgger, equivariant)", "policy", "stream"),
     "stream-mlp": Entry("Stream MLP (DAgger)", "policy", "stream_mlp"),
     "tbs-dagger": Entry("DAgger of TBS (1 m/s^2)", "policy", "tbs_dagger"),
-    "tbs-defer-dagger": Entry("DAgger of TBS-defer (1 m/s^2, randomized)", "policy", "tbs_defer_dagger"),
-    "tbs-defer-dagger-seed1": Entry(
-        "DAgger of TBS-defer (1 m/s^2, randomized), seed 1", "policy", "tbs_defer_dagger_seed1"
-    ),
-    "tbs-defer-dagger-seed2": Entry(
-        "DAgger of TBS-defer (1 m/s^2, randomized), seed 2", "policy", "tbs_defer_dagger_seed2"
-    ),
+    **_with_seeds("tbs-defer-dagger", Entry("DAgger of TBS-defer (1 m/s^2, randomized)", "policy", "tbs_defer_dagger")),
     # tbs-defer-dagger taught on its own states by tbs-defer-dagger-lookahead (the policy first in the
     # look-ahead's portfolio): a network that flies alone (uam-train-imitation --init-from; docs/dynamics.md)
-    "lookahead-dagger": Entry("DAgger of the learned look-ahead (1 m/s^2)", "policy", "lookahead_dagger"),
-    **{
-        f"lookahead-dagger-seed{k}": Entry(
-            f"DAgger of the learned look-ahead (1 m/s^2), seed {k}", "policy", f"lookahead_dagger_seed{k}"
-        )
-        for k in (1, 2)
-    },
-    "stream-tbs-defer": Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer"),
-    **{
-        f"stream-tbs-defer-seed{k}": Entry(
-            f"Stream DAgger of TBS-defer (1 m/s^2), seed {k}", "policy", f"stream_tbs_defer_seed{k}"
-        )
-        for k in (1, 2)
-    },
+    **_with_seeds(
+        "lookahead-dagger", Entry("DAgger of the learned look-ahead (1 m/s^2)", "policy", "lookahead_dagger")
+    ),
+    **_with_seeds("stream-tbs-defer", Entry("Stream DAgger of TBS-defer (1 m/s^2)", "policy", "stream_tbs_defer")),
     "d2ma": Entry("D2MA", "policy", "d2ma"),
     "d2mav-a": Entry("D2MAV-A", "policy", "d2mav_a"),
     "d2mav-a-dagger": Entry("D2MAV-A network, DAgger of FCFS-local", "policy", "d2mav_a_dagger"),
