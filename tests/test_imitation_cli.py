@@ -136,6 +136,9 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--noise", "1"], "--noise"),
         (["--noise", "-0.1"], "--noise"),
         (["--env", "parallel", "--expert", "fcfs-local", "--noise", "0.2"], "--noise"),
+        (["--disagree-weight", "0.5"], "--disagree-weight"),
+        (["--disagree-weight", "inf"], "--disagree-weight"),
+        (["--env", "parallel", "--expert", "fcfs-local", "--disagree-weight", "2"], "--disagree-weight"),
         (["--env", "parallel"], "--expert"),
         (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
         (["--preset", "moon"], "--preset"),
@@ -227,6 +230,30 @@ def test_noise_flies_random_actions_and_keeps_the_experts_labels(tmp_path, monke
     first = slice(0, 128 * 16 // 2)
     off = float((f[first] != lab[first]).mean())
     assert 0.2 < off < 0.5, off
+
+
+def test_disagree_weight_weighs_the_states_the_policy_gets_wrong(tmp_path, monkeypatch):
+    """--disagree-weight W: a state whose label differs from the policy's own greedy action (as the
+    state is collected) weighs W in the loss, every other state 1; and the card says so."""
+    imitation = importlib.import_module("uam_baselines.learn.imitation")
+    greedy, stored = [], []
+    pick = imitation._greedy
+    add = imitation._Dataset.add
+    monkeypatch.setattr(imitation, "_greedy", lambda p, o, m: greedy.append(pick(p, o, m)) or greedy[-1])
+    monkeypatch.setattr(
+        imitation._Dataset, "add", lambda self, o, m, a, w: stored.append((a.copy(), w.copy())) or add(self, o, m, a, w)
+    )
+    out = tmp_path / "weighted"
+    r = cli("train_imitation", "--out", str(out), *TINY, "--disagree-weight", "3", "--steps", "2048")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert strict_json(out / "card.json")["recipe"]["disagree_weight"] == 3
+    train = stored
+    assert len(greedy) == len(train) == 2048 // 16  # asked on every step, round 0 too (the expert flies it)
+    labels = np.concatenate([a for a, _ in train])
+    weights = np.concatenate([w for _, w in train])
+    wrong = np.concatenate(greedy[: len(train)]) != labels
+    assert 0 < wrong.sum() < wrong.size  # a fresh network gets some right and some wrong
+    np.testing.assert_array_equal(weights, np.where(wrong, 3.0, 1.0).astype(np.float32))
 
 
 def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):

@@ -133,6 +133,12 @@ class ImitationConfig:
         "uniformly instead of the one chosen (its label stays the expert's), so the data set holds the states "
         "after a mistake, where the recovery is the hard part; in [0, 1), not with --env parallel",
     )
+    disagree_weight: float = config_field(
+        1.0,
+        "loss weight of the states where the policy's own greedy action, as the state is collected, differs from "
+        "the expert's (the states it still gets wrong, such as a late slow-down it misses), >= 1; not with --env "
+        "parallel",
+    )
     max_samples: int = config_field(4_000_000, "size of the aggregated data set (oldest states dropped first)")
     net_arch: list[int] = config_field([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
     activation: str = config_field("relu", "activation of the hidden layers", choices=("tanh", "relu"))
@@ -221,6 +227,8 @@ class ImitationConfig:
         check(self.command_weight >= 1, f"{n}.command_weight", ">= 1", self.command_weight)
         check(self.tie_weight >= 1, f"{n}.tie_weight", ">= 1", self.tie_weight)
         check(0 <= self.noise < 1, f"{n}.noise", "in [0, 1)", self.noise)
+        check(1 <= self.disagree_weight < float("inf"), f"{n}.disagree_weight", "a finite number >= 1",
+              self.disagree_weight)  # fmt: skip
         check(
             len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
             f"{n}.net_arch",
@@ -247,6 +255,7 @@ class ImitationConfig:
             check(self.vehicles is None, f"{n}.vehicles", "None with env 'parallel' (one vehicle type)",
                   self.vehicles)  # fmt: skip
             check(self.noise == 0, f"{n}.noise", "0 with env 'parallel'", self.noise)
+            check(self.disagree_weight == 1, f"{n}.disagree_weight", "1 with env 'parallel'", self.disagree_weight)
         check(
             0 < self.demand_max < float("inf"),
             f"{n}.demand_max",
@@ -736,13 +745,16 @@ def train_imitation(
                 a_e = expert.act(obs, masks)
                 mine = obs[:, :dim]  # what the policy sees
                 a = a_e
-                if share < 1:
+                w = _loss_weights(obs, expert_obs, cfg)
+                if share < 1 or cfg.disagree_weight != 1:
                     a_l = _greedy(policy, mine, masks)
+                    w = w * np.where(a_l != a_e, np.float32(cfg.disagree_weight), np.float32(1))
+                if share < 1:
                     agree += int((a_l == a_e).sum())
                     a = np.where(rng.random(cfg.n_envs) < share, a_e, a_l)
                 if cfg.noise > 0:  # drawn only then: a recipe without noise keeps its random stream
                     a = np.where(rng.random(cfg.n_envs) < cfg.noise, _random_valid(masks, rng), a)
-                data.add(mine, masks, a_e, _loss_weights(obs, expert_obs, cfg))
+                data.add(mine, masks, a_e, w)
                 obs, _, _, _ = venv.step_arrays(a.astype(np.int64))
                 steps += cfg.n_envs
                 if bar is not None:
