@@ -256,6 +256,33 @@ def test_disagree_weight_weighs_the_states_the_policy_gets_wrong(tmp_path, monke
     np.testing.assert_array_equal(weights, np.where(wrong, 3.0, 1.0).astype(np.float32))
 
 
+def test_resume_continues_with_the_aggregated_data_set(tmp_path):
+    """A run saves its data set after every round; --resume continues with it (the states of the
+    rounds done, then the new ones), and a data set of another round is not used."""
+    out = tmp_path / "agg"
+    per_round = 16 * 128
+    r = cli("train_imitation", "--out", str(out), *TINY, "--steps", str(2 * per_round))
+    assert r.returncode == 0, r.stderr[-3000:]
+    with np.load(out / "dataset.npz") as z:
+        assert int(z["rounds"]) == 2 and z["act"].shape == (2 * per_round,)
+        first = z["obs"].copy()
+    r = cli("train_imitation", "--out", str(out), *TINY, "--steps", str(3 * per_round), "--resume")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "data set of the 2 rounds done (4,096 states)" in r.stdout + r.stderr
+    with np.load(out / "dataset.npz") as z:
+        assert int(z["rounds"]) == 3 and z["act"].shape == (3 * per_round,)
+        np.testing.assert_array_equal(z["obs"][: 2 * per_round], first)
+    # a data set that is not of the newest checkpoint's round is not used
+    with np.load(out / "dataset.npz") as z:
+        stale = {k: z[k] for k in z.files}
+    np.savez(out / "dataset.npz", **{**stale, "rounds": 1})
+    r = cli("train_imitation", "--out", str(out), *TINY, "--steps", str(4 * per_round), "--resume")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "fresh data set: dataset.npz is of round 1" in r.stdout + r.stderr
+    with np.load(out / "dataset.npz") as z:
+        assert int(z["rounds"]) == 4 and z["act"].shape == (per_round,)
+
+
 def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):
     """--init-from loads the policy before round 0: at a negligible learning rate the run ends where
     the file started (a fresh network of the same seed would not), and the card says where from."""

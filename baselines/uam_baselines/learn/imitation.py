@@ -20,13 +20,16 @@ columns of the PPO trainers plus ``accuracy``, the share of the round's new stat
 where the policy already chose the expert's action, and ``expert_share``),
 ``best_model.zip`` (highest mean return), ``final_model.zip``, ``checkpoints/``
 (every round). Ctrl-C stops after the current step, saves and marks the card
-``"interrupted"``; ``resume`` continues from the newest checkpoint with a fresh data
-set (the aggregated states are not saved).
+``"interrupted"``; ``resume`` continues from the newest checkpoint with the aggregated
+data set of the rounds done (``dataset.npz``, saved after every round beside its
+checkpoint; a folder without it, or with one of another round, starts a fresh data set
+and says so).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -437,6 +440,10 @@ def _new_model(cfg: ImitationConfig):
     return algo(policy_class, spaces, policy_kwargs=kw, seed=cfg.seed, device="cpu")
 
 
+DATASET = "dataset.npz"
+"""The aggregated data set in a run folder, after the last round done (what ``resume`` continues with)."""
+
+
 class _Dataset:
     """The aggregated data set: states (what the policy sees), masks, the expert's actions and
     loss weights, at most ``cap`` rows (the oldest overwritten first), grown as needed."""
@@ -462,6 +469,29 @@ class _Dataset:
         self.obs[idx], self.mask[idx], self.act[idx], self.w[idx] = obs, masks, actions, weights
         self.ptr = (self.ptr + b) % cap
         self.size = min(cap, self.size + b)
+
+    def save(self, path: Path, rounds: int) -> None:
+        """Write the data set after round ``rounds`` to ``path`` (atomically: a Ctrl-C leaves the old one)."""
+        tmp = path.with_name(path.name + ".tmp")
+        n = self.size
+        with open(tmp, "wb") as f:
+            np.savez(f, obs=self.obs[:n], mask=self.mask[:n], act=self.act[:n], w=self.w[:n], ptr=self.ptr,
+                     rounds=rounds)  # fmt: skip
+        os.replace(tmp, path)
+
+    def load(self, path: Path, rounds: int) -> str | None:
+        """Read the data set saved after round ``rounds``; returns why not if it does not fit (None: loaded)."""
+        if not path.exists():
+            return f"no {path.name}"
+        with np.load(path) as z:
+            n = z["act"].shape[0]
+            if int(z["rounds"]) != rounds:
+                return f"{path.name} is of round {int(z['rounds'])}, the checkpoint of round {rounds}"
+            if z["obs"].shape[1:] != self.obs.shape[1:] or z["mask"].shape[1:] != self.mask.shape[1:] or n > self.cap:
+                return f"{path.name} holds states of another shape or more than --max-samples"
+            self.obs, self.mask, self.act, self.w = z["obs"], z["mask"], z["act"], z["w"]
+            self.ptr, self.size = int(z["ptr"]) % self.cap, n
+        return None
 
 
 def _card(cfg: ImitationConfig, dim: int, n_act: int, expert_obs: str) -> dict[str, Any]:
@@ -672,6 +702,11 @@ def train_imitation(
         dim = observation_size(cfg.observation, cfg.n_aircraft)
         n_act = venv.single_action_space.n
     data = _Dataset(cfg.max_samples, dim, n_act)
+    if resume:
+        why = data.load(out / DATASET, start_round)
+        if say:
+            say(f"resumed with the data set of the {start_round} rounds done ({data.size:,} states)" if why is None
+                else f"resumed with a fresh data set: {why}")  # fmt: skip
     rng = np.random.default_rng([cfg.seed, 17])
     if stream:
         scen = sample_streams(EVAL_SEED, cfg.eval_streams, cfg.stream_params(cfg.eval_horizon), cfg.traffic)
@@ -786,6 +821,7 @@ def train_imitation(
                 say(f"round {k}: {row}")
             model.num_timesteps = steps
             save_atomic(model, checkpoint_path(out, steps))
+            data.save(out / DATASET, done_rounds)
             log.record(row, model)
             write_card(out / "card.json", {**card, "timesteps": steps, "rounds_done": done_rounds})
     if bar is not None:
