@@ -29,7 +29,6 @@ and says so).
 from __future__ import annotations
 
 import json
-import os
 import signal
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -455,6 +454,8 @@ class _Dataset:
         self.act = np.zeros(0, dtype=np.int64)
         self.w = np.zeros(0, dtype=np.float32)
         self.size = self.ptr = 0
+        self.rounds = 0
+        """The rounds whose states the data set holds (the stamp :meth:`save` writes)."""
 
     def add(self, obs: np.ndarray, masks: np.ndarray, actions: np.ndarray, weights: np.ndarray) -> None:
         b, cap = obs.shape[0], self.cap
@@ -470,14 +471,12 @@ class _Dataset:
         self.ptr = (self.ptr + b) % cap
         self.size = min(cap, self.size + b)
 
-    def save(self, path: Path, rounds: int) -> None:
-        """Write the data set after round ``rounds`` to ``path`` (atomically: a Ctrl-C leaves the old one)."""
-        tmp = path.with_name(path.name + ".tmp")
+    def save(self, f) -> None:
+        """Write the data set, stamped with ``rounds`` (the rounds done), to the open file ``f``
+        (:func:`~uam_baselines.learn.runs.save_atomic` writes it beside the round's checkpoint)."""
         n = self.size
-        with open(tmp, "wb") as f:
-            np.savez(f, obs=self.obs[:n], mask=self.mask[:n], act=self.act[:n], w=self.w[:n], ptr=self.ptr,
-                     rounds=rounds)  # fmt: skip
-        os.replace(tmp, path)
+        np.savez(f, obs=self.obs[:n], mask=self.mask[:n], act=self.act[:n], w=self.w[:n], ptr=self.ptr,
+                 rounds=self.rounds)  # fmt: skip
 
     def load(self, path: Path, rounds: int) -> str | None:
         """Read the data set saved after round ``rounds``; returns why not if it does not fit (None: loaded)."""
@@ -490,7 +489,7 @@ class _Dataset:
             if z["obs"].shape[1:] != self.obs.shape[1:] or z["mask"].shape[1:] != self.mask.shape[1:] or n > self.cap:
                 return f"{path.name} holds states of another shape or more than --max-samples"
             self.obs, self.mask, self.act, self.w = z["obs"], z["mask"], z["act"], z["w"]
-            self.ptr, self.size = int(z["ptr"]) % self.cap, n
+            self.ptr, self.size, self.rounds = int(z["ptr"]) % self.cap, n, rounds
         return None
 
 
@@ -821,7 +820,8 @@ def train_imitation(
                 say(f"round {k}: {row}")
             model.num_timesteps = steps
             save_atomic(model, checkpoint_path(out, steps))
-            data.save(out / DATASET, done_rounds)
+            data.rounds = done_rounds
+            save_atomic(data, out / DATASET)
             log.record(row, model)
             write_card(out / "card.json", {**card, "timesteps": steps, "rounds_done": done_rounds})
     if bar is not None:

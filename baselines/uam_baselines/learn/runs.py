@@ -33,8 +33,9 @@ __all__ = [
 
 
 def save_atomic(model, path: Path) -> Path:
-    """``model.save`` into a temporary file beside ``path``, then rename: a reader
-    (or a crash) never sees a half-written zip."""
+    """``model.save`` (an SB3 model, or anything that saves itself to an open file: DAgger's data
+    set) into a temporary file beside ``path``, then rename: a reader (or a crash) never sees a
+    half-written file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
