@@ -12,6 +12,7 @@ from inprocess import run_main
 pytest.importorskip("sb3_contrib")
 
 import uam  # noqa: E402
+from uam_baselines.controllers.learned import load_centralized  # noqa: E402
 from uam_baselines.controllers.registry import make_controller  # noqa: E402
 from uam_baselines.evaluation.evaluate import evaluate  # noqa: E402
 from uam_baselines.learn.imitation import IMITATION_COLUMNS, make_expert  # noqa: E402
@@ -139,6 +140,10 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--disagree-weight", "0.5"], "--disagree-weight"),
         (["--disagree-weight", "inf"], "--disagree-weight"),
         (["--env", "parallel", "--expert", "fcfs-local", "--disagree-weight", "2"], "--disagree-weight"),
+        (["--hard-episodes", "-1"], "--hard-episodes"),
+        (["--hard-weight", "0.5"], "--hard-weight"),
+        (["--hard-weight", "inf"], "--hard-weight"),
+        (["--env", "stream", "--expert", "tbs-defer", "--hard-episodes", "8"], "--hard-episodes"),
         (["--env", "parallel"], "--expert"),
         (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
         (["--preset", "moon"], "--preset"),
@@ -281,6 +286,37 @@ def test_resume_continues_with_the_aggregated_data_set(tmp_path):
     assert "fresh data set: dataset.npz is of round 1" in r.stdout + r.stderr
     with np.load(out / "dataset.npz") as z:
         assert int(z["rounds"]) == 4 and z["act"].shape == (per_round,)
+
+
+def test_hard_episodes_add_the_states_of_the_episodes_the_policy_loses(tmp_path):
+    """--hard-episodes K: before the fit, the policy alone flies K fresh episodes; every state of
+    each one it loses is in the data set with the expert's label and weight --hard-weight, and
+    evaluations.csv counts them. Checked against flying the starting policy independently."""
+    imitation = importlib.import_module("uam_baselines.learn.imitation")
+    base = [*TINY, "--steps", "2048", "--observation", "cleared", "--expert", "tbs-defer", "--accel", "1"]
+    start = tmp_path / "start"
+    assert cli("train_imitation", "--out", str(start), *base).returncode == 0
+    out = tmp_path / "hard"
+    init = str(start / "final_model.zip")
+    r = cli("train_imitation", "--out", str(out), *base, "--init-from", init, "--hard-episodes", "30",
+            "--hard-weight", "5")  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    # the same 30 episodes (round 0's own seed, apart from the held-out ones) flown by the starting policy
+    scen = uam.sample_scenarios(imitation._round_seed(3, 1 << 20), 30, uam.TrafficParams(n_aircraft=10))
+    ctl = load_centralized(init)
+    recs = evaluate(ctl, scen, {"observation": "cleared", "accel": 1.0, "objective": "delay"})
+    lost = [r for r in recs if not r["success"]]
+    assert 0 < len(lost) < 30
+    with open(out / "evaluations.csv") as f:
+        assert [int(row["hard_lost"]) for row in csv.DictReader(f)] == [len(lost)]
+    with np.load(out / "dataset.npz") as z:
+        w, obs, mask, act = z["w"], z["obs"], z["mask"], z["act"]
+    hard = w == 5
+    assert hard.sum() == sum(int(r["length"]) for r in lost) and w.size == 2048 + hard.sum()
+    assert set(np.unique(w[~hard]).tolist()) == {1.0}
+    expert = make_expert("tbs-defer", "cleared", sector=uam.SectorParams(accel=1.0))
+    np.testing.assert_array_equal(act[hard], expert.act(obs[hard], mask[hard]))
+    assert strict_json(out / "card.json")["recipe"]["hard_episodes"] == 30
 
 
 def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):

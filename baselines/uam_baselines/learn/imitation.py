@@ -79,6 +79,8 @@ DECENTRALIZED_EXPERTS = ("fcfs-local",)
 """The rules that command each aircraft from its own view: the experts of ``env="parallel"``."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
+HARD_COLUMNS = ["hard_lost"]
+"""The extra column of a run with ``hard_episodes``: the fresh episodes the policy lost that round."""
 STREAM_COLUMNS = ["los_per_flight_hour", "mean_delay", "throughput_per_hour"]
 """The extra columns of a stream run's ``evaluations.csv`` (:func:`uam.metrics.stream_metrics`)."""
 ENCODERS = ("attention", "mlp", "equivariant")
@@ -141,6 +143,14 @@ class ImitationConfig:
         "the expert's (the states it still gets wrong, such as a late slow-down it misses), >= 1; not with --env "
         "parallel",
     )
+    hard_episodes: int = config_field(
+        0,
+        "each round, after its steps, the policy flies this many fresh episodes of the training traffic alone "
+        "(greedy, no noise); every state of each episode it loses goes into the data set with the expert's label, "
+        "weighing --hard-weight: the rare states a policy that flies well seldom reaches and fails in; 0: none; "
+        "not with --env stream or parallel",
+    )
+    hard_weight: float = config_field(1.0, "loss weight of the states of the episodes --hard-episodes finds lost, >= 1")
     max_samples: int = config_field(4_000_000, "size of the aggregated data set (oldest states dropped first)")
     net_arch: list[int] = config_field([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
     activation: str = config_field("relu", "activation of the hidden layers", choices=("tanh", "relu"))
@@ -231,6 +241,11 @@ class ImitationConfig:
         check(0 <= self.noise < 1, f"{n}.noise", "in [0, 1)", self.noise)
         check(1 <= self.disagree_weight < float("inf"), f"{n}.disagree_weight", "a finite number >= 1",
               self.disagree_weight)  # fmt: skip
+        check(isinstance(self.hard_episodes, int) and not isinstance(self.hard_episodes, bool)
+              and self.hard_episodes >= 0, f"{n}.hard_episodes", "an integer >= 0", self.hard_episodes)  # fmt: skip
+        check(1 <= self.hard_weight < float("inf"), f"{n}.hard_weight", "a finite number >= 1", self.hard_weight)
+        check(self.hard_episodes == 0 or self.env == "merge", f"{n}.hard_episodes", "0 with env 'stream' or "
+              "'parallel' (it flies the paper's episodes)", self.hard_episodes)  # fmt: skip
         check(
             len(self.net_arch) > 0 and all(isinstance(h, int) and h >= 1 for h in self.net_arch),
             f"{n}.net_arch",
@@ -628,6 +643,51 @@ class _Mixer:
         return a
 
 
+class _Labeler:
+    """A centralized controller that flies the policy (greedy, masked) and keeps every state it is
+    asked about with the expert's action: the states of the episodes :func:`_hard_states` replays."""
+
+    kind = "centralized"
+
+    def __init__(self, policy, expert, dim: int):
+        self.policy, self.expert, self.dim = policy, expert, dim
+        self.obs: list[np.ndarray] = []
+        self.masks: list[np.ndarray] = []
+        self.labels: list[np.ndarray] = []
+
+    def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        mine = np.asarray(obs[:, : self.dim], dtype=np.float32)
+        self.obs.append(mine)
+        self.masks.append(np.asarray(masks, dtype=bool))
+        self.labels.append(np.asarray(self.expert.act(obs, masks), dtype=np.int64).reshape(-1))
+        return _greedy(self.policy, mine, masks)
+
+
+def _hard_states(model, expert, cfg: ImitationConfig, k: int, dim: int, expert_obs: str, data: _Dataset,
+                 stop=None) -> int | None:  # fmt: skip
+    """``cfg.hard_episodes`` fresh episodes of the training traffic (round ``k``'s own seed) flown
+    by the policy alone; the states of those it loses, replayed with the expert labelling every
+    step, go into ``data`` weighing ``cfg.hard_weight``. Returns the episodes lost (None: ``stop``
+    caught a signal between two chunks of 1000 episodes, and nothing was added)."""
+    scen = sample_scenarios(_round_seed(cfg.seed, k + (1 << 20)), cfg.hard_episodes, cfg.traffic)
+    ctl = SB3Centralized(model, True, env_kwargs=cfg.env_kwargs)
+    lost = []
+    for i in range(0, len(scen), 1000):
+        if stop is not None and stop.signum is not None:
+            return None
+        chunk = scen[i : i + 1000]
+        lost += [
+            chunk[r["episode"]] for r in evaluate(ctl, chunk, cfg.env_kwargs, batch=len(chunk)) if not r["success"]
+        ]
+    if not lost:
+        return 0
+    lab = _Labeler(model.policy, expert, dim)
+    evaluate(lab, lost, {**cfg.env_kwargs, "observation": expert_obs}, batch=len(lost))
+    obs, masks, labels = np.concatenate(lab.obs), np.concatenate(lab.masks), np.concatenate(lab.labels)
+    data.add(obs, masks, labels, np.full(labels.size, cfg.hard_weight, dtype=np.float32))
+    return len(lost)
+
+
 def _round_seed(seed: int, k: int) -> int:
     """The seed of round ``k``'s training episodes (``env="parallel"``), apart from the held-out ones."""
     return int(np.random.SeedSequence([seed, k, 29]).generate_state(1)[0])
@@ -715,7 +775,9 @@ def train_imitation(
     if resume and old.get("recipe") and json.loads(json.dumps(old["recipe"])) != json.loads(json.dumps(card["recipe"])):
         # a resumed run with other flags: keep what the earlier segments were trained with
         card["earlier_recipes"] = [*old.get("earlier_recipes", []), {**old["recipe"], "rounds_done": start_round}]
-    log = EvaluationLog(out, IMITATION_COLUMNS + (STREAM_COLUMNS if stream else []))
+    log = EvaluationLog(
+        out, IMITATION_COLUMNS + (STREAM_COLUMNS if stream else []) + (HARD_COLUMNS if cfg.hard_episodes else [])
+    )
     rows = log.start(keep=(lambda r: True) if resume else None)
     if resume and rows and old.get("recipe", {}).get("traffic") != json.loads(json.dumps(asdict(cfg.traffic))):
         # another traffic: the held-out scenarios change, so earlier returns do not compare
@@ -799,6 +861,16 @@ def train_imitation(
                 frac = min(1.0, steps / cfg.total_timesteps)
                 for g in opt.param_groups:
                     g["lr"] = cfg.learning_rate * (cfg.learning_rate_final / cfg.learning_rate) ** frac
+            hard = None
+            if cfg.hard_episodes:  # the policy's own lost episodes, before the fit
+                if say:
+                    say(f"round {k}: the policy alone flies {cfg.hard_episodes} fresh episodes")
+                hard = _hard_states(model, expert, cfg, k, dim, expert_obs, data, stop)
+                if stop.signum is not None:
+                    break
+                if say:
+                    say(f"round {k}: the policy alone lost {hard} of {cfg.hard_episodes} fresh episodes; their "
+                        f"states are in the data set ({data.size:,} states)")  # fmt: skip
             _fit(policy, opt, data, cfg, rng, stop)
             if stop.signum is not None:  # the round's evaluation (minutes in the stream) is skipped
                 break
@@ -815,6 +887,7 @@ def train_imitation(
                 "expert_share": share,
                 "samples": data.size,
                 **{k: s[k] for k in (STREAM_COLUMNS if stream else [])},
+                **({"hard_lost": hard} if cfg.hard_episodes else {}),
             }
             if say and verbose:
                 say(f"round {k}: {row}")
