@@ -15,6 +15,7 @@ import uam  # noqa: E402
 from uam_baselines.controllers.learned import load_centralized  # noqa: E402
 from uam_baselines.controllers.registry import make_controller  # noqa: E402
 from uam_baselines.evaluation.evaluate import evaluate  # noqa: E402
+from uam_baselines.evaluation.runner import Condition, scenarios_for  # noqa: E402
 from uam_baselines.learn.imitation import IMITATION_COLUMNS, make_expert  # noqa: E402
 from uam_baselines.policies.policy_io import read_tensors  # noqa: E402
 
@@ -419,10 +420,12 @@ def test_init_from_mismatch_exits_2_naming_the_flag(dagger, tmp_path, capsys, mo
     assert not (tmp_path / "r").exists(), "created files before failing"
 
 
-@pytest.mark.parametrize("accel", [None, 1.0])
-def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, tmp_path, monkeypatch, accel):
+@pytest.mark.parametrize("accel, vehicles", [(None, None), (1.0, None), (1.0, "bluesky")])
+def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, tmp_path, monkeypatch, accel,
+                                                                       vehicles):  # fmt: skip
     """python -m uam_scripts.ship into a stand-in pretrained folder: the model, the curve and the
-    card, whose evaluation is the one flown under the card's acceleration (None: instant)."""
+    card, whose evaluation is the one flown under the card's acceleration (None: instant) and in
+    the recipe's vehicle mix (None: the paper's one vehicle)."""
     import shutil
 
     from uam.metrics import summarize
@@ -434,7 +437,8 @@ def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, t
     card = read_card(run / "card.json")
     if accel is not None:
         card["env_kwargs"] = {**card["env_kwargs"], "accel": accel}
-        write_card(run / "card.json", card)
+    card["recipe"] = {**card["recipe"], "vehicles": vehicles}
+    write_card(run / "card.json", card)
     monkeypatch.setattr(ship, "PRETRAINED", tmp_path / "pretrained")
     (tmp_path / "pretrained").mkdir()
     ship.main(["--run", str(run), "--name", "mine", "--episodes", "40", "--workers", "1"])
@@ -443,10 +447,11 @@ def test_ship_copies_the_run_and_evaluates_it_under_its_cards_dynamics(dagger, t
     shipped = read_card(tmp_path / "pretrained" / "mine.json")
     ev = shipped["evaluation"]
     assert shipped["shipped_model"] == "best_model" and ev["episodes"] == 40 and ev["accel"] == accel
-    # the same episodes flown here, under the card's dynamics, give the card's figures
+    assert ev.get("vehicles") == vehicles
+    # the same episodes flown here, under the card's dynamics and vehicles, give the card's figures
     ctl = make_controller(str(tmp_path / "pretrained" / "mine.zip"))
-    kw = {"accel": accel} if accel is not None else {}
-    want = summarize(evaluate(ctl, uam.sample_scenarios(2023, 40), env_kwargs={**ctl.env_kwargs, **kw}))
+    cond = Condition(seed=2023, episodes=40, accel=accel, vehicles=vehicles)
+    want = summarize(evaluate(ctl, scenarios_for(cond), env_kwargs={**ctl.env_kwargs, **cond.env_kwargs}))
     assert ev["success_rate"] == want["success_rate"] and ev["mean_length"] == want["mean_length"]
 
 

@@ -64,9 +64,11 @@ def main(argv=None) -> None:
     shutil.copy(run / "evaluations.csv", PRETRAINED / f"{a.name}.evaluations.csv")
     card["shipped_model"] = model
     write_card(PRETRAINED / f"{a.name}.json", card)
-    # flown under the dynamics it was trained for (the card's env: an acceleration limit, if any)
+    # flown under the dynamics it was trained for (the card's env: an acceleration limit, if any) and
+    # in its airspace (the recipe's vehicle-type preset, if any)
     accel = card.get("env_kwargs", {}).get("accel")
-    cond = Condition(seed=a.seed, episodes=a.episodes, label="training", accel=accel)
+    vehicles = card.get("recipe", {}).get("vehicles")
+    cond = Condition(seed=a.seed, episodes=a.episodes, label="training", accel=accel, vehicles=vehicles)
     (recs,) = run_conditions([str(dst)], [cond], workers=a.workers, desc=a.name)
     s = summarize(recs)
     card["evaluation"] = {
@@ -75,6 +77,7 @@ def main(argv=None) -> None:
         "deterministic": True,
         "traffic": "training distribution",
         "accel": accel,
+        **({"vehicles": vehicles} if vehicles else {}),
         **s,
     }
     write_card(PRETRAINED / f"{a.name}.json", card)
