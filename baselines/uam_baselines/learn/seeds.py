@@ -78,6 +78,12 @@ FIGURES = ("success_rate", "mean_crossing_time")
 Say = Callable[[str], None]
 
 
+def say_now(message: str) -> None:
+    """Print ``message`` and flush: a run's messages reach a redirected log (``nohup ... > log``)
+    when they are said, not when the buffer fills or the run ends."""
+    print(message, flush=True)
+
+
 @dataclass(frozen=True)
 class Job:
     """One training run: a recipe (its ``seed`` set), the folder it writes, and whether it resumes."""
@@ -506,7 +512,7 @@ def format_table(summary: dict) -> str:
 # -- the commands ------------------------------------------------------------
 
 
-def train_command(train: Callable[..., dict], a, cfg, keys: Sequence[str], say: Say = print) -> None:
+def train_command(train: Callable[..., dict], a, cfg, keys: Sequence[str], say: Say = say_now) -> None:
     """What ``uam-train-centralized`` and ``uam-train-decentralized`` do once their
     flags are parsed (:func:`uam_baselines.cli.training_parser`): one run (here, or
     as one Ray task with ``--backend ray``) printing the card's ``keys`` as JSON, or
