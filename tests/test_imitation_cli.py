@@ -144,6 +144,7 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--hard-episodes", "-1"], "--hard-episodes"),
         (["--hard-weight", "0.5"], "--hard-weight"),
         (["--hard-weight", "inf"], "--hard-weight"),
+        (["--hard-window", "0"], "--hard-window"),
         (["--env", "stream", "--expert", "tbs-defer", "--hard-episodes", "8"], "--hard-episodes"),
         (["--env", "parallel"], "--expert"),
         (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
@@ -290,34 +291,41 @@ def test_resume_continues_with_the_aggregated_data_set(tmp_path):
 
 
 def test_hard_episodes_add_the_states_of_the_episodes_the_policy_loses(tmp_path):
-    """--hard-episodes K: before the fit, the policy alone flies K fresh episodes; every state of
-    each one it loses is in the data set with the expert's label and weight --hard-weight, and
-    evaluations.csv counts them. Checked against flying the starting policy independently."""
+    """--hard-episodes K: before the fit, the policy alone flies K fresh episodes and the expert the
+    ones it loses; of those the expert wins, the policy's states of the last --hard-window s are
+    in the data set with the expert's labels and weight --hard-weight, and evaluations.csv counts
+    them. Checked against flying the starting policy and the expert independently."""
     imitation = importlib.import_module("uam_baselines.learn.imitation")
-    base = [*TINY, "--steps", "2048", "--observation", "cleared", "--expert", "tbs-defer", "--accel", "1"]
+    base = [*TINY, "--steps", "2048", "--observation", "cleared", "--expert", "tbs-defer", "--accel", "1",
+            "--blocked-share", "0.5"]  # fmt: skip
     start = tmp_path / "start"
     assert cli("train_imitation", "--out", str(start), *base).returncode == 0
     out = tmp_path / "hard"
     init = str(start / "final_model.zip")
     r = cli("train_imitation", "--out", str(out), *base, "--init-from", init, "--hard-episodes", "30",
-            "--hard-weight", "5")  # fmt: skip
+            "--hard-weight", "5", "--hard-window", "20")  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     # the same 30 episodes (round 0's own seed, apart from the held-out ones) flown by the starting policy
-    scen = uam.sample_scenarios(imitation._round_seed(3, 1 << 20), 30, uam.TrafficParams(n_aircraft=10))
-    ctl = load_centralized(init)
-    recs = evaluate(ctl, scen, {"observation": "cleared", "accel": 1.0, "objective": "delay"})
-    lost = [r for r in recs if not r["success"]]
-    assert 0 < len(lost) < 30
+    # (half with an aircraft that ignores commands: the expert loses some too)
+    traffic = uam.TrafficParams(n_aircraft=10, blocked_share=0.5)
+    scen = uam.sample_scenarios(imitation._round_seed(3, 1 << 20), 30, traffic)
+    env = {"observation": "cleared", "accel": 1.0, "objective": "delay"}
+    lost = [r for r in evaluate(load_centralized(init), scen, env) if not r["success"]]
+    expert = make_expert("tbs-defer", "cleared", sector=uam.SectorParams(accel=1.0))
+    won = evaluate(expert, [scen[r["episode"]] for r in lost], env)
+    saved = [r for r, w in zip(lost, won) if w["success"]]
+    assert 0 < len(saved) < len(lost) < 30  # some lost by the policy, and the expert wins some, not all
     with open(out / "evaluations.csv") as f:
-        assert [int(row["hard_lost"]) for row in csv.DictReader(f)] == [len(lost)]
+        assert [(int(row["hard_lost"]), int(row["hard_saved"])) for row in csv.DictReader(f)] == [
+            (len(lost), len(saved))
+        ]
     with np.load(out / "dataset.npz") as z:
         w, obs, mask, act = z["w"], z["obs"], z["mask"], z["act"]
     hard = w == 5
-    assert hard.sum() == sum(int(r["length"]) for r in lost) and w.size == 2048 + hard.sum()
+    assert hard.sum() == sum(min(int(r["length"]), 20) for r in saved) and w.size == 2048 + hard.sum()
     assert set(np.unique(w[~hard]).tolist()) == {1.0}
-    expert = make_expert("tbs-defer", "cleared", sector=uam.SectorParams(accel=1.0))
     np.testing.assert_array_equal(act[hard], expert.act(obs[hard], mask[hard]))
-    assert strict_json(out / "card.json")["recipe"]["hard_episodes"] == 30
+    assert strict_json(out / "card.json")["recipe"]["hard_window"] == 20
 
 
 def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):

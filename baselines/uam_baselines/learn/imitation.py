@@ -39,12 +39,13 @@ import gymnasium
 import numpy as np
 
 from uam.centralized import OBSERVATIONS, CentralizedMergeEnv, observation_size
+from uam.core import BatchSim
 from uam.local import observation_size as local_observation_size
 from uam.metrics import stream_metrics, summarize
 from uam.parallel import MergeParallelEnv
-from uam.params import OBJECTIVES, SectorParams, StreamParams, TrafficParams, check
+from uam.params import OBJECTIVES, SectorParams, StreamParams, TrafficParams, check, merge_arguments
 from uam.scenario import sample_scenarios
-from uam.step import observation_blocks
+from uam.step import CentralizedStep, observation_blocks
 from uam.stream import sample_streams
 from uam.stream_env import MergeStreamEnv, MergeStreamVectorEnv, stream_arguments
 from uam.vector import MergeVectorEnv
@@ -79,8 +80,9 @@ DECENTRALIZED_EXPERTS = ("fcfs-local",)
 """The rules that command each aircraft from its own view: the experts of ``env="parallel"``."""
 
 IMITATION_COLUMNS = EVAL_COLUMNS + ["accuracy", "expert_share", "samples"]
-HARD_COLUMNS = ["hard_lost"]
-"""The extra column of a run with ``hard_episodes``: the fresh episodes the policy lost that round."""
+HARD_COLUMNS = ["hard_lost", "hard_saved"]
+"""The extra columns of a run with ``hard_episodes``: the fresh episodes the policy lost that round,
+and those of them the expert won (whose states were labelled)."""
 STREAM_COLUMNS = ["los_per_flight_hour", "mean_delay", "throughput_per_hour"]
 """The extra columns of a stream run's ``evaluations.csv`` (:func:`uam.metrics.stream_metrics`)."""
 ENCODERS = ("attention", "mlp", "equivariant")
@@ -146,11 +148,14 @@ class ImitationConfig:
     hard_episodes: int = config_field(
         0,
         "each round, after its steps, the policy flies this many fresh episodes of the training traffic alone "
-        "(greedy, no noise); every state of each episode it loses goes into the data set with the expert's label, "
-        "weighing --hard-weight: the rare states a policy that flies well seldom reaches and fails in; 0: none; "
-        "not with --env stream or parallel",
+        "(greedy, no noise), and the expert the ones it loses; of those the expert wins, the policy's states of the "
+        "last --hard-window s go into the data set with the expert's labels, weighing --hard-weight: the rare "
+        "states a policy that flies well seldom reaches and fails in; 0: none; not with --env stream or parallel",
     )
     hard_weight: float = config_field(1.0, "loss weight of the states of the episodes --hard-episodes finds lost, >= 1")
+    hard_window: float = config_field(
+        30.0, "the seconds before the end of a lost episode whose states --hard-episodes labels, > 0"
+    )
     max_samples: int = config_field(4_000_000, "size of the aggregated data set (oldest states dropped first)")
     net_arch: list[int] = config_field([256, 256, 256], "hidden layers of the actor (and the critic; orthogonal init)")
     activation: str = config_field("relu", "activation of the hidden layers", choices=("tanh", "relu"))
@@ -244,6 +249,7 @@ class ImitationConfig:
         check(isinstance(self.hard_episodes, int) and not isinstance(self.hard_episodes, bool)
               and self.hard_episodes >= 0, f"{n}.hard_episodes", "an integer >= 0", self.hard_episodes)  # fmt: skip
         check(1 <= self.hard_weight < float("inf"), f"{n}.hard_weight", "a finite number >= 1", self.hard_weight)
+        check(0 < self.hard_window < float("inf"), f"{n}.hard_window", "a finite number > 0 [s]", self.hard_window)
         check(self.hard_episodes == 0 or self.env == "merge", f"{n}.hard_episodes", "0 with env 'stream' or "
               "'parallel' (it flies the paper's episodes)", self.hard_episodes)  # fmt: skip
         check(
@@ -643,49 +649,80 @@ class _Mixer:
         return a
 
 
-class _Labeler:
-    """A centralized controller that flies the policy (greedy, masked) and keeps every state it is
-    asked about with the expert's action: the states of the episodes :func:`_hard_states` replays."""
+class _Checked:
+    """A centralized controller that raises :class:`_Stopped` once ``stop`` has caught a signal
+    (a Ctrl-C in the middle of a long flight), else acts as ``inner``."""
 
     kind = "centralized"
 
-    def __init__(self, policy, expert, dim: int):
-        self.policy, self.expert, self.dim = policy, expert, dim
-        self.obs: list[np.ndarray] = []
-        self.masks: list[np.ndarray] = []
-        self.labels: list[np.ndarray] = []
+    def __init__(self, inner, stop):
+        self.inner, self.stop = inner, stop
+        self.env_kwargs = getattr(inner, "env_kwargs", {})
 
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
-        mine = np.asarray(obs[:, : self.dim], dtype=np.float32)
-        self.obs.append(mine)
-        self.masks.append(np.asarray(masks, dtype=bool))
-        self.labels.append(np.asarray(self.expert.act(obs, masks), dtype=np.int64).reshape(-1))
-        return _greedy(self.policy, mine, masks)
+        if self.stop is not None and self.stop.signum is not None:
+            raise _Stopped
+        return self.inner.act(obs, masks)
 
 
-def _hard_states(model, expert, cfg: ImitationConfig, k: int, dim: int, expert_obs: str, data: _Dataset,
-                 stop=None) -> int | None:  # fmt: skip
-    """``cfg.hard_episodes`` fresh episodes of the training traffic (round ``k``'s own seed) flown
-    by the policy alone; the states of those it loses, replayed with the expert labelling every
-    step, go into ``data`` weighing ``cfg.hard_weight``. Returns the episodes lost (None: ``stop``
-    caught a signal between two chunks of 1000 episodes, and nothing was added)."""
+def _lost(ctl, scenarios, env_kwargs: dict, stop) -> list[tuple[int, int]]:
+    """``(index, steps flown)`` of the scenarios ``ctl`` loses, flown in chunks of 1000."""
+    out = []
+    for i in range(0, len(scenarios), 1000):
+        chunk = scenarios[i : i + 1000]
+        recs = evaluate(_Checked(ctl, stop), chunk, env_kwargs, batch=len(chunk), episode_offset=i)
+        out += [(r["episode"], int(r["length"])) for r in recs if not r["success"]]
+    return out
+
+
+def _hard_states(model, new_expert, cfg: ImitationConfig, k: int, dim: int, expert_obs: str, data: _Dataset,
+                 stop=None) -> tuple[int, int]:  # fmt: skip
+    """Round ``k``'s hard states (``cfg.hard_episodes``; raises :class:`_Stopped` on a signal).
+
+    The policy alone (greedy) flies ``cfg.hard_episodes`` fresh episodes of the training traffic
+    (round ``k``'s own seed); the expert flies the ones it loses, and those the expert wins are
+    flown again by the policy, the expert asked on every step; the policy's states of the last
+    ``cfg.hard_window`` s before the end of its first flight go into ``data`` with the expert's
+    labels, weighing ``cfg.hard_weight``. ``new_expert()`` makes the expert (a fresh one for each
+    flight: a rule with a memory starts it clean). Returns the episodes the policy lost and those
+    of them the expert won."""
     scen = sample_scenarios(_round_seed(cfg.seed, k + (1 << 20)), cfg.hard_episodes, cfg.traffic)
-    ctl = SB3Centralized(model, True, env_kwargs=cfg.env_kwargs)
-    lost = []
-    for i in range(0, len(scen), 1000):
-        if stop is not None and stop.signum is not None:
-            return None
-        chunk = scen[i : i + 1000]
-        lost += [
-            chunk[r["episode"]] for r in evaluate(ctl, chunk, cfg.env_kwargs, batch=len(chunk)) if not r["success"]
-        ]
+    lost = _lost(SB3Centralized(model, True, env_kwargs=cfg.env_kwargs), scen, cfg.env_kwargs, stop)
     if not lost:
-        return 0
-    lab = _Labeler(model.policy, expert, dim)
-    evaluate(lab, lost, {**cfg.env_kwargs, "observation": expert_obs}, batch=len(lost))
-    obs, masks, labels = np.concatenate(lab.obs), np.concatenate(lab.masks), np.concatenate(lab.labels)
-    data.add(obs, masks, labels, np.full(labels.size, cfg.hard_weight, dtype=np.float32))
-    return len(lost)
+        return 0, 0
+    theirs = {**cfg.env_kwargs, "observation": expert_obs}
+    failed = {j for j, _ in _lost(new_expert(), [scen[i] for i, _ in lost], theirs, stop)}
+    saved = [(scen[i], end) for j, (i, end) in enumerate(lost) if j not in failed]
+    if not saved:
+        return len(lost), 0
+    expert = new_expert()
+    p = merge_arguments(n_aircraft=cfg.n_aircraft, **{n: v for n, v in theirs.items() if n != "observation"})
+    sim = BatchSim(p["sector"], cfg.n_aircraft, len(saved))
+    step = CentralizedStep(sim, p["reward"], expert_obs)
+    rows = np.arange(len(saved))
+    sim.load(rows, [sc for sc, _ in saved])
+    step.clear(rows)
+    first = np.array([end for _, end in saved]) - round(cfg.hard_window / p["sector"].dt)
+    obs, t = step.observe(), 0
+    while not sim.terminated.all():
+        if stop is not None and stop.signum is not None:
+            raise _Stopped
+        live = ~sim.terminated
+        masks = step.masks()
+        a = np.zeros(len(saved), dtype=np.int64)
+        a[live] = _greedy(model.policy, np.asarray(obs[live, :dim], dtype=np.float32), masks[live])
+        # the expert is asked on every step of every flight (a rule with a memory sees the whole
+        # episode); the states of the last hard_window s are kept
+        rows = np.flatnonzero(live)
+        labels = np.asarray(expert.act(obs[rows], masks[rows]), dtype=np.int64).reshape(-1)
+        near = t >= first[rows]
+        if near.any():
+            keep = rows[near]
+            data.add(np.asarray(obs[keep, :dim], dtype=np.float32), masks[keep], labels[near],
+                     np.full(keep.size, cfg.hard_weight, dtype=np.float32))  # fmt: skip
+        step(a, rows=live)
+        obs, t = step.observe(), t + 1
+    return len(lost), len(saved)
 
 
 def _round_seed(seed: int, k: int) -> int:
@@ -745,8 +782,12 @@ def train_imitation(
     expert_obs = "compliance" if cfg.expert == "fcfs-blockage" else cfg.observation
     stream = cfg.env == "stream"
     parallel = cfg.env == "parallel"
-    expert = make_expert(cfg.expert, "paper" if parallel else expert_obs, STREAM if stream else MERGE,
-                         SectorParams(accel=cfg.accel))  # fmt: skip
+
+    def new_expert():
+        return make_expert(cfg.expert, "paper" if parallel else expert_obs, STREAM if stream else MERGE,
+                           SectorParams(accel=cfg.accel))  # fmt: skip
+
+    expert = new_expert()
     env_kwargs = cfg.env_kwargs
     if parallel:  # the rounds fly the ParallelEnv's episodes through the evaluator (uam.local's rules)
         expert_obs = "local"
@@ -861,16 +902,17 @@ def train_imitation(
                 frac = min(1.0, steps / cfg.total_timesteps)
                 for g in opt.param_groups:
                     g["lr"] = cfg.learning_rate * (cfg.learning_rate_final / cfg.learning_rate) ** frac
-            hard = None
+            hard = saved = None
             if cfg.hard_episodes:  # the policy's own lost episodes, before the fit
                 if say:
                     say(f"round {k}: the policy alone flies {cfg.hard_episodes} fresh episodes")
-                hard = _hard_states(model, expert, cfg, k, dim, expert_obs, data, stop)
-                if stop.signum is not None:
+                try:
+                    hard, saved = _hard_states(model, new_expert, cfg, k, dim, expert_obs, data, stop)
+                except _Stopped:
                     break
                 if say:
-                    say(f"round {k}: the policy alone lost {hard} of {cfg.hard_episodes} fresh episodes; their "
-                        f"states are in the data set ({data.size:,} states)")  # fmt: skip
+                    say(f"round {k}: the policy alone lost {hard} of {cfg.hard_episodes} fresh episodes, the expert "
+                        f"won {saved} of them; their states are in the data set ({data.size:,} states)")  # fmt: skip
             _fit(policy, opt, data, cfg, rng, stop)
             if stop.signum is not None:  # the round's evaluation (minutes in the stream) is skipped
                 break
@@ -887,7 +929,7 @@ def train_imitation(
                 "expert_share": share,
                 "samples": data.size,
                 **{k: s[k] for k in (STREAM_COLUMNS if stream else [])},
-                **({"hard_lost": hard} if cfg.hard_episodes else {}),
+                **({"hard_lost": hard, "hard_saved": saved} if cfg.hard_episodes else {}),
             }
             if say and verbose:
                 say(f"round {k}: {row}")
