@@ -145,6 +145,8 @@ def test_the_policy_loads_and_flies_the_compliance_env(dagger):
         (["--hard-weight", "0.5"], "--hard-weight"),
         (["--hard-weight", "inf"], "--hard-weight"),
         (["--hard-window", "0"], "--hard-window"),
+        (["--expert-policy", "nowhere.zip", "--expert", "tbs-lookahead"], "--expert-policy"),
+        (["--expert-policy", "SHIPPED"], "--expert-policy"),  # the default expert is not a look-ahead
         (["--env", "stream", "--expert", "tbs-defer", "--hard-episodes", "8"], "--hard-episodes"),
         (["--env", "parallel"], "--expert"),
         (["--env", "parallel", "--expert", "fcfs-local", "--layers", "-1"], "--layers"),
@@ -326,6 +328,31 @@ def test_hard_episodes_add_the_states_of_the_episodes_the_policy_loses(tmp_path)
     assert set(np.unique(w[~hard]).tolist()) == {1.0}
     np.testing.assert_array_equal(act[hard], expert.act(obs[hard], mask[hard]))
     assert strict_json(out / "card.json")["recipe"]["hard_window"] == 20
+
+
+def test_expert_policy_puts_a_policy_first_in_the_lookaheads_portfolio(tmp_path):
+    """--expert tbs-lookahead --expert-policy FILE: the look-ahead over FILE's policy and the rules.
+    With the shipped tbs_defer_dagger.zip it is tbs-defer-dagger-lookahead, decision for decision;
+    a run's card records the file."""
+    from uam_baselines.controllers.registry import make_rule, pretrained_path
+
+    shipped = str(pretrained_path("tbs_defer_dagger"))
+    sector = uam.SectorParams(accel=1.0)
+    mine = make_expert("tbs-lookahead", "cleared", sector=sector, first=shipped)
+    theirs = make_rule("tbs-defer-dagger-lookahead", observation="cleared", sector=sector)
+    assert [type(p).__name__ for p in mine.policies] == [type(p).__name__ for p in theirs.policies]
+    scen = uam.sample_scenarios(2023, 6)
+    env = {"observation": "cleared", "accel": 1.0}
+    a, b = evaluate(mine, scen, env), evaluate(theirs, scen, env)
+    assert [(r["success"], r["return"], r["n_actions"]) for r in a] == [
+        (r["success"], r["return"], r["n_actions"]) for r in b
+    ]
+    out = tmp_path / "la"
+    args = ["--steps", "1024", "--n-envs", "8", "--steps-per-round", "128", "--eval-episodes", "4", "--no-progress",
+            "--observation", "cleared", "--encoder", "equivariant", "--accel", "1"]  # fmt: skip
+    r = cli("train_imitation", "--out", str(out), *args, "--expert", "tbs-lookahead", "--expert-policy", shipped)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert strict_json(out / "card.json")["recipe"]["expert_policy"] == shipped
 
 
 def test_init_from_starts_the_rounds_from_the_files_weights(dagger, tmp_path):

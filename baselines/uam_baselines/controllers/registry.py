@@ -254,24 +254,36 @@ def env_id(env: Any) -> str:
     return MERGE  # pragma: no cover - check raised
 
 
-def make_rule(name: str, env: Any = MERGE, observation: str | None = None, sector: SectorParams | None = None):
+def make_rule(
+    name: str,
+    env: Any = MERGE,
+    observation: str | None = None,
+    sector: SectorParams | None = None,
+    first: str | None = None,
+):
     """The rule ``name`` (one of :data:`RULE_NAMES`, or a shielded policy) made for ``env``: in the paper's episodes it
     orders the slots by arrival (``order="slot"``), in the stream by position (``order="merge"``).
     ``observation`` (default the registry's: ``"paper"``, or ``"cleared"`` for the rules that read
     the cleared speed; in the stream FCFS-blockage reads ``"compliance"``, which it needs there);
-    ``sector``: the sector flown (its ``accel`` is what the time-based scheduler plans with)."""
+    ``sector``: the sector flown (its ``accel`` is what the time-based scheduler plans with).
+    ``first``: a controller (registry name or policy ``.zip``) put first in a look-ahead's portfolio
+    (``make_rule("tbs-lookahead", first="tbs-defer-dagger")`` is ``tbs-defer-dagger-lookahead``)."""
     check(name in _MADE, "rule", f"one of {sorted(_MADE)}", name)
     stream = env_id(env) == STREAM
     entry = CONTROLLERS[name]
     obs = observation or ("compliance" if stream and name == "fcfs-blockage" else entry.observation)
     options = dict(entry.options)
+    check(first is None or "portfolio" in options, "first", f"None for {name!r}, which is not a look-ahead", first)
     if "portfolio" in options:  # a look-ahead over other controllers of the registry, each reading its own
-        options["policies"] = [  # observation (or the one asked for), which the look-ahead's contains
+        names = options.pop("portfolio")  # observation (or the one asked for), which the look-ahead's contains
+        options["policies"] = [
             make_rule(p, env, observation, sector) if p in RULE_NAMES else make_controller(p, env, sector)
-            for p in options.pop("portfolio")
+            for p in ((first, *names) if first else names)
         ]
     rule = _RULE_CLASSES[entry.rule](sector=sector, observation=obs, order="merge" if stream else "slot", **options)
     rule.name = entry.display  # a tuned variant is named as in the tables (tbs-defer: "TBS (deferred commands)")
+    if first:
+        rule.name = f"{options['policies'][0].name} + {entry.display}"
     return rule
 
 

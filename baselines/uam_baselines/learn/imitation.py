@@ -206,6 +206,12 @@ class ImitationConfig:
         "traffic and its evaluations; omitted: the paper's one vehicle",
         choices=VEHICLE_PRESETS,
     )
+    expert_policy: str = config_field(
+        "",
+        "with --expert tbs-lookahead: this centralized policy file first in the look-ahead's portfolio, its command "
+        "flown unless its predicted future loses separation or a rule's gets the aircraft out sooner (what "
+        "tbs-defer-dagger-lookahead is for tbs-defer-dagger): the learned look-ahead of any policy, as the expert",
+    )
     init_from: str = config_field(
         "",
         "start from the weights of this centralized policy file (a uam-train-imitation run's best_model.zip or a "
@@ -250,6 +256,13 @@ class ImitationConfig:
               and self.hard_episodes >= 0, f"{n}.hard_episodes", "an integer >= 0", self.hard_episodes)  # fmt: skip
         check(1 <= self.hard_weight < float("inf"), f"{n}.hard_weight", "a finite number >= 1", self.hard_weight)
         check(0 < self.hard_window < float("inf"), f"{n}.hard_window", "a finite number > 0 [s]", self.hard_window)
+        check(not self.expert_policy or self.expert == "tbs-lookahead", f"{n}.expert_policy",
+              "'' unless expert is 'tbs-lookahead' (a look-ahead's portfolio)", self.expert_policy)  # fmt: skip
+        if self.expert_policy:  # a file that does not load fails here, naming the field and the file
+            try:
+                make_expert(self.expert, self.observation, first=self.expert_policy)
+            except ValueError as e:
+                check(False, f"{n}.expert_policy", f"a centralized policy file that loads ({e})", self.expert_policy)
         check(self.hard_episodes == 0 or self.env == "merge", f"{n}.hard_episodes", "0 with env 'stream' or "
               "'parallel' (it flies the paper's episodes)", self.hard_episodes)  # fmt: skip
         check(
@@ -407,12 +420,14 @@ def _stream_evaluation(controller, scenarios, stream: StreamParams, traffic: Tra
     }
 
 
-def make_expert(name: str, observation: str, env: str = MERGE, sector: SectorParams | None = None):
+def make_expert(name: str, observation: str, env: str = MERGE, sector: SectorParams | None = None,
+                first: str | None = None):  # fmt: skip
     """The rule ``name`` (one of :data:`EXPERTS`) reading ``observation``, made for ``env``
     (:func:`uam_baselines.controllers.registry.make_rule`: in the stream it orders the slots by
-    position) and ``sector`` (its dynamics, which the time-based scheduler plans with)."""
+    position) and ``sector`` (its dynamics, which the time-based scheduler plans with); ``first``:
+    a policy file put first in the look-ahead's portfolio (``--expert-policy``)."""
     check(name in EXPERTS, "expert", f"one of {list(EXPERTS)}", name)
-    return make_rule(name, env, observation, sector=sector)
+    return make_rule(name, env, observation, sector=sector, first=first)
 
 
 class _AgentSpaces(gymnasium.Env):
@@ -785,7 +800,7 @@ def train_imitation(
 
     def new_expert():
         return make_expert(cfg.expert, "paper" if parallel else expert_obs, STREAM if stream else MERGE,
-                           SectorParams(accel=cfg.accel))  # fmt: skip
+                           SectorParams(accel=cfg.accel), cfg.expert_policy or None)  # fmt: skip
 
     expert = new_expert()
     env_kwargs = cfg.env_kwargs
